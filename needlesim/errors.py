@@ -1,0 +1,25 @@
+"""Errors a user can cause. The command line prints their one-line message and exits 2."""
+
+from __future__ import annotations
+
+
+class NeedlesimError(ValueError):
+    """A user's mistake (bad scenario, bad model, unreachable viewer...).
+
+    The message is one line naming the file, the field and what is allowed.
+    """
+
+    def __init__(self, message: str, *, file: str | None = None, field: str | None = None):
+        parts = [p for p in (file, field) if p]
+        full = ": ".join([*parts, message])
+        super().__init__(full)
+        self.file = file
+        self.field = field
+
+
+class ScenarioError(NeedlesimError):
+    """A scenario file or a --set override is malformed or out of range."""
+
+
+class ModelError(NeedlesimError):
+    """An MJCF model is missing, malformed, or does not compile."""
