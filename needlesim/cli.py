@@ -1,0 +1,84 @@
+"""The ``needlesim`` command line. The only module that prints or exits."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import results, scenario, sim
+from .errors import NeedlesimError
+
+
+def run_scenario(path: str, overrides: list[str], out: Path):
+    """Load, run and write one scenario. Returns (scenario, result, summary)."""
+    scen = scenario.load(scenario.resolve(path), overrides)
+    batch = sim.Batch.from_scenarios([scen])
+    result = sim.simulate(batch)
+    summary = results.write_run(out, result, scen)
+    return scen, result, summary
+
+
+def _default_out(path: str) -> Path:
+    return Path("out") / Path(path).stem
+
+
+def cmd_run(args) -> int:
+    out = Path(args.out) if args.out else _default_out(args.scenario)
+    _, _, summary = run_scenario(args.scenario, args.set or [], out)
+    settle = summary["settle_length"]
+    settle_txt = "never" if settle is None else f"{settle:.4g} m"
+    print(
+        f"{out}: {summary['stopped_reason']} at l = {summary['final_l']:.4g} m, "
+        f"settled {settle_txt}, final kappa_hat {summary['final_kappa_hat']:.4g} 1/m"
+    )
+    return 0
+
+
+def cmd_list(args) -> int:
+    for path in sorted(scenario.bundled_dir().glob("*.toml")):
+        try:
+            s = scenario.load(path)
+            print(f"{path.stem:28s} {s['description']}")
+        except NeedlesimError as exc:
+            print(f"{path.stem:28s} INVALID: {exc}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="needlesim", description="Image-guided bevel-tip needle steering in 3D."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p_run = sub.add_parser("run", help="run one scenario headless")
+    p_run.add_argument("scenario", help="a scenario file, or the name of a bundled one")
+    p_run.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a field, e.g. --set controller.adaptation_gain=0.1",
+    )
+    p_run.add_argument("--out", help="results folder (default: out/<scenario>)")
+    p_run.set_defaults(func=cmd_run)
+
+    p_list = sub.add_parser("list", help="list the bundled scenarios")
+    p_list.set_defaults(func=cmd_list)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except NeedlesimError as exc:
+        print(f"needlesim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("needlesim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

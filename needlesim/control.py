@@ -1,0 +1,262 @@
+"""Observers and plane-stabilising controllers for the reduced needle model.
+
+Everything here is batched over N needles (arrays of shape (N,) or (N, 3)) and
+stateless: functions take the controller state and return rates or new values.
+The closed-loop runner (:mod:`needlesim.sim`) owns the state and the integration.
+
+Notation (model.md sections 2-3): reduced state p = (x, beta, gamma), curvature
+estimate th, spin input u (rad/m), derivatives with respect to insertion length l.
+
+- Linearising coordinates  w = W(p, th) = (x, sin beta, th cos beta sin gamma).
+- Kallem-Cowan law        u = (v + th^2 sin b) / (th cos b cos g),  v = -k . w.
+  The baseline holds th = kappa_nominal; the adaptive controller of Motaharifar et
+  al. uses the running estimate.
+- High-gain observer on w, poles at roots(s^3 + a1 s^2 + a2 s + a3) / eps.
+- Adaptation (Campion-Bastin, in the form of model.md section 3):
+  e = z - zeta,  th' = Gamma g1' P e,  zeta' = g0 + g1 th + g2 th' - Lambda e,
+  so that e' = Lambda e + g1 (kappa - th) and V = e'Pe + (kappa - th)^2 / Gamma has
+  V' = -e'Qe.
+
+Singular set and peaking guard
+------------------------------
+The linearising law divides by th cos(beta) cos(gamma), which vanishes on the
+singular set cos(beta) cos(gamma) = 0. Two mechanisms keep every output finite:
+
+1. Estimates are saturated (Khalil's remedy for observer peaking): the observer's
+   w2 is clipped to |w2| <= sin(beta_max) and the inverse map's argument
+   w3 / (th cos beta) to |.| <= sin(gamma_max), so the estimated state lies in
+   |beta| <= beta_max, |gamma| <= gamma_max, where cos(b) cos(g) >= cos(beta_max)
+   cos(gamma_max) > 0. The inverse is the principal branch, so a bevel flipped past
+   gamma = pi/2 is seen as its mirror image; this is a property of the paper's
+   observer, not a bug of ours.
+2. With full-state measurement the true state can approach the singular set. The
+   denominator is then replaced by sign(c) max(|c|, c_min) with c = cos b cos g
+   and c_min = cos(beta_max) cos(gamma_max), the same bound as in 1.
+
+Finally |u| <= u_max, the spin-rate limit over the insertion speed (rad/m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+
+def gains_from_poles(poles) -> np.ndarray:
+    """Gains (k1, k2, k3) with s^3 + k3 s^2 + k2 s + k1 = prod(s - pole).
+
+    ``poles`` are in 1/m (the closed loop evolves in insertion length). Complex
+    poles must come in conjugate pairs.
+    """
+    c = np.real_if_close(np.poly(np.asarray(poles)))
+    if np.iscomplexobj(c):
+        raise ValueError("complex poles must come in conjugate pairs")
+    # np.poly gives [1, k3, k2, k1].
+    return np.array([c[3], c[2], c[1]], dtype=float)
+
+
+def companion(gains) -> np.ndarray:
+    """Closed-loop matrix A of w' = A w for v = -k . w (companion form, last row -k)."""
+    k1, k2, k3 = gains
+    return np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-k1, -k2, -k3]])
+
+
+def lyapunov_P(Lambda: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """P solving Lambda' P + P Lambda = -Q (scipy's continuous Lyapunov solver)."""
+    P = scipy.linalg.solve_continuous_lyapunov(Lambda.T, -Q)
+    return 0.5 * (P + P.T)
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """Numbers shared by both controllers and the observer.
+
+    Attributes
+    ----------
+    Every attribute is per needle: shape (N, 3) or (N,), so one batch can mix gains.
+
+    gains : (N, 3) k1, k2, k3 of v = -k . w, units 1/m^3, 1/m^2, 1/m.
+    u_max : (N,) spin-rate bound per unit length, rad/m.
+    beta_max, gamma_max : (N,) saturation of the estimated angles, rad (< pi/2).
+    """
+
+    gains: np.ndarray
+    u_max: np.ndarray
+    beta_max: np.ndarray
+    gamma_max: np.ndarray
+
+    @property
+    def c_min(self) -> np.ndarray:
+        """Lower bound on |cos(beta) cos(gamma)| used by the law (see module doc)."""
+        return np.cos(self.beta_max) * np.cos(self.gamma_max)
+
+
+@dataclass(frozen=True)
+class AdaptiveParams:
+    """Adaptation parameters of the Motaharifar et al. controller, per needle.
+
+    gamma : (N,) adaptation gain Gamma > 0.
+    lam : (N, 3) diagonal of the Hurwitz matrix Lambda (1/m); q : (N, 3) diagonal of Q > 0.
+    P : (N, 3, 3) solution of Lambda' P + P Lambda = -Q (scipy).
+    kappa_min, kappa_max : (N,) projection bounds, 1/m.
+    """
+
+    gamma: np.ndarray
+    lam: np.ndarray
+    q: np.ndarray
+    P: np.ndarray
+    kappa_min: np.ndarray
+    kappa_max: np.ndarray
+
+    @classmethod
+    def build(cls, gamma, lam, q, kappa_min, kappa_max) -> AdaptiveParams:
+        lam, q = np.atleast_2d(lam).astype(float), np.atleast_2d(q).astype(float)
+        cache: dict[bytes, np.ndarray] = {}
+        P = np.empty((lam.shape[0], 3, 3))
+        for i in range(lam.shape[0]):  # one Lyapunov solve per distinct (Lambda, Q)
+            key = lam[i].tobytes() + q[i].tobytes()
+            if key not in cache:
+                cache[key] = lyapunov_P(np.diag(lam[i]), np.diag(q[i]))
+            P[i] = cache[key]
+        return cls(
+            np.asarray(gamma, float),
+            lam,
+            q,
+            P,
+            np.asarray(kappa_min, float),
+            np.asarray(kappa_max, float),
+        )
+
+
+# --------------------------------------------------------------------------- maps
+
+
+def W(p: np.ndarray, th) -> np.ndarray:
+    """Linearising coordinates w = (x, sin b, th cos b sin g), shape (N, 3)."""
+    x, b, g = p[:, 0], p[:, 1], p[:, 2]
+    return np.column_stack([x, np.sin(b), th * np.cos(b) * np.sin(g)])
+
+
+def W_inverse(w: np.ndarray, th, params: ControlParams) -> np.ndarray:
+    """Saturated principal-branch inverse p = W^-1(w, th) (see the module doc)."""
+    sb_max = np.sin(params.beta_max)
+    b = np.arcsin(np.clip(w[:, 1], -sb_max, sb_max))
+    sg_max = np.sin(params.gamma_max)
+    sg = np.clip(w[:, 2] / (th * np.cos(b)), -sg_max, sg_max)
+    return np.column_stack([w[:, 0], b, np.arcsin(sg)])
+
+
+def linearising_control(p: np.ndarray, th, params: ControlParams) -> np.ndarray:
+    """Kallem-Cowan feedback-linearising law with curvature value ``th``; (N,) rad/m."""
+    b, g = p[:, 1], p[:, 2]
+    w = W(p, th)
+    v = -np.einsum("ni,ni->n", w, params.gains)
+    c = np.cos(b) * np.cos(g)
+    c = np.where(c >= 0.0, 1.0, -1.0) * np.maximum(np.abs(c), params.c_min)
+    u = (v + th * th * np.sin(b)) / (th * c)
+    return np.clip(u, -params.u_max, params.u_max)
+
+
+def phi(p: np.ndarray, u, th) -> np.ndarray:
+    """w3' = -th^2 sin b + th cos b cos g u, the observer's nominal model phi0."""
+    b, g = p[:, 1], p[:, 2]
+    return -th * th * np.sin(b) + th * np.cos(b) * np.cos(g) * u
+
+
+# ----------------------------------------------------------------- observer
+
+
+@dataclass(frozen=True)
+class HighGainObserver:
+    """High-gain observer on w (model.md section 2), per needle.
+
+    w_hat' = A_o w_hat + H y + e3 phi0,   A_o = A - H C,
+    H = (a1/eps, a2/eps^2, a3/eps^3). eps is a length (m) because the loop runs in l.
+    ``a`` has shape (N, 3) and ``eps`` (N,).
+    """
+
+    a: np.ndarray
+    eps: np.ndarray
+
+    @property
+    def H(self) -> np.ndarray:
+        """(N, 3) observer gains."""
+        e = self.eps[:, None]
+        return self.a / np.concatenate([e, e**2, e**3], axis=1)
+
+    def A_o(self) -> np.ndarray:
+        """(N, 3, 3) error-dynamics matrices A - H C."""
+        A = np.zeros((self.eps.shape[0], 3, 3))
+        A[:, 0, 1] = A[:, 1, 2] = 1.0
+        A[:, :, 0] -= self.H
+        return A
+
+    def error_poles(self, i: int = 0) -> np.ndarray:
+        """Poles of run i's estimation error, 1/m: roots(s^3 + a1 s^2 + a2 s + a3) / eps."""
+        return np.roots(np.concatenate([[1.0], self.a[i]])) / self.eps[i]
+
+    def rates(self, w_hat: np.ndarray, y: np.ndarray, phi0: np.ndarray) -> np.ndarray:
+        """d w_hat / dl for N needles."""
+        H = self.H
+        innov = y - w_hat[:, 0]
+        return np.column_stack(
+            [
+                w_hat[:, 1] + H[:, 0] * innov,
+                w_hat[:, 2] + H[:, 1] * innov,
+                phi0 + H[:, 2] * innov,
+            ]
+        )
+
+    def discretise(self, dl: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact zero-order-hold discretisation over ``dl`` with y and phi0 held.
+
+        Returns (Ad (N,3,3), by (N,3), bphi (N,3)) with
+        w_hat[k+1] = Ad w_hat[k] + by y[k] + bphi phi0[k]. Exact for any dl, so a fast
+        observer (dl/eps not small) stays stable and accurate.
+        """
+        n = self.eps.shape[0]
+        M = np.zeros((n, 5, 5))
+        M[:, :3, :3] = self.A_o()
+        M[:, :3, 3] = self.H
+        M[:, 2, 4] = 1.0
+        E = scipy.linalg.expm(M * dl)
+        return E[:, :3, :3], E[:, :3, 3], E[:, :3, 4]
+
+
+# ----------------------------------------------------------------- adaptation
+
+
+def adaptive_terms(p: np.ndarray, th: np.ndarray, u: np.ndarray):
+    """g0, g1, g2 of model.md section 3 at (p, th, u); each (N, 3)."""
+    x, b, g = p[:, 0], p[:, 1], p[:, 2]
+    sb, cb, sg, cg = np.sin(b), np.cos(b), np.sin(g), np.cos(g)
+    zeros = np.zeros_like(x)
+    g0 = np.column_stack([sb, zeros, th * cb * cg * u])
+    g1 = np.column_stack([zeros, cb * sg, -th * sb])
+    g2 = np.column_stack([zeros, zeros, cb * sg])
+    return g0, g1, g2
+
+
+def adaptation_rates(
+    p: np.ndarray, th: np.ndarray, zeta: np.ndarray, u: np.ndarray, ap: AdaptiveParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """(th', zeta') per unit length, with th' projected onto [kappa_min, kappa_max].
+
+    Projection: where th sits on a bound and th' points outwards, th' = 0. In the
+    sampled loop the update is also clipped to the bounds after each step; clipping
+    onto a convex set that holds the true kappa cannot increase |kappa - th|.
+    """
+    g0, g1, g2 = adaptive_terms(p, th, u)
+    e = W(p, th) - zeta
+    dth = ap.gamma * np.einsum("ni,nij,nj->n", g1, ap.P, e)
+    dth = np.where((th <= ap.kappa_min) & (dth < 0.0), 0.0, dth)
+    dth = np.where((th >= ap.kappa_max) & (dth > 0.0), 0.0, dth)
+    dzeta = g0 + g1 * th[:, None] + g2 * dth[:, None] - e * ap.lam
+    return dth, dzeta
+
+
+def lyapunov_value(e: np.ndarray, th_error: np.ndarray, ap: AdaptiveParams) -> np.ndarray:
+    """V = e'Pe + (kappa - th)^2 / Gamma for N needles."""
+    return np.einsum("ni,nij,nj->n", e, ap.P, e) + th_error**2 / ap.gamma

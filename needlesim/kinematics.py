@@ -1,0 +1,171 @@
+"""The 6-DOF nonholonomic bicycle model of a bevel-tip needle on SE(3).
+
+Model (model.md section 1, [Webster et al. 2006]): body twist per unit insertion
+length
+
+    xi = [e3 ; kappa*e1 + u*e3]        (linear ; angular, tip frame)
+
+with kappa the curvature (1/m) and u = u2/u1 the spin per unit length (rad/m).
+Over an insertion step dl with (kappa, u) held constant the pose is advanced by the
+closed-form SE(3) exponential, g <- g exp(dl * hat(xi)): exact for arcs and helices,
+no ODE error, no re-orthonormalisation.
+
+Everything is batched: R has shape (N, 3, 3), p (N, 3), kappa and u shape (N,) or
+scalars. One call steps N needles. The Euler convention is R = Rx(alpha) Ry(beta)
+Rz(gamma), the only Tait-Bryan sequence that reproduces the paper's rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Below this rotation angle (rad) the Rodrigues coefficients are evaluated by
+# their Taylor series: at theta = 1e-4 the truncation error of the series below is
+# below 1e-17 while the closed forms would lose ~8 digits to cancellation.
+_SMALL_ANGLE = 1e-4
+
+
+def _coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return a = sin(t)/t, b = (1-cos t)/t^2, c = (t - sin t)/t^3, safe near t = 0."""
+    t2 = theta * theta
+    small = theta < _SMALL_ANGLE
+    ts = np.where(small, 1.0, theta)  # avoid 0/0 in the closed forms
+    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(ts)) / (ts * ts))
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - np.sin(ts)) / ts**3)
+    return a, b, c
+
+
+def step_exp(kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form SE(3) exponential of the needle twist over a length ``dl``.
+
+    Parameters
+    ----------
+    kappa : array_like, shape (N,) or scalar
+        Curvature, 1/m.
+    u : array_like, shape (N,) or scalar
+        Spin rate per unit insertion length, rad/m.
+    dl : array_like or float
+        Insertion step, m.
+
+    Returns
+    -------
+    dR : ndarray (N, 3, 3)
+        Rotation increment (tip frame).
+    dp : ndarray (N, 3)
+        Translation increment (tip frame).
+    """
+    kappa, u, dl = np.broadcast_arrays(
+        np.atleast_1d(np.asarray(kappa, float)),
+        np.atleast_1d(np.asarray(u, float)),
+        np.atleast_1d(np.asarray(dl, float)),
+    )
+    n = kappa.shape[0]
+    # Rotation vector phi = dl * (kappa, 0, u) in the tip frame.
+    wx = kappa * dl
+    wz = u * dl
+    theta = np.hypot(wx, wz)
+    a, b, c = _coefficients(theta)
+    # K = hat(phi) = [[0, -wz, 0], [wz, 0, -wx], [0, wx, 0]]; K^2 written out.
+    dR = np.empty((n, 3, 3))
+    dR[:, 0, 0] = 1.0 - b * wz * wz
+    dR[:, 0, 1] = -a * wz
+    dR[:, 0, 2] = b * wx * wz
+    dR[:, 1, 0] = a * wz
+    dR[:, 1, 1] = 1.0 - b * (wx * wx + wz * wz)
+    dR[:, 1, 2] = -a * wx
+    dR[:, 2, 0] = b * wx * wz
+    dR[:, 2, 1] = a * wx
+    dR[:, 2, 2] = 1.0 - b * wx * wx
+    # Translation = V(phi) * (0, 0, dl), V = I + b K + c K^2.
+    dp = np.empty((n, 3))
+    dp[:, 0] = c * wx * wz * dl
+    dp[:, 1] = -b * wx * dl
+    dp[:, 2] = (1.0 - c * wx * wx) * dl
+    return dR, dp
+
+
+def step(R: np.ndarray, p: np.ndarray, kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
+    """Advance N tip poses by an insertion ``dl`` (m) at curvature ``kappa`` and spin ``u``.
+
+    ``R`` (N, 3, 3) and ``p`` (N, 3) are world-frame poses; returns new arrays.
+    """
+    dR, dp = step_exp(kappa, u, dl)
+    return R @ dR, p + np.einsum("nij,nj->ni", R, dp)
+
+
+def rotation_from_euler(alpha, beta, gamma) -> np.ndarray:
+    """R = Rx(alpha) Ry(beta) Rz(gamma), batched: returns (N, 3, 3)."""
+    alpha, beta, gamma = (np.atleast_1d(np.asarray(v, float)) for v in (alpha, beta, gamma))
+    alpha, beta, gamma = np.broadcast_arrays(alpha, beta, gamma)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    cb, sb = np.cos(beta), np.sin(beta)
+    cg, sg = np.cos(gamma), np.sin(gamma)
+    R = np.empty((alpha.shape[0], 3, 3))
+    R[:, 0, 0] = cb * cg
+    R[:, 0, 1] = -cb * sg
+    R[:, 0, 2] = sb
+    R[:, 1, 0] = ca * sg + sa * sb * cg
+    R[:, 1, 1] = ca * cg - sa * sb * sg
+    R[:, 1, 2] = -sa * cb
+    R[:, 2, 0] = sa * sg - ca * sb * cg
+    R[:, 2, 1] = sa * cg + ca * sb * sg
+    R[:, 2, 2] = ca * cb
+    return R
+
+
+def euler_from_rotation(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of :func:`rotation_from_euler` on beta in [-pi/2, pi/2].
+
+    beta = asin(R13), gamma = atan2(-R12, R11), alpha = atan2(-R23, R33).
+    R13 is clipped to [-1, 1] so rounding can never produce NaN.
+    """
+    R = np.asarray(R, float).reshape(-1, 3, 3)
+    beta = np.arcsin(np.clip(R[:, 0, 2], -1.0, 1.0))
+    gamma = np.arctan2(-R[:, 0, 1], R[:, 0, 0])
+    alpha = np.arctan2(-R[:, 1, 2], R[:, 2, 2])
+    return alpha, beta, gamma
+
+
+def pose_from_coordinates(q) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y, z, alpha, beta, gamma) with shape (N, 6) or (6,) -> (R (N,3,3), p (N,3))."""
+    q = np.atleast_2d(np.asarray(q, float))
+    return rotation_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3].copy()
+
+
+def coordinates_from_pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(R, p) -> (N, 6) array of (x, y, z, alpha, beta, gamma)."""
+    alpha, beta, gamma = euler_from_rotation(R)
+    p = np.asarray(p, float).reshape(-1, 3)
+    return np.column_stack([p, alpha, beta, gamma])
+
+
+def reduced_from_pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Reduced coordinates p = (x, beta, gamma) of Kallem and Cowan, shape (N, 3)."""
+    _, beta, gamma = euler_from_rotation(R)
+    return np.column_stack([np.asarray(p, float).reshape(-1, 3)[:, 0], beta, gamma])
+
+
+def euler_rates(q, kappa, u1, u2) -> np.ndarray:
+    """Right-hand side of the Euler-angle rows of model.md section 1 (time derivative).
+
+    ``q`` is (N, 6) (x, y, z, alpha, beta, gamma); u1 insertion speed (m/s), u2 spin
+    rate (rad/s). Used for validation against the SE(3) motion; singular at cos(beta)=0.
+    """
+    q = np.atleast_2d(np.asarray(q, float))
+    _, _, _, a, b, g = q.T
+    out = np.empty_like(q)
+    out[:, 0] = np.sin(b) * u1
+    out[:, 1] = -np.cos(b) * np.sin(a) * u1
+    out[:, 2] = np.cos(a) * np.cos(b) * u1
+    out[:, 3] = kappa * np.cos(g) / np.cos(b) * u1
+    out[:, 4] = kappa * np.sin(g) * u1
+    out[:, 5] = -kappa * np.cos(g) * np.tan(b) * u1 + u2
+    return out
+
+
+def reduced_rhs(p, kappa, u) -> np.ndarray:
+    """Reduced model p' = dp/dl of Kallem and Cowan (model.md section 2), batched (N, 3)."""
+    p = np.atleast_2d(np.asarray(p, float))
+    _, b, g = p.T
+    return np.column_stack([np.sin(b), kappa * np.sin(g), -kappa * np.cos(g) * np.tan(b) + u])

@@ -1,0 +1,432 @@
+"""Scenario files: one TOML file, validated on load against a declared schema.
+
+Every field, its type, default, unit and allowed range is declared once in
+``SCHEMA``; unknown keys are rejected. Errors are one line naming the file, the
+dotted field and what is allowed (:class:`needlesim.errors.ScenarioError`).
+``--set section.key=value`` overrides go through the same validation.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import ScenarioError
+
+PI_2 = math.pi / 2
+
+
+@dataclass(frozen=True)
+class Field:
+    """One scenario field. ``kind`` is float, int, str, bool, or 'list3' / 'list' of floats."""
+
+    kind: str
+    default: Any
+    doc: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] | None = None
+    allow_none: bool = False
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        rng = ""
+        if self.lo is not None or self.hi is not None:
+            left = ("(" if self.lo_open else "[") + (
+                f"{self.lo:g}" if self.lo is not None else "-inf"
+            )
+            right = (f"{self.hi:g}" if self.hi is not None else "inf") + (
+                ")" if self.hi_open else "]"
+            )
+            rng = f" in {left}, {right}"
+        what = {
+            "float": "a number",
+            "int": "an integer",
+            "str": "a string",
+            "bool": "true or false",
+            "list3": "a list of 3 numbers",
+            "list": "a list of numbers",
+        }[self.kind]
+        return what + (" (each)" if self.kind.startswith("list") and rng else "") + rng
+
+
+def _f(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False):
+    return Field("float", default, doc, lo, hi, lo_open, hi_open, allow_none=allow_none)
+
+
+def _c(default, doc, *choices):
+    return Field("str", default, doc, choices=choices)
+
+
+def _l3(default, doc, lo=None, hi=None, lo_open=False, hi_open=False):
+    return Field("list3", default, doc, lo, hi, lo_open, hi_open)
+
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "": {
+        "name": Field("str", "unnamed", "Short name of the scenario."),
+        "description": Field("str", "", "One or two sentences on what the scenario shows."),
+        "seed": Field("int", 0, "Seed of the random generator (measurement noise).", lo=0),
+    },
+    "needle": {
+        "kappa": _f(
+            6.0,
+            "True curvature of the needle in tissue, 1/m (radius 1/kappa). "
+            "A scene's tissue layers override it.",
+            lo=0.0,
+            lo_open=True,
+        ),
+    },
+    "insertion": {
+        "length": _f(0.3, "Insertion length, m.", lo=0.0, lo_open=True, hi=10.0),
+        "speed": _f(1e-3, "Insertion speed u1, m/s.", lo=0.0, lo_open=True),
+    },
+    "initial": {
+        "x": _f(0.0, "Initial tip x (distance to the plane x = 0), m."),
+        "y": _f(0.0, "Initial tip y, m."),
+        "z": _f(0.0, "Initial tip z (depth), m."),
+        "alpha": _f(0.0, "Initial alpha (yaw in the plane), rad.", lo=-math.pi, hi=math.pi),
+        "beta": _f(
+            0.0,
+            "Initial beta (pitch out of the plane), rad.",
+            lo=-PI_2,
+            hi=PI_2,
+            lo_open=True,
+            hi_open=True,
+        ),
+        "gamma": _f(0.0, "Initial gamma (roll), rad.", lo=-math.pi, hi=math.pi),
+    },
+    "controller": {
+        "type": _c("adaptive", "Plane-stabilising controller.", "kallem_cowan", "adaptive", "none"),
+        "poles": _l3(
+            [-25.0, -25.0, -25.0],
+            "Closed-loop poles of w''' = v, 1/m (all real parts < 0).",
+            hi=0.0,
+            hi_open=True,
+        ),
+        "kappa_nominal": _f(
+            6.0,
+            "Nominal curvature of the baseline, and the initial "
+            "estimate kappa_hat(0) of the adaptive controller, 1/m.",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "adaptation_gain": _f(100.0, "Adaptation gain Gamma > 0.", lo=0.0, lo_open=True),
+        "lambda_poles": _l3(
+            [-50.0, -50.0, -50.0],
+            "Diagonal of the Hurwitz matrix Lambda of the auxiliary system, 1/m.",
+            hi=0.0,
+            hi_open=True,
+        ),
+        "q": _l3(
+            [1.0, 1.0, 1.0], "Diagonal of Q > 0 in Lambda'P + P Lambda = -Q.", lo=0.0, lo_open=True
+        ),
+        "kappa_min": _f(1.0, "Lower projection bound on kappa_hat, 1/m.", lo=0.0, lo_open=True),
+        "kappa_max": _f(30.0, "Upper projection bound on kappa_hat, 1/m.", lo=0.0, lo_open=True),
+        "u_max": _f(
+            3000.0,
+            "Bound on |u| = |spin rate / insertion speed|, rad/m "
+            "(e.g. pi rad/s at 1 mm/s is 3142 rad/m).",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "beta_max": _f(
+            1.2,
+            "Saturation of the estimated |beta|, rad (peaking guard).",
+            lo=0.0,
+            hi=PI_2,
+            lo_open=True,
+            hi_open=True,
+        ),
+        "gamma_max": _f(
+            1.3,
+            "Saturation of the estimated |gamma|, rad (peaking guard).",
+            lo=0.0,
+            hi=PI_2,
+            lo_open=True,
+            hi_open=True,
+        ),
+    },
+    "observer": {
+        "type": _c(
+            "high_gain",
+            "State observer; 'none' needs measurement.type = 'state'.",
+            "high_gain",
+            "none",
+        ),
+        "a": _l3(
+            [3.0, 3.0, 1.0],
+            "a1, a2, a3 with s^3 + a1 s^2 + a2 s + a3 Hurwitz.",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "eps": _f(
+            0.005,
+            "High-gain parameter eps, m: error poles are roots(a) / eps.",
+            lo=0.0,
+            lo_open=True,
+        ),
+    },
+    "measurement": {
+        "type": _c(
+            "x",
+            "What the controller measures: 'x' (the paper), 'state' (the true "
+            "p, for validation) or 'position' (tip x, y, z, as stereo imaging gives).",
+            "x",
+            "state",
+            "position",
+        ),
+        "mode": _c(
+            "sampled",
+            "'sampled': observer and controller run at the measurement "
+            "rate, the plant steps exactly in between. 'continuous': the whole "
+            "closed loop integrated by fixed-step RK4 (replicates the paper).",
+            "sampled",
+            "continuous",
+        ),
+        "rate": _f(
+            7.5,
+            "Measurement (image) rate, Hz; the control step is speed / rate.",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "step": _f(1e-4, "Integration step of the continuous mode, m.", lo=0.0, lo_open=True),
+        "noise": _f(
+            0.0,
+            "Standard deviation of the position noise on each measured "
+            "coordinate, m (about 4e-4 for ultrasound).",
+            lo=0.0,
+        ),
+    },
+    "summary": {
+        "settle_x_tol": _f(5e-4, "Settled when |x| stays below this, m ...", lo=0.0, lo_open=True),
+        "settle_angle_tol": _f(
+            0.05, "... and |beta|, |gamma| stay below this, rad.", lo=0.0, lo_open=True
+        ),
+    },
+}
+
+
+class Scenario(dict):
+    """A validated scenario: nested dict section -> key -> value, plus its source path."""
+
+    path: str = "<scenario>"
+
+    def get_field(self, dotted: str):
+        section, key = _split(dotted)
+        return self[key] if section == "" else self[section][key]
+
+    def to_dict(self) -> dict:
+        return copy.deepcopy(dict(self))
+
+
+def _split(dotted: str) -> tuple[str, str]:
+    if "." in dotted:
+        section, key = dotted.split(".", 1)
+        return section, key
+    return "", dotted
+
+
+def _check_value(file: str, dotted: str, field: Field, value):
+    def bad(extra=""):
+        shown = repr(value)
+        raise ScenarioError(
+            f"got {shown}{extra}; allowed: {field.allowed()}", file=file, field=dotted
+        )
+
+    if value is None and field.allow_none:
+        return None
+    if field.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            bad()
+        value = float(value)
+        if not math.isfinite(value):
+            bad()
+        _check_range(value, field, bad)
+        return value
+    if field.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            bad()
+        _check_range(value, field, bad)
+        return value
+    if field.kind == "bool":
+        if not isinstance(value, bool):
+            bad()
+        return value
+    if field.kind == "str":
+        if not isinstance(value, str):
+            bad()
+        if field.choices and value not in field.choices:
+            bad()
+        return value
+    if field.kind in ("list3", "list"):
+        if not isinstance(value, list) or (field.kind == "list3" and len(value) != 3):
+            bad()
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                bad()
+            _check_range(float(v), field, bad)
+            out.append(float(v))
+        return out
+    raise AssertionError(field.kind)
+
+
+def _check_range(v, field: Field, bad):
+    if field.lo is not None and (v < field.lo or (field.lo_open and v == field.lo)):
+        bad()
+    if field.hi is not None and (v > field.hi or (field.hi_open and v == field.hi)):
+        bad()
+
+
+def _cross_checks(s: Scenario, file: str):
+    c, o, m = s["controller"], s["observer"], s["measurement"]
+    if c["kappa_min"] >= c["kappa_max"]:
+        raise ScenarioError(
+            f"kappa_min {c['kappa_min']:g} must be below kappa_max {c['kappa_max']:g}",
+            file=file,
+            field="controller.kappa_min",
+        )
+    if c["type"] == "adaptive" and not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
+        raise ScenarioError(
+            f"the initial estimate {c['kappa_nominal']:g} lies outside "
+            f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
+            file=file,
+            field="controller.kappa_nominal",
+        )
+    if m["type"] == "state" and o["type"] != "none":
+        raise ScenarioError(
+            "measurement.type 'state' measures the whole state; allowed: observer.type = 'none'",
+            file=file,
+            field="observer.type",
+        )
+    if m["type"] != "state" and o["type"] == "none":
+        raise ScenarioError(
+            f"measurement.type {m['type']!r} needs an observer; allowed: 'high_gain'",
+            file=file,
+            field="observer.type",
+        )
+    if m["mode"] == "continuous" and m["noise"] > 0.0:
+        raise ScenarioError(
+            "noise needs the sampled mode; allowed: 0 in 'continuous' mode",
+            file=file,
+            field="measurement.noise",
+        )
+    a1, a2, a3 = o["a"]
+    if o["type"] == "high_gain" and not a1 * a2 > a3:
+        raise ScenarioError(
+            f"s^3 + {a1:g} s^2 + {a2:g} s + {a3:g} is not Hurwitz; allowed: "
+            "a1, a2, a3 > 0 with a1 a2 > a3",
+            file=file,
+            field="observer.a",
+        )
+    if m["mode"] == "continuous" and m["step"] > s["insertion"]["length"]:
+        raise ScenarioError(
+            "step exceeds the insertion length", file=file, field="measurement.step"
+        )
+
+
+def validate(raw: dict, file: str = "<scenario>") -> Scenario:
+    """Validate a raw nested mapping against :data:`SCHEMA`; fill defaults."""
+    if not isinstance(raw, dict):
+        raise ScenarioError("expected a table", file=file)
+    out = Scenario()
+    for key in raw:
+        if key in SCHEMA and key != "":
+            if not isinstance(raw[key], dict):
+                raise ScenarioError(f"expected a [{key}] table", file=file, field=key)
+            continue
+        if key not in SCHEMA[""]:
+            sections = ", ".join(sorted(k for k in SCHEMA if k)) + ", " + ", ".join(SCHEMA[""])
+            raise ScenarioError(f"unknown key; allowed: {sections}", file=file, field=key)
+    for section, fields in SCHEMA.items():
+        src = raw if section == "" else raw.get(section, {})
+        dst = out if section == "" else out.setdefault(section, {})
+        for key in src:
+            if section != "" and key not in fields:
+                raise ScenarioError(
+                    f"unknown key; allowed: {', '.join(fields)}",
+                    file=file,
+                    field=f"{section}.{key}",
+                )
+        for key, field in fields.items():
+            if section == "" and key in SCHEMA:
+                continue
+            dotted = key if section == "" else f"{section}.{key}"
+            value = src[key] if key in src else copy.deepcopy(field.default)
+            dst[key] = _check_value(file, dotted, field, value)
+    _cross_checks(out, file)
+    out.path = file
+    return out
+
+
+def parse_override(text: str, file: str = "--set") -> tuple[str, Any]:
+    """Parse ``section.key=value``; the value is read as TOML (numbers, lists, strings)."""
+    if "=" not in text:
+        raise ScenarioError(f"{text!r} is not KEY=VALUE; allowed: section.key=value", file=file)
+    key, value = text.split("=", 1)
+    key = key.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()  # bare strings need no quotes: --set controller.type=adaptive
+    return key, parsed
+
+
+def apply_overrides(raw: dict, overrides: list[tuple[str, Any]], file: str) -> dict:
+    """Return a copy of ``raw`` with dotted overrides applied (validated later)."""
+    raw = copy.deepcopy(raw)
+    for dotted, value in overrides:
+        section, key = _split(dotted)
+        if section not in SCHEMA or (section == "" and key in SCHEMA):
+            allowed = ", ".join(sorted(k for k in SCHEMA if k))
+            raise ScenarioError(f"unknown section; allowed: {allowed}", file=file, field=dotted)
+        if key not in SCHEMA[section]:
+            raise ScenarioError(
+                f"unknown key; allowed: {', '.join(SCHEMA[section])}", file=file, field=dotted
+            )
+        if section == "":
+            raw[key] = value
+        else:
+            raw.setdefault(section, {})[key] = value
+    return raw
+
+
+def read_toml(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError("no such scenario file", file=str(path))
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"not valid TOML ({exc})", file=str(path)) from None
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Load, override and validate a scenario file."""
+    raw = read_toml(path)
+    parsed = [parse_override(o) for o in overrides or []]
+    return validate(apply_overrides(raw, parsed, file=str(path)), file=str(path))
+
+
+def bundled_dir() -> Path:
+    """The repository's ``scenarios/`` folder."""
+    return Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def resolve(name_or_path: str) -> Path:
+    """A path, or the name of a bundled scenario (with or without .toml)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    for cand in (bundled_dir() / name_or_path, bundled_dir() / f"{name_or_path}.toml"):
+        if cand.is_file():
+            return cand
+    return p

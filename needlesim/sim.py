@@ -1,0 +1,433 @@
+"""The closed loop: plant, measurement, observer, controller, adaptation.
+
+One engine serves a single run and a batch of N runs: every state is an array
+with a leading run axis, and a batch is N scenarios that share their structure
+(controller type, observer type, measurement type and mode, insertion length and
+step) but may differ in every number (true kappa, initial pose, gains, eps,
+noise, seed...). Run i of a batch is bit-identical to the same run alone: each
+run draws its noise from its own generator, seeded by its own seed.
+
+Two modes (``measurement.mode``):
+
+sampled
+    A sampled-data loop at the measurement rate: control step dl = speed / rate.
+    At each step the tip is measured, the estimate formed, u computed and held;
+    the plant advances by the exact SE(3) exponential over dl; the observer's linear
+    part advances by its exact zero-order-hold discretisation (measurement and
+    phi0 held); the adaptation (th, zeta) advances by one explicit Euler step with
+    th clipped to its projection bounds.
+continuous
+    The continuous closed loop of the paper, integrated by classical fixed-step RK4
+    with step ``measurement.step`` on the state (x, y, z, alpha, beta, gamma,
+    w_hat, th, zeta), the plant written in the Euler-angle rows of model.md. With
+    the default 1e-4 m step the global error against a tight adaptive integrator is
+    below 1e-6 on p for the paper's case (``benchmarks/paper_case.py`` measures it).
+
+The engine returns data (:class:`RunResult`); writing files is :mod:`needlesim.results`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import control as ctl
+from . import kinematics as kin
+from .scenario import Scenario
+
+# |u| counts as saturated when it is within this fraction of u_max: the law clips
+# exactly to u_max, so any tolerance far above rounding and far below 1 works.
+_SAT_REL = 1e-9
+
+COLUMNS = (
+    "step",
+    "l",
+    "x",
+    "y",
+    "z",
+    "alpha",
+    "beta",
+    "gamma",
+    "u",
+    "kappa",
+    "kappa_hat",
+    "x_hat",
+    "beta_hat",
+    "gamma_hat",
+)
+
+
+def wrap_angle(a):
+    """Angle(s) on (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+class Environment:
+    """What the plant sees around the tip: the true curvature and stop events.
+
+    The default is homogeneous tissue of curvature ``kappa`` per run, with no
+    events. A MuJoCo scene provides its own (see :mod:`needlesim.scene_loop`).
+    """
+
+    extra_columns: tuple[str, ...] = ()
+
+    def __init__(self, kappa: np.ndarray):
+        self._kappa = np.asarray(kappa, float)
+
+    def kappa(self, R: np.ndarray, p: np.ndarray, active: np.ndarray) -> np.ndarray:
+        return self._kappa
+
+    def observe(self, step: int, R: np.ndarray, p: np.ndarray, active: np.ndarray):
+        """Called at every recorded step. Returns ({column: (N,)}, [(run, event)])."""
+        return {}, []
+
+
+@dataclass
+class Batch:
+    """The numbers of N runs, as arrays with a leading run axis."""
+
+    n: int
+    controller: str
+    measurement: str
+    mode: str
+    length: float
+    dl: float
+    speed: float
+    q0: np.ndarray  # (N, 6) x, y, z, alpha, beta, gamma
+    kappa: np.ndarray  # (N,) true curvature, 1/m
+    kappa_nominal: np.ndarray
+    params: ctl.ControlParams
+    adaptive: ctl.AdaptiveParams
+    observer: ctl.HighGainObserver | None
+    noise: np.ndarray  # (N,) m
+    seeds: np.ndarray  # (N,) int
+    settle_x_tol: np.ndarray
+    settle_angle_tol: np.ndarray
+
+    @classmethod
+    def from_scenarios(cls, scenarios: Sequence[Scenario]) -> Batch:
+        s0 = scenarios[0]
+        structure = (
+            "controller.type",
+            "observer.type",
+            "measurement.type",
+            "measurement.mode",
+            "insertion.length",
+        )
+        for s in scenarios[1:]:
+            for key in structure:
+                if s.get_field(key) != s0.get_field(key):
+                    raise ValueError(f"runs in one batch must share {key}")
+        m = s0["measurement"]
+        if m["mode"] == "sampled":
+            dls = {s["insertion"]["speed"] / s["measurement"]["rate"] for s in scenarios}
+        else:
+            dls = {s["measurement"]["step"] for s in scenarios}
+        if len(dls) != 1:
+            raise ValueError("runs in one batch must share the control step speed/rate")
+        dl = dls.pop()
+
+        def col(dotted):
+            return np.array([s.get_field(dotted) for s in scenarios], dtype=float)
+
+        q0 = np.column_stack(
+            [col(f"initial.{k}") for k in ("x", "y", "z", "alpha", "beta", "gamma")]
+        )
+        gains = np.array([ctl.gains_from_poles(s["controller"]["poles"]) for s in scenarios])
+        params = ctl.ControlParams(
+            gains, col("controller.u_max"), col("controller.beta_max"), col("controller.gamma_max")
+        )
+        adaptive = ctl.AdaptiveParams.build(
+            col("controller.adaptation_gain"),
+            col("controller.lambda_poles"),
+            col("controller.q"),
+            col("controller.kappa_min"),
+            col("controller.kappa_max"),
+        )
+        observer = None
+        if s0["observer"]["type"] == "high_gain":
+            observer = ctl.HighGainObserver(col("observer.a"), col("observer.eps"))
+        return cls(
+            n=len(scenarios),
+            controller=s0["controller"]["type"],
+            measurement=m["type"],
+            mode=m["mode"],
+            length=s0["insertion"]["length"],
+            dl=dl,
+            speed=s0["insertion"]["speed"],
+            q0=q0,
+            kappa=col("needle.kappa"),
+            kappa_nominal=col("controller.kappa_nominal"),
+            params=params,
+            adaptive=adaptive,
+            observer=observer,
+            noise=col("measurement.noise"),
+            seeds=np.array([s["seed"] for s in scenarios], dtype=np.int64),
+            settle_x_tol=col("summary.settle_x_tol"),
+            settle_angle_tol=col("summary.settle_angle_tol"),
+        )
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps; the last one may be shorter so the run ends at length."""
+        return max(1, math.ceil(self.length / self.dl - 1e-9))
+
+
+@dataclass
+class RunResult:
+    """What a batch of runs produced.
+
+    columns : {name: (N, K+1)} trajectories (rows after a run stopped are NaN), or
+        only for the runs in ``recorded``.
+    stop_index : (N,) index of each run's last row.
+    stopped_reason : per run, "completed", an event ("left_tissue", ...) or "non_finite".
+    summary : {name: (N,) or (N, 3)} per-run summary fields.
+    events : per run, list of (step, l, text).
+    """
+
+    columns: dict[str, np.ndarray]
+    recorded: np.ndarray
+    stop_index: np.ndarray
+    stopped_reason: list[str]
+    summary: dict[str, np.ndarray]
+    events: list[list[tuple[int, float, str]]] = field(default_factory=list)
+
+    def run_columns(self, i: int) -> dict[str, np.ndarray]:
+        """Trajectory of run i (index into the batch), truncated at its stop."""
+        j = int(np.flatnonzero(self.recorded == i)[0])
+        end = int(self.stop_index[i]) + 1
+        return {k: v[j, :end] for k, v in self.columns.items()}
+
+
+class _Summary:
+    """Streaming per-run summaries: no trajectory needs to be kept."""
+
+    def __init__(self, b: Batch):
+        n = b.n
+        self.b = b
+        self.max_abs = np.zeros((n, 3))
+        self.final = np.full((n, 3), np.nan)
+        self.last_bad_l = np.full(n, -np.inf)  # last l at which the settle test failed
+        self.final_l = np.zeros(n)
+        self.saturated = np.zeros(n)
+        self.finite = np.ones(n, bool)
+        self.min_clearance = np.full(n, np.inf)
+
+    def update(self, l, p, u, dl_next, active):
+        b = self.b
+        a = active
+        self.max_abs[a] = np.maximum(self.max_abs[a], np.abs(p[a]))
+        self.final[a] = p[a]
+        self.final_l[a] = l
+        bad = (np.abs(p[:, 0]) > b.settle_x_tol) | (
+            np.maximum(np.abs(p[:, 1]), np.abs(p[:, 2])) > b.settle_angle_tol
+        )
+        self.last_bad_l = np.where(a & bad, l, self.last_bad_l)
+        sat = np.abs(u) >= b.params.u_max * (1.0 - _SAT_REL)
+        self.saturated += np.where(a & sat, dl_next, 0.0)
+
+    def settle_length(self, dl):
+        """First l after which the settle test holds to the end; NaN if never."""
+        out = np.where(np.isinf(self.last_bad_l), 0.0, self.last_bad_l + dl)
+        return np.where(self.last_bad_l >= self.final_l, np.nan, out)
+
+
+def _measurement_noise(b: Batch):
+    """Per-run generators; each run's draws are independent of the batch it is in."""
+    rngs = [np.random.default_rng(int(s)) for s in b.seeds]
+
+    def draw(active) -> np.ndarray:
+        out = np.zeros((b.n, 3))
+        for i in np.flatnonzero(active & (b.noise > 0)):
+            out[i] = rngs[i].standard_normal(3) * b.noise[i]
+        return out
+
+    return draw
+
+
+def simulate(
+    b: Batch,
+    env: Environment | None = None,
+    record: Sequence[int] | None = None,
+    on_rows: Callable[[int, int, dict[str, np.ndarray]], None] | None = None,
+    chunk: int = 256,
+) -> RunResult:
+    """Run the closed loop for every run of the batch.
+
+    Parameters
+    ----------
+    record : indices of runs whose trajectories are kept (default: all).
+    on_rows : called as on_rows(start, stop, columns) for recorded run 0 every
+        ``chunk`` rows (live streaming), columns sliced [start:stop].
+    """
+    env = env or Environment(b.kappa)
+    record = np.arange(b.n) if record is None else np.asarray(record, int)
+    K = b.steps
+    names = COLUMNS + tuple(env.extra_columns)
+    cols = {k: np.full((record.size, K + 1), np.nan) for k in names}
+    summ = _Summary(b)
+    stop_index = np.full(b.n, K)
+    reason = ["completed"] * b.n
+    events: list[list] = [[] for _ in range(b.n)]
+    active = np.ones(b.n, bool)
+    noise = _measurement_noise(b)
+
+    R, pos = kin.pose_from_coordinates(b.q0)
+    q = b.q0.copy()
+    th = b.kappa_nominal.copy()
+    adaptive = b.controller == "adaptive"
+    obs = b.observer
+    if obs is not None:
+        # Observer starts at the first measurement for w1, zero for the rest.
+        w_hat = np.zeros((b.n, 3))
+        w_hat[:, 0] = b.q0[:, 0] + noise(active)[:, 0]
+    else:
+        w_hat = np.full((b.n, 3), np.nan)
+    zeta = None
+
+    if b.mode == "sampled":
+        if obs is not None:
+            Ad, by, bphi = obs.discretise(b.dl)
+    lengths = np.minimum(np.arange(K + 1) * b.dl, b.length)
+    flushed = 0
+
+    def estimate(p_true, y):
+        if obs is None:  # full state measured; position noise acts on x, angles exact
+            return np.column_stack([y, p_true[:, 1:]])
+        return ctl.W_inverse(w_hat, th, b.params)
+
+    for k in range(K + 1):
+        l = lengths[k]
+        if b.mode == "sampled":
+            R_cur, p_true_pos = R, pos
+            p_red = kin.reduced_from_pose(R, pos)
+        else:
+            # RK4 integrates the angles unwrapped; report them on (-pi, pi].
+            q[:, 3:] = wrap_angle(q[:, 3:])
+            R_cur, p_true_pos = kin.rotation_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
+            p_red = q[:, [0, 4, 5]]
+        nz = noise(active) if b.mode == "sampled" else np.zeros((b.n, 3))
+        y = p_true_pos[:, 0] + nz[:, 0]
+        p_hat = estimate(p_red, y)
+        if zeta is None:
+            zeta = ctl.W(p_hat, th)  # e(0) = 0
+        u = (
+            np.zeros(b.n)
+            if b.controller == "none"
+            else ctl.linearising_control(p_hat, th, b.params)
+        )
+        kappa = np.broadcast_to(env.kappa(R_cur, p_true_pos, active), (b.n,)).copy()
+        extra, new_events = env.observe(k, R_cur, p_true_pos, active)
+
+        coords = np.column_stack([p_true_pos, kin.euler_from_rotation(R_cur)[0], p_red[:, 1:]])
+        row = {
+            "step": np.full(b.n, k, float),
+            "l": np.full(b.n, l),
+            "x": coords[:, 0],
+            "y": coords[:, 1],
+            "z": coords[:, 2],
+            "alpha": coords[:, 3],
+            "beta": coords[:, 4],
+            "gamma": coords[:, 5],
+            "u": u,
+            "kappa": kappa,
+            "kappa_hat": th,
+            "x_hat": p_hat[:, 0],
+            "beta_hat": p_hat[:, 1],
+            "gamma_hat": p_hat[:, 2],
+            **extra,
+        }
+        rec_active = active[record]
+        for name in names:
+            cols[name][rec_active, k] = np.asarray(row[name], float)[record][rec_active]
+        dl_next = lengths[k + 1] - l if k < K else 0.0
+        summ.update(l, p_red, u, dl_next, active)
+
+        finite = np.isfinite(coords).all(1) & np.isfinite(u) & np.isfinite(th)
+        for i in np.flatnonzero(active & ~finite):
+            summ.finite[i] = False
+            reason[i] = "non_finite"
+        for i, text in new_events:
+            if active[i]:
+                events[i].append((k, float(l), text))
+                if reason[i] == "completed":
+                    reason[i] = text
+        stopping = active & ((~finite) | np.array([r != "completed" for r in reason]))
+        stop_index[stopping] = k
+        active &= ~stopping
+        if on_rows is not None and (k + 1 - flushed >= chunk or k == K or not active[record[0]]):
+            if flushed <= k:
+                on_rows(flushed, k + 1, {n_: v[0, flushed : k + 1] for n_, v in cols.items()})
+            flushed = k + 1
+        if k == K or not active.any():
+            break
+
+        # ---- advance everything over [l, l + dl] with u held ----------------
+        h = dl_next
+        if b.mode == "sampled":
+            R_new, pos_new = kin.step(R, pos, kappa, u, h)
+            R = np.where(active[:, None, None], R_new, R)
+            pos = np.where(active[:, None], pos_new, pos)
+            if obs is not None:
+                phi0 = ctl.phi(p_hat, u, th)
+                if h != b.dl:
+                    Ad, by, bphi = obs.discretise(h)
+                w_hat = np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
+            if adaptive:
+                dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
+                zeta = zeta + h * dzeta
+                th = np.clip(th + h * dth, b.adaptive.kappa_min, b.adaptive.kappa_max)
+        else:
+            q, w_hat, th, zeta = _rk4(b, q, w_hat, th, zeta, kappa, h, adaptive)
+    summary = {
+        "settle_length": summ.settle_length(b.dl),
+        "max_abs": summ.max_abs,
+        "final_abs": np.abs(summ.final),
+        "final_kappa_hat": th.copy(),
+        "saturated_length": summ.saturated,
+        "nan_free": summ.finite & np.isfinite(summ.final).all(1),
+        "final_l": summ.final_l,
+    }
+    return RunResult(cols, record, stop_index, reason, summary, events)
+
+
+def _closed_loop_rates(b: Batch, q, w_hat, th, zeta, kappa, adaptive):
+    """d/dl of the continuous closed loop's state (continuous mode)."""
+    p_red = q[:, [0, 4, 5]]
+    obs = b.observer
+    if obs is None:
+        p_hat = p_red
+    else:
+        p_hat = ctl.W_inverse(w_hat, th, b.params)
+    u = np.zeros(b.n) if b.controller == "none" else ctl.linearising_control(p_hat, th, b.params)
+    dq = kin.euler_rates(q, kappa, 1.0, u)
+    dw = obs.rates(w_hat, q[:, 0], ctl.phi(p_hat, u, th)) if obs is not None else 0.0 * w_hat
+    if adaptive:
+        dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
+    else:
+        dth, dzeta = np.zeros_like(th), np.zeros_like(zeta)
+    return dq, dw, dth, dzeta
+
+
+def _rk4(b: Batch, q, w, th, zeta, kappa, h, adaptive):
+    """One classical RK4 step of the continuous closed loop; th clipped to its bounds."""
+    state = (q, w, th, zeta)
+
+    def add(s, d, c):
+        return tuple(si + c * di for si, di in zip(s, d, strict=True))
+
+    k1 = _closed_loop_rates(b, *state, kappa, adaptive)
+    k2 = _closed_loop_rates(b, *add(state, k1, h / 2), kappa, adaptive)
+    k3 = _closed_loop_rates(b, *add(state, k2, h / 2), kappa, adaptive)
+    k4 = _closed_loop_rates(b, *add(state, k3, h), kappa, adaptive)
+    new = tuple(
+        s + h / 6.0 * (d1 + 2 * d2 + 2 * d3 + d4)
+        for s, d1, d2, d3, d4 in zip(state, k1, k2, k3, k4, strict=True)
+    )
+    q, w, th, zeta = new
+    if adaptive:
+        th = np.clip(th, b.adaptive.kappa_min, b.adaptive.kappa_max)
+    return q, w, th, zeta
