@@ -319,6 +319,7 @@ def simulate(
             if b.controller == "none"
             else ctl.linearising_control(p_hat, th, b.params)
         )
+        zeta_rec = zeta if adaptive else np.full((b.n, 3), np.nan)
         kappa = np.broadcast_to(env.kappa(R_cur, p_true_pos, active), (b.n,)).copy()
         extra, new_events = env.observe(k, R_cur, p_true_pos, active)
 
@@ -338,6 +339,12 @@ def simulate(
             "x_hat": p_hat[:, 0],
             "beta_hat": p_hat[:, 1],
             "gamma_hat": p_hat[:, 2],
+            "w_hat_1": w_hat[:, 0],
+            "w_hat_2": w_hat[:, 1],
+            "w_hat_3": w_hat[:, 2],
+            "zeta_1": zeta_rec[:, 0],
+            "zeta_2": zeta_rec[:, 1],
+            "zeta_3": zeta_rec[:, 2],
             **extra,
         }
         rec_active = active[record]
