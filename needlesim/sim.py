@@ -42,22 +42,15 @@ from .scenario import Scenario
 # exactly to u_max, so any tolerance far above rounding and far below 1 works.
 _SAT_REL = 1e-9
 
+# fmt: off
 COLUMNS = (
-    "step",
-    "l",
-    "x",
-    "y",
-    "z",
-    "alpha",
-    "beta",
-    "gamma",
-    "u",
-    "kappa",
-    "kappa_hat",
-    "x_hat",
-    "beta_hat",
-    "gamma_hat",
+    "step", "l", "x", "y", "z", "alpha", "beta", "gamma", "u", "kappa",
+    "kappa_hat", "x_hat", "beta_hat", "gamma_hat",
+    # Internal states, for analysis and tests: the observer's w_hat and the
+    # adaptive controller's auxiliary zeta (NaN where the controller has none).
+    "w_hat_1", "w_hat_2", "w_hat_3", "zeta_1", "zeta_2", "zeta_3",
 )
+# fmt: on
 
 
 def wrap_angle(a):
