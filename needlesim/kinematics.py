@@ -10,8 +10,9 @@ Over an insertion step dl with (kappa, u) held constant the pose is advanced by 
 closed-form SE(3) exponential, g <- g exp(dl * hat(xi)): exact for arcs and helices,
 no ODE error, no re-orthonormalisation.
 
-Everything is batched: R has shape (N, 3, 3), p (N, 3), kappa and u shape (N,) or
-scalars. One call steps N needles. The Euler convention is R = Rx(alpha) Ry(beta)
+Everything is batched: the orientation is a unit quaternion of shape (N, 4) in
+MuJoCo's (w, x, y, z) order (R = rotation_from_quat(quat), shape (N, 3, 3)),
+p has shape (N, 3), kappa and u shape (N,) or scalars. One call steps N needles. The Euler convention is R = Rx(alpha) Ry(beta)
 Rz(gamma), the only Tait-Bryan sequence that reproduces the paper's rows.
 """
 
@@ -85,13 +86,94 @@ def step_exp(kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
     return dR, dp
 
 
-def step(R: np.ndarray, p: np.ndarray, kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
+def _quat_from_rotvec_xz(wx: np.ndarray, wz: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of the rotation vector (wx, 0, wz)."""
+    theta = np.hypot(wx, wz)
+    half = 0.5 * theta
+    small = theta < _SMALL_ANGLE
+    ts = np.where(small, 1.0, theta)
+    # sin(theta/2)/theta, by its Taylor series near 0 (error < 1e-18 below 1e-4 rad).
+    s = np.where(small, 0.5 - theta * theta / 48.0, np.sin(half) / ts)
+    return np.column_stack([np.cos(half), s * wx, np.zeros_like(wx), s * wz])
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of (N, 4) quaternions in MuJoCo's (w, x, y, z) order."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.column_stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def rotation_from_quat(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z) -> (N, 3, 3) rotation matrices."""
+    q = np.atleast_2d(q)
+    w, x, y, z = q.T
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def step(quat: np.ndarray, p: np.ndarray, kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
     """Advance N tip poses by an insertion ``dl`` (m) at curvature ``kappa`` and spin ``u``.
 
-    ``R`` (N, 3, 3) and ``p`` (N, 3) are world-frame poses; returns new arrays.
+    The orientation is carried as a unit quaternion (N, 4), (w, x, y, z) as MuJoCo's
+    mocap_quat, and p (N, 3) in the world frame; returns new arrays. The step is
+    the exact SE(3) exponential. The quaternion is renormalised after the product:
+    that removes only rounding (the exponential itself is exact), and it is why R
+    built from it stays orthonormal to ~1e-15 over any number of steps, where a
+    product of 3x3 matrices drifts by ~1e-11 in 1e6 steps.
     """
-    dR, dp = step_exp(kappa, u, dl)
-    return R @ dR, p + np.einsum("nij,nj->ni", R, dp)
+    kappa, u, dl = np.broadcast_arrays(
+        np.atleast_1d(np.asarray(kappa, float)),
+        np.atleast_1d(np.asarray(u, float)),
+        np.atleast_1d(np.asarray(dl, float)),
+    )
+    if kappa.shape[0] != quat.shape[0]:
+        kappa, u, dl = (np.broadcast_to(v, (quat.shape[0],)) for v in (kappa, u, dl))
+    wx, wz = kappa * dl, u * dl
+    a, b, c = _coefficients(np.hypot(wx, wz))
+    # Body-frame translation V(phi) (0, 0, dl), V = I + b K + c K^2 (see step_exp).
+    dp = np.column_stack([c * wx * wz * dl, -b * wx * dl, (1.0 - c * wx * wx) * dl])
+    p_new = p + np.einsum("nij,nj->ni", rotation_from_quat(quat), dp)
+    q_new = quat_multiply(quat, _quat_from_rotvec_xz(wx, wz))
+    q_new /= np.linalg.norm(q_new, axis=1, keepdims=True)
+    return q_new, p_new
+
+
+def quat_from_euler(alpha, beta, gamma) -> np.ndarray:
+    """Quaternion (w, x, y, z) of R = Rx(alpha) Ry(beta) Rz(gamma), batched (N, 4)."""
+    alpha, beta, gamma = np.broadcast_arrays(
+        *(np.atleast_1d(np.asarray(v, float)) for v in (alpha, beta, gamma))
+    )
+    zero = np.zeros_like(alpha)
+    qx = np.column_stack([np.cos(alpha / 2), np.sin(alpha / 2), zero, zero])
+    qy = np.column_stack([np.cos(beta / 2), zero, np.sin(beta / 2), zero])
+    qz = np.column_stack([np.cos(gamma / 2), zero, zero, np.sin(gamma / 2)])
+    return quat_multiply(quat_multiply(qx, qy), qz)
+
+
+def euler_from_quat(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(alpha, beta, gamma) of a unit quaternion, the entries of R written out (no matrix)."""
+    w, x, y, z = np.atleast_2d(q).T
+    beta = np.arcsin(np.clip(2 * (x * z + w * y), -1.0, 1.0))
+    gamma = np.arctan2(-2 * (x * y - w * z), 1 - 2 * (y * y + z * z))
+    alpha = np.arctan2(-2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+    return alpha, beta, gamma
 
 
 def rotation_from_euler(alpha, beta, gamma) -> np.ndarray:
@@ -128,21 +210,21 @@ def euler_from_rotation(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def pose_from_coordinates(q) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y, z, alpha, beta, gamma) with shape (N, 6) or (6,) -> (R (N,3,3), p (N,3))."""
+    """(x, y, z, alpha, beta, gamma), shape (N, 6) or (6,) -> (quat (N, 4), p (N, 3))."""
     q = np.atleast_2d(np.asarray(q, float))
-    return rotation_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3].copy()
+    return quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3].copy()
 
 
-def coordinates_from_pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(R, p) -> (N, 6) array of (x, y, z, alpha, beta, gamma)."""
-    alpha, beta, gamma = euler_from_rotation(R)
+def coordinates_from_pose(quat: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(quat, p) -> (N, 6) array of (x, y, z, alpha, beta, gamma)."""
+    alpha, beta, gamma = euler_from_quat(quat)
     p = np.asarray(p, float).reshape(-1, 3)
     return np.column_stack([p, alpha, beta, gamma])
 
 
-def reduced_from_pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+def reduced_from_pose(quat: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Reduced coordinates p = (x, beta, gamma) of Kallem and Cowan, shape (N, 3)."""
-    _, beta, gamma = euler_from_rotation(R)
+    _, beta, gamma = euler_from_quat(quat)
     return np.column_stack([np.asarray(p, float).reshape(-1, 3)[:, 0], beta, gamma])
 
 

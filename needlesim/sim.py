@@ -70,11 +70,12 @@ class Environment:
     def __init__(self, kappa: np.ndarray):
         self._kappa = np.asarray(kappa, float)
 
-    def kappa(self, R: np.ndarray, p: np.ndarray, active: np.ndarray) -> np.ndarray:
+    def kappa(self, quat: np.ndarray, p: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """True curvature (N,) at tip poses quat (N, 4) (w, x, y, z) and p (N, 3)."""
         return self._kappa
 
-    def observe(self, step: int, R: np.ndarray, p: np.ndarray, active: np.ndarray):
-        """Called at every recorded step. Returns ({column: (N,)}, [(run, event)])."""
+    def observe(self, step: int, quat: np.ndarray, p: np.ndarray, active: np.ndarray):
+        """Called at every step. Returns ({column: (N,)}, [(run, event)])."""
         return {}, []
 
 
@@ -268,7 +269,7 @@ def simulate(
     active = np.ones(b.n, bool)
     noise = _measurement_noise(b)
 
-    R, pos = kin.pose_from_coordinates(b.q0)
+    quat, pos = kin.pose_from_coordinates(b.q0)
     q = b.q0.copy()
     th = b.kappa_nominal.copy()
     adaptive = b.controller == "adaptive"
@@ -295,12 +296,12 @@ def simulate(
     for k in range(K + 1):
         l = lengths[k]
         if b.mode == "sampled":
-            R_cur, p_true_pos = R, pos
-            p_red = kin.reduced_from_pose(R, pos)
+            quat_cur, p_true_pos = quat, pos
+            p_red = kin.reduced_from_pose(quat, pos)
         else:
             # RK4 integrates the angles unwrapped; report them on (-pi, pi].
             q[:, 3:] = wrap_angle(q[:, 3:])
-            R_cur, p_true_pos = kin.rotation_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
+            quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
             p_red = q[:, [0, 4, 5]]
         nz = noise(active) if b.mode == "sampled" else np.zeros((b.n, 3))
         y = p_true_pos[:, 0] + nz[:, 0]
@@ -313,10 +314,10 @@ def simulate(
             else ctl.linearising_control(p_hat, th, b.params)
         )
         zeta_rec = zeta if adaptive else np.full((b.n, 3), np.nan)
-        kappa = np.broadcast_to(env.kappa(R_cur, p_true_pos, active), (b.n,)).copy()
-        extra, new_events = env.observe(k, R_cur, p_true_pos, active)
+        kappa = np.broadcast_to(env.kappa(quat_cur, p_true_pos, active), (b.n,)).copy()
+        extra, new_events = env.observe(k, quat_cur, p_true_pos, active)
 
-        coords = np.column_stack([p_true_pos, kin.euler_from_rotation(R_cur)[0], p_red[:, 1:]])
+        coords = np.column_stack([p_true_pos, kin.euler_from_quat(quat_cur)[0], p_red[:, 1:]])
         row = {
             "step": np.full(b.n, k, float),
             "l": np.full(b.n, l),
@@ -368,8 +369,8 @@ def simulate(
         # ---- advance everything over [l, l + dl] with u held ----------------
         h = dl_next
         if b.mode == "sampled":
-            R_new, pos_new = kin.step(R, pos, kappa, u, h)
-            R = np.where(active[:, None, None], R_new, R)
+            quat_new, pos_new = kin.step(quat, pos, kappa, u, h)
+            quat = np.where(active[:, None], quat_new, quat)
             pos = np.where(active[:, None], pos_new, pos)
             if obs is not None:
                 phi0 = ctl.phi(p_hat, u, th)
