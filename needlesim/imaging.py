@@ -1,0 +1,316 @@
+"""Simulated biplane imaging of the needle tip.
+
+Two fixed imaging cameras of the scene (``imaging_yz`` looks along -x and sees the
+y-z plane, ``imaging_xz`` looks along +y and sees x-z) each give the tip's pixel
+position; the 3D tip position is triangulated from the two viewing rays.
+
+Camera model (pinhole, read from the compiled model, nothing hand-set):
+
+- extrinsics: ``data.cam_xpos`` (centre) and ``data.cam_xmat`` (columns = camera x, y,
+  z axes in world). A MuJoCo camera looks along its -z axis, with +y up and +x right.
+- intrinsics: ``model.cam_fovy`` is the vertical field of view in degrees; focal length
+  in pixels f = (H / 2) / tan(fovy / 2), square pixels, principal point at the image
+  centre (W / 2, H / 2). Cameras that set ``sensorsize``/``focal`` are refused.
+- pixel coordinates (u, v): u to the right from the left edge of the image, v down from
+  its top edge, both in pixels; the centre of pixel (row i, column j) is (j + 0.5, i + 0.5).
+  ``mujoco.Renderer.render`` returns rows top first, matching v.
+  For a point with camera coordinates (xc, yc, zc), zc < 0 in front of the camera:
+  u = W/2 + f xc / (-zc),  v = H/2 - f yc / (-zc).
+
+Modes:
+
+- ``"render"``: render both cameras offscreen (MUJOCO_GL=egl), segment the red tip
+  marker by colour, take the intensity-weighted (sub-pixel) centroid.
+- ``"analytic"``: project the true tip with the same camera model (pure numpy, for
+  Monte Carlo). With noise off the two modes agree within 1 px (tests/test_imaging.py).
+
+Both add the same i.i.d. Gaussian pixel noise (std ``pixel_noise_px``) to u and v before
+triangulating. Frame rate and latency are scheduled by :class:`FrameSchedule`, which the
+core may use or replace.
+
+A tip outside a camera's image, or not found by segmentation, gives NaN pixels for that
+camera and a NaN 3D measurement: the caller treats it as a missed frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from needlesim.errors import ModelError
+from needlesim.scene import Scene
+
+IMAGING_CAMERAS = ("imaging_yz", "imaging_xz")
+#: Geom group rendered for measurement: 0 = the needle. Tissue (1) is radiolucent here
+#: and obstacles (2) are hidden so they cannot occlude the tip; frames show everything.
+MEASURE_GEOMGROUPS = (0,)
+#: Segmentation: a pixel's redness r - max(g, b) in [0, 1]; pixels above this are tip.
+#: The tip marker is pure red and fully emissive (needle.xml): 1.0 in its interior, lower
+#: on anti-aliased edges; the grey shaft and black background give ~0.
+REDNESS_MIN = 0.2
+
+
+class Camera:
+    """Pinhole model of one MuJoCo camera at a given image size (see module docstring)."""
+
+    def __init__(self, scene: Scene, name: str, width: int, height: int):
+        m, d = scene.model, scene.data
+        cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if cid < 0:
+            raise ModelError(f"no camera named '{name}'; required for imaging", file=scene.file)
+        if np.any(m.cam_sensorsize[cid] > 0):
+            raise ModelError(
+                "camera sets sensorsize/focal; allowed: fovy only", file=scene.file, field=name
+            )
+        mujoco.mj_camlight(m, d)  # camera poses; fixed cameras never move afterwards
+        self.name = name
+        self.id = cid
+        self.width = int(width)
+        self.height = int(height)
+        self.center = d.cam_xpos[cid].copy()
+        self.R = d.cam_xmat[cid].reshape(3, 3).copy()  # columns: camera axes in world
+        self.fovy = float(np.deg2rad(m.cam_fovy[cid]))
+        self.f = 0.5 * self.height / np.tan(0.5 * self.fovy)
+        self.cx = 0.5 * self.width
+        self.cy = 0.5 * self.height
+
+    def project(self, p: np.ndarray) -> np.ndarray:
+        """Pixel (u, v) of world point(s) p (..., 3); NaN behind the camera or off-image."""
+        pc = (np.asarray(p, dtype=float) - self.center) @ self.R  # world -> camera coords
+        depth = -pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.cx + self.f * pc[..., 0] / depth
+            v = self.cy - self.f * pc[..., 1] / depth
+        uv = np.stack([u, v], axis=-1)
+        bad = (depth <= 0) | (u < 0) | (u > self.width) | (v < 0) | (v > self.height)
+        uv[bad] = np.nan
+        return uv
+
+    def ray(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Viewing ray of pixel uv: (origin (3,), unit direction (3,)) in world."""
+        u, v = uv
+        dc = np.array([(u - self.cx) / self.f, -(v - self.cy) / self.f, -1.0])
+        dw = self.R @ dc
+        return self.center, dw / np.linalg.norm(dw)
+
+    def pixel_size_at(self, p) -> float:
+        """Metres per pixel at the depth of point p."""
+        depth = -((np.asarray(p, dtype=float) - self.center) @ self.R)[2]
+        return float(depth / self.f)
+
+
+def triangulate(rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Least-squares point closest to all rays (origin, unit direction).
+
+    Minimises the sum of squared perpendicular distances: sum_i (I - d_i d_i^T)(p - c_i) = 0.
+    For two rays this is the midpoint of their common perpendicular.
+    """
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c, d in rays:
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ c
+    return np.linalg.solve(A, b)
+
+
+def detect_tip(image: np.ndarray) -> np.ndarray:
+    """Sub-pixel (u, v) of the red tip marker in an (H, W, 3) uint8 image; NaN if absent."""
+    img = image.astype(np.float32) / 255.0
+    redness = img[..., 0] - np.maximum(img[..., 1], img[..., 2])
+    w = np.where(redness > REDNESS_MIN, redness, 0.0)
+    total = w.sum()
+    if total <= 0:
+        return np.array([np.nan, np.nan])
+    rows, cols = np.indices(w.shape)
+    # Pixel centres at +0.5 (module docstring).
+    return np.array([(w * (cols + 0.5)).sum() / total, (w * (rows + 0.5)).sum() / total])
+
+
+class Imager:
+    """Biplane tip measurement.
+
+    Parameters
+    ----------
+    scene : Scene with cameras ``imaging_yz`` and ``imaging_xz``
+    mode : "analytic" (project the true tip, pure numpy) or "render" (render + segment)
+    width, height : image size (px); at most the model's offscreen buffer (1920 x 1440)
+    pixel_noise_px : std of Gaussian noise added to u and v (px), >= 0
+    rng : numpy Generator for the noise; default ``np.random.default_rng(0)``
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        mode: str = "analytic",
+        width: int = 640,
+        height: int = 480,
+        pixel_noise_px: float = 0.0,
+        rng: np.random.Generator | None = None,
+        cameras: tuple[str, str] = IMAGING_CAMERAS,
+    ):
+        if mode not in ("analytic", "render"):
+            raise ValueError(f"mode: {mode!r}; allowed: 'analytic', 'render'")
+        if not (np.isfinite(pixel_noise_px) and pixel_noise_px >= 0):
+            raise ValueError(f"pixel_noise_px: {pixel_noise_px}; allowed: finite, >= 0")
+        self.scene = scene
+        self.mode = mode
+        self.width = int(width)
+        self.height = int(height)
+        self.pixel_noise_px = float(pixel_noise_px)
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.cameras = [Camera(scene, c, self.width, self.height) for c in cameras]
+        self._renderer: mujoco.Renderer | None = None
+        self._measure_opt = mujoco.MjvOption()
+        self._measure_opt.geomgroup[:] = 0
+        for g in MEASURE_GEOMGROUPS:
+            self._measure_opt.geomgroup[g] = 1
+        self._measure_opt.sitegroup[:] = 0
+
+    # --------------------------------------------------------------- rendering
+    @property
+    def renderer(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.scene.model, self.height, self.width)
+        return self._renderer
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def render(self, camera: str, scene_option: mujoco.MjvOption | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 image of one camera in the scene's current state."""
+        r = self.renderer
+        r.update_scene(self.scene.data, camera=camera, scene_option=scene_option)
+        return r.render()
+
+    def _place_tip(self, p_true) -> None:
+        # Render mode images whatever MuJoCo holds: move the tip there, keep its orientation.
+        d = self.scene.data
+        mocap = self.scene.model.body_mocapid[mujoco.mj_name2id(
+            self.scene.model, mujoco.mjtObj.mjOBJ_BODY, "needle_tip")]
+        if not np.array_equal(d.mocap_pos[mocap], p_true):
+            d.mocap_pos[mocap] = p_true
+            mujoco.mj_kinematics(self.scene.model, d)
+
+    # --------------------------------------------------------------- measuring
+    def pixels_true(self, p_true) -> dict[str, np.ndarray]:
+        """Noise-free pixel of the tip in each camera: projected (analytic) or detected."""
+        p_true = np.asarray(p_true, dtype=float).reshape(3)
+        if self.mode == "analytic":
+            return {c.name: c.project(p_true) for c in self.cameras}
+        self._place_tip(p_true)
+        return {
+            c.name: detect_tip(self.render(c.name, self._measure_opt)) for c in self.cameras
+        }
+
+    def measure(self, p_true) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """One imaging frame of the tip at p_true (3,).
+
+        Returns (p_measured (3,), pixels) where pixels maps camera name to the noisy (u, v)
+        used for triangulation. NaN (all three components) if the tip is not seen in
+        both cameras.
+        """
+        pixels = self.pixels_true(p_true)
+        if self.pixel_noise_px > 0:
+            for name in pixels:
+                pixels[name] = pixels[name] + self.rng.normal(0.0, self.pixel_noise_px, 2)
+        return self.triangulate(pixels), pixels
+
+    def triangulate(self, pixels: dict[str, np.ndarray]) -> np.ndarray:
+        """3D point from one pixel per imaging camera (NaN if any pixel is NaN)."""
+        uvs = [pixels[c.name] for c in self.cameras]
+        if any(not np.all(np.isfinite(uv)) for uv in uvs):
+            return np.full(3, np.nan)
+        return triangulate([c.ray(uv) for c, uv in zip(self.cameras, uvs, strict=True)])
+
+    # --------------------------------------------------------------- frames
+    def save_frame(self, folder: str | Path, p_true, index: int) -> list[Path]:
+        """Save one PNG per imaging camera showing the whole scene with the detected tip
+        marked by a green cross; returns the file paths (``<camera>_<index:04d>.png``).
+
+        Renders in either mode (the detection shown is the render-mode one).
+        """
+        import matplotlib.image
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        p_true = np.asarray(p_true, dtype=float).reshape(3)
+        self._place_tip(p_true)
+        out = []
+        for c in self.cameras:
+            uv = detect_tip(self.render(c.name, self._measure_opt))
+            img = self.render(c.name).copy()
+            if np.all(np.isfinite(uv)):
+                _draw_cross(img, uv, color=(0, 255, 0))
+            path = folder / f"{c.name}_{index:04d}.png"
+            matplotlib.image.imsave(path, img)
+            out.append(path)
+        return out
+
+
+def _draw_cross(img: np.ndarray, uv: np.ndarray, color, half: int = 8, gap: int = 3) -> None:
+    """Draw a '+' centred on pixel uv, leaving a gap so the tip itself stays visible."""
+    h, w = img.shape[:2]
+    j, i = int(uv[0]), int(uv[1])
+    for k in range(gap, half + 1):
+        for di, dj in ((k, 0), (-k, 0), (0, k), (0, -k)):
+            if 0 <= i + di < h and 0 <= j + dj < w:
+                img[i + di, j + dj] = color
+
+
+def save_frames(imager: Imager, points, folder: str | Path) -> list[Path]:
+    """Save frames (see :meth:`Imager.save_frame`) for a few tip positions (N, 3)."""
+    out = []
+    for k, p in enumerate(np.asarray(points, dtype=float).reshape(-1, 3)):
+        out.extend(imager.save_frame(folder, p, k))
+    return out
+
+
+class FrameSchedule:
+    """Frame rate and latency on the insertion-length axis.
+
+    At insertion speed v (m/s) a camera at rate_hz gives one frame every v / rate_hz of
+    insertion, delivered latency_s * v later. Defaults: 7.5 Hz stereo [R11] at 5 mm/s
+    (model.md section 5: 1-10 mm/s), i.e. a frame every 0.667 mm, no latency.
+
+    Use: ``schedule.step(l, p_true)`` once per control step with the insertion length l;
+    it captures a frame when one is due and returns the newest delivered measurement
+    (p_measured (3,), l_captured) or None before the first delivery.
+    """
+
+    def __init__(
+        self,
+        imager: Imager,
+        rate_hz: float = 7.5,
+        latency_s: float = 0.0,
+        insertion_speed: float = 0.005,
+    ):
+        if not (rate_hz > 0 and insertion_speed > 0 and latency_s >= 0):
+            raise ValueError(
+                "rate_hz, insertion_speed: allowed > 0; latency_s: allowed >= 0"
+            )
+        self.imager = imager
+        self.frame_interval = insertion_speed / rate_hz  # m of insertion per frame
+        self.latency_length = latency_s * insertion_speed  # m of insertion
+        self._next = None
+        self._pending: list[tuple[float, np.ndarray]] = []
+        self._latest: tuple[np.ndarray, float] | None = None
+
+    def step(self, l: float, p_true) -> tuple[np.ndarray, float] | None:
+        if self._next is None:
+            self._next = l
+        # A small slack so floating-point accumulation in l does not skip a frame.
+        if l >= self._next - 1e-12:
+            p_meas, _ = self.imager.measure(p_true)
+            self._pending.append((l, p_meas))
+            self._next += self.frame_interval * max(
+                1, int(np.floor((l - self._next) / self.frame_interval + 1e-9)) + 1
+            )
+        while self._pending and self._pending[0][0] + self.latency_length <= l + 1e-12:
+            l_cap, p = self._pending.pop(0)
+            self._latest = (p, l_cap)
+        return self._latest
