@@ -196,7 +196,12 @@ class Scene:
             except Exception as exc:  # MuJoCo raises ValueError with a multi-line reason
                 raise ModelError(f"does not compile: {_first_line(exc)}", file=file) from None
             data = mujoco.MjData(model)
+            # mj_forward plus the state checks mj_step would run around it (which raise
+            # the BADQPOS / BADQVEL / BADQACC warning counters), but without stepping.
+            mujoco.mj_checkPos(model, data)
+            mujoco.mj_checkVel(model, data)
             mujoco.mj_forward(model, data)
+            mujoco.mj_checkAcc(model, data)
         finally:
             mujoco.set_mju_user_warning(previous)
         counted = [
