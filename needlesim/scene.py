@@ -286,9 +286,9 @@ class Scene:
     def _distance(self, geom: int) -> float:
         # Signed surface distance probe-to-geom (negative = penetration), plus the probe
         # radius: the signed distance of the probe's centre to the geom's surface.
-        return (
-            mujoco.mj_geomDistance(self.model, self.data, self._probe_geom, int(geom), DISTMAX, None)
-            + self._probe_r
+        m, d = self.model, self.data
+        return mujoco.mj_geomDistance(m, d, self._probe_geom, int(geom), DISTMAX, None) + (
+            self._probe_r
         )
 
     def layer_at(self, p) -> int:

@@ -192,7 +192,8 @@ def test_obstacle_scene_layout(obstacles):
     # Every obstacle at least 2 cm from the plane x = 0 over the region the needle visits
     # (sampled on the plane; 2e-2 m is the documented margin).
     ys, zs = np.meshgrid(np.linspace(-0.3, 0.3, 61), np.linspace(0.0, 0.35, 36))
-    clear = np.array([obstacles.clearances([0, y, z]) for y, z in zip(ys.ravel(), zs.ravel())])
+    pts = np.stack([0 * ys.ravel(), ys.ravel(), zs.ravel()], axis=1)
+    clear = np.array([obstacles.clearances(p) for p in pts])
     assert clear.min() >= 0.02 - 1e-6  # ellipsoid distance via convex solver: 1e-6 m
     assert obstacles.layer_at(obstacles.target_pos) == 0
 
