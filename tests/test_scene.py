@@ -287,3 +287,41 @@ def test_resolve_model_path(tmp_path):
     with pytest.raises(ModelError, match="not found"):
         resolve_model_path("nope.xml", scenario_file=scenario)
     assert isinstance(MODELS_DIR, Path)
+
+
+def _reference_run(kappa, x0, beta0, lam, length=0.4, dl=1e-3):
+    """Full SE(3) needle under the baseline controller (model.md sections 1-2), true kappa.
+
+    Exact SE(3) exponential per step (scipy.linalg.expm of the 4x4 twist); this is the run
+    documented in models/README.md that placed the obstacle scene's target.
+    """
+    from scipy.linalg import expm
+
+    c, s_ = np.cos(beta0), np.sin(beta0)
+    G = np.eye(4)
+    G[:3, :3] = [[c, 0, s_], [0, 1, 0], [-s_, 0, c]]  # Ry(beta0)
+    G[:3, 3] = [x0, 0, 0.005]
+    k1, k2, k3 = lam**3, 3 * lam**2, 3 * lam
+    out = [G[:3, 3].copy()]
+    for _ in range(int(round(length / dl))):
+        R, p = G[:3, :3], G[:3, 3]
+        beta, gamma = np.arcsin(R[0, 2]), np.arctan2(-R[0, 1], R[0, 0])
+        w = (p[0], np.sin(beta), kappa * np.cos(beta) * np.sin(gamma))
+        v = -k1 * w[0] - k2 * w[1] - k3 * w[2]
+        u = (v + kappa**2 * np.sin(beta)) / (kappa * np.cos(beta) * np.cos(gamma))
+        T = np.zeros((4, 4))
+        T[:3, :3] = [[0, -u, 0], [u, 0, -kappa], [0, kappa, 0]]  # hat(kappa e1 + u e3)
+        T[2, 3] = 1.0
+        G = G @ expm(T * dl)
+        out.append(G[:3, 3].copy())
+    return np.array(out)
+
+
+def test_obstacle_scene_reference_run_reaches_target_first(obstacles):
+    P = _reference_run(obstacles.layer_kappa[0], 0.003, 0.15, 20.0)
+    first = next((k for k, p in enumerate(P) if obstacles.events(p)), None)
+    assert first is not None
+    assert obstacles.events(P[first]) == ["target_reached"]
+    # Reached near l = 0.30 m (README); 1 cm of slack in insertion length.
+    assert abs(first * 1e-3 - 0.30) < 0.01
+    assert min(obstacles.clearances(p).min() for p in P[: first + 1]) > 0.01
