@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from . import results, scenario, sim
+# Offscreen rendering on the CPU (Mesa EGL) unless the user chose another backend;
+# this must happen before mujoco is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from . import imaging, results, scenario, scene_loop, sim  # noqa: E402
 from .errors import NeedlesimError
 
 
@@ -14,8 +19,12 @@ def run_scenario(path: str, overrides: list[str], out: Path):
     """Load, run and write one scenario. Returns (scenario, result, summary)."""
     scen = scenario.load(scenario.resolve(path), overrides)
     batch = sim.Batch.from_scenarios([scen])
-    result = sim.simulate(batch)
+    env = scene_loop.environment_for(scen, batch.n, batch.steps)
+    result = sim.simulate(batch, env)
     summary = results.write_run(out, result, scen)
+    if env is not None and env.frames:
+        for k, (step, name, img, uv) in enumerate(env.frames):
+            imaging.write_frames(Path(out) / "frames", [(name, img, uv)], step)
     return scen, result, summary
 
 

@@ -190,8 +190,9 @@ class Imager:
     def _place_tip(self, p_true) -> None:
         # Render mode images whatever MuJoCo holds: move the tip there, keep its orientation.
         d = self.scene.data
-        mocap = self.scene.model.body_mocapid[mujoco.mj_name2id(
-            self.scene.model, mujoco.mjtObj.mjOBJ_BODY, "needle_tip")]
+        mocap = self.scene.model.body_mocapid[
+            mujoco.mj_name2id(self.scene.model, mujoco.mjtObj.mjOBJ_BODY, "needle_tip")
+        ]
         if not np.array_equal(d.mocap_pos[mocap], p_true):
             d.mocap_pos[mocap] = p_true
             mujoco.mj_kinematics(self.scene.model, d)
@@ -203,9 +204,7 @@ class Imager:
         if self.mode == "analytic":
             return {c.name: c.project(p_true) for c in self.cameras}
         self._place_tip(p_true)
-        return {
-            c.name: detect_tip(self.render(c.name, self._measure_opt)) for c in self.cameras
-        }
+        return {c.name: detect_tip(self.render(c.name, self._measure_opt)) for c in self.cameras}
 
     def measure(self, p_true) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """One imaging frame of the tip at p_true (3,).
@@ -228,28 +227,42 @@ class Imager:
         return triangulate([c.ray(uv) for c, uv in zip(self.cameras, uvs, strict=True)])
 
     # --------------------------------------------------------------- frames
-    def save_frame(self, folder: str | Path, p_true, index: int) -> list[Path]:
-        """Save one PNG per imaging camera showing the whole scene with the detected tip
-        marked by a green cross; returns the file paths (``<camera>_<index:04d>.png``).
+    def frame(self, p_true) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Render every imaging camera with the tip at ``p_true``.
 
-        Renders in either mode (the detection shown is the render-mode one).
+        Returns [(camera name, HxWx3 uint8 image of the whole scene, detected tip
+        pixel (u, v) or NaN)], the detection being the render-mode one.
         """
-        import matplotlib.image
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
         p_true = np.asarray(p_true, dtype=float).reshape(3)
         self._place_tip(p_true)
         out = []
         for c in self.cameras:
             uv = detect_tip(self.render(c.name, self._measure_opt))
-            img = self.render(c.name).copy()
-            if np.all(np.isfinite(uv)):
-                _draw_cross(img, uv, color=(0, 255, 0))
-            path = folder / f"{c.name}_{index:04d}.png"
-            matplotlib.image.imsave(path, img)
-            out.append(path)
+            out.append((c.name, self.render(c.name).copy(), uv))
         return out
+
+    def save_frame(self, folder: str | Path, p_true, index: int) -> list[Path]:
+        """Save one PNG per imaging camera showing the whole scene with the detected tip
+        marked by a green cross; returns the file paths (``<camera>_<index:04d>.png``).
+        """
+        return write_frames(folder, self.frame(p_true), index)
+
+
+def write_frames(folder: str | Path, frames, index: int) -> list[Path]:
+    """Write frames from :meth:`Imager.frame` as ``<camera>_<index:04d>.png``."""
+    import matplotlib.image
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for name, img, uv in frames:
+        img = img.copy()
+        if np.all(np.isfinite(uv)):
+            _draw_cross(img, uv, color=(0, 255, 0))
+        path = folder / f"{name}_{index:04d}.png"
+        matplotlib.image.imsave(path, img)
+        out.append(path)
+    return out
 
 
 def _draw_cross(img: np.ndarray, uv: np.ndarray, color, half: int = 8, gap: int = 3) -> None:
@@ -290,9 +303,7 @@ class FrameSchedule:
         insertion_speed: float = 0.005,
     ):
         if not (rate_hz > 0 and insertion_speed > 0 and latency_s >= 0):
-            raise ValueError(
-                "rate_hz, insertion_speed: allowed > 0; latency_s: allowed >= 0"
-            )
+            raise ValueError("rate_hz, insertion_speed: allowed > 0; latency_s: allowed >= 0")
         self.imager = imager
         self.frame_interval = insertion_speed / rate_hz  # m of insertion per frame
         self.latency_length = latency_s * insertion_speed  # m of insertion

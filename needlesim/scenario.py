@@ -205,6 +205,42 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
         ),
     },
+    "scene": {
+        "model": Field(
+            "str",
+            "",
+            "MJCF scene (relative to the scenario file or models/); "
+            "empty: homogeneous tissue of needle.kappa, no obstacles.",
+        ),
+    },
+    "imaging": {
+        "mode": _c(
+            "none",
+            "How the tip is measured in a scene: 'none' (true position plus "
+            "measurement.noise), 'analytic' (projected into both imaging cameras, "
+            "pixel noise, triangulated) or 'render' (rendered, segmented, "
+            "triangulated).",
+            "none",
+            "analytic",
+            "render",
+        ),
+        "pixel_noise": _f(0.0, "Standard deviation of the pixel noise on u and v, px.", lo=0.0),
+        "latency": _f(
+            0.0,
+            "Image latency, s: the controller sees the tip as it was "
+            "latency * speed of insertion earlier.",
+            lo=0.0,
+        ),
+        "width": Field("int", 640, "Imaging camera width, px.", lo=16, hi=1920),
+        "height": Field("int", 480, "Imaging camera height, px.", lo=16, hi=1440),
+        "save_frames": Field(
+            "int",
+            0,
+            "Imaging frames to save as PNG (evenly spread over the run) to OUT/frames/.",
+            lo=0,
+            hi=100,
+        ),
+    },
     "summary": {
         "settle_x_tol": _f(5e-4, "Settled when |x| stays below this, m ...", lo=0.0, lo_open=True),
         "settle_angle_tol": _f(
@@ -318,6 +354,26 @@ def _cross_checks(s: Scenario, file: str):
             "noise needs the sampled mode; allowed: 0 in 'continuous' mode",
             file=file,
             field="measurement.noise",
+        )
+    im = s["imaging"]
+    if (im["mode"] != "none" or im["save_frames"] > 0) and not s["scene"]["model"]:
+        raise ScenarioError(
+            "imaging needs cameras; allowed: set scene.model, or "
+            "imaging.mode = 'none' and imaging.save_frames = 0",
+            file=file,
+            field="imaging.mode",
+        )
+    if im["mode"] != "none" and m["noise"] > 0:
+        raise ScenarioError(
+            "with imaging the noise is imaging.pixel_noise; allowed: 0",
+            file=file,
+            field="measurement.noise",
+        )
+    if (im["mode"] != "none" or im["latency"] > 0) and m["mode"] != "sampled":
+        raise ScenarioError(
+            "imaging and latency need the sampled mode; allowed: 'sampled'",
+            file=file,
+            field="measurement.mode",
         )
     a1, a2, a3 = o["a"]
     if o["type"] == "high_gain" and not a1 * a2 > a3:

@@ -128,22 +128,23 @@ class Scene:
             )
         if m.nuser_geom < 1:
             raise ModelError(
-                "tissue layers carry no curvature; allowed: <size nuser_geom=\"1\"/> and "
-                "user=\"kappa\" (1/m) on each tissue geom",
+                'tissue layers carry no curvature; allowed: <size nuser_geom="1"/> and '
+                'user="kappa" (1/m) on each tissue geom',
                 file=file,
             )
-        self.layer_names = [names[g][len(TISSUE_PREFIX):] for g in self._layer_geoms]
+        self.layer_names = [names[g][len(TISSUE_PREFIX) :] for g in self._layer_geoms]
         self.layer_kappa = np.array(m.geom_user[self._layer_geoms, 0], dtype=float)
         for nm, k in zip(self.layer_names, self.layer_kappa, strict=True):
             if not (np.isfinite(k) and k > 0):
                 raise ModelError(
                     f"kappa {k} 1/m; allowed: finite and > 0 (geom user[0])",
-                    file=file, field=TISSUE_PREFIX + nm,
+                    file=file,
+                    field=TISSUE_PREFIX + nm,
                 )
         self._obstacle_geoms = np.array(
             [g for g, n in enumerate(names) if n.startswith(OBSTACLE_PREFIX)], dtype=int
         )
-        self.obstacle_names = [names[g][len(OBSTACLE_PREFIX):] for g in self._obstacle_geoms]
+        self.obstacle_names = [names[g][len(OBSTACLE_PREFIX) :] for g in self._obstacle_geoms]
 
         t = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, TARGET_SITE)
         if t >= 0:
@@ -151,8 +152,9 @@ class Scene:
             if not (np.isfinite(tol) and tol > 0):
                 raise ModelError(
                     f"target tolerance {tol} m; allowed: > 0 in site user[0] "
-                    "(needs <size nuser_site=\"1\"/>)",
-                    file=file, field=TARGET_SITE,
+                    '(needs <size nuser_site="1"/>)',
+                    file=file,
+                    field=TARGET_SITE,
                 )
             self.target_pos: np.ndarray | None = data.site_xpos[t].copy()
             self.target_tolerance: float | None = tol

@@ -78,6 +78,15 @@ class Environment:
         """Called at every step. Returns ({column: (N,)}, [(run, event)])."""
         return {}, []
 
+    def measure(self, p_delayed: np.ndarray, active: np.ndarray) -> np.ndarray | None:
+        """Measured tip positions (N, 3) if the environment images the tip, else None
+        (the loop then adds measurement.noise to the true position)."""
+        return None
+
+    def summary(self) -> dict[str, np.ndarray]:
+        """Extra per-run summary fields, (N,) arrays."""
+        return {}
+
 
 @dataclass
 class Batch:
@@ -100,6 +109,7 @@ class Batch:
     seeds: np.ndarray  # (N,) int
     settle_x_tol: np.ndarray
     settle_angle_tol: np.ndarray
+    latency_steps: int = 0  # measurement delay in control steps (sampled mode)
 
     @classmethod
     def from_scenarios(cls, scenarios: Sequence[Scenario]) -> Batch:
@@ -123,6 +133,9 @@ class Batch:
         if len(dls) != 1:
             raise ValueError("runs in one batch must share the control step speed/rate")
         dl = dls.pop()
+        delays = {round(s["imaging"]["latency"] * s["insertion"]["speed"] / dl) for s in scenarios}
+        if len(delays) != 1:
+            raise ValueError("runs in one batch must share the latency in control steps")
 
         def col(dotted):
             return np.array([s.get_field(dotted) for s in scenarios], dtype=float)
@@ -162,6 +175,7 @@ class Batch:
             seeds=np.array([s["seed"] for s in scenarios], dtype=np.int64),
             settle_x_tol=col("summary.settle_x_tol"),
             settle_angle_tol=col("summary.settle_angle_tol"),
+            latency_steps=delays.pop(),
         )
 
     @property
@@ -277,7 +291,6 @@ def simulate(
     if obs is not None:
         # Observer starts at the first measurement for w1, zero for the rest.
         w_hat = np.zeros((b.n, 3))
-        w_hat[:, 0] = b.q0[:, 0] + noise(active)[:, 0]
     else:
         w_hat = np.full((b.n, 3), np.nan)
     zeta = None
@@ -287,6 +300,8 @@ def simulate(
             Ad, by, bphi = obs.discretise(b.dl)
     lengths = np.minimum(np.arange(K + 1) * b.dl, b.length)
     flushed = 0
+    history: list[np.ndarray] = []
+    y_last = b.q0[:, :3].copy()
 
     def estimate(p_true, y):
         if obs is None:  # full state measured; position noise acts on x, angles exact
@@ -303,8 +318,21 @@ def simulate(
             q[:, 3:] = wrap_angle(q[:, 3:])
             quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
             p_red = q[:, [0, 4, 5]]
+        # Measurement: the tip as it was latency_steps ago (held at the entry point
+        # before the first delayed frame), from imaging or with Gaussian noise.
+        history.append(p_true_pos.copy())
+        seen = history[max(0, len(history) - 1 - b.latency_steps)]
+        if len(history) > b.latency_steps + 1:
+            history.pop(0)
         nz = noise(active) if b.mode == "sampled" else np.zeros((b.n, 3))
-        y = p_true_pos[:, 0] + nz[:, 0]
+        imaged = env.measure(seen, active)
+        y_pos = seen + nz if imaged is None else imaged
+        # A frame in which the tip is not found keeps the previous measurement.
+        y_pos = np.where(np.isfinite(y_pos), y_pos, y_last)
+        y_last = y_pos
+        y = y_pos[:, 0]
+        if k == 0 and obs is not None:
+            w_hat[:, 0] = y  # the observer starts at the first measurement, w2 = w3 = 0
         p_hat = estimate(p_red, y)
         if zeta is None:
             zeta = ctl.W(p_hat, th)  # e(0) = 0
@@ -391,6 +419,7 @@ def simulate(
         "saturated_length": summ.saturated,
         "nan_free": summ.finite & np.isfinite(summ.final).all(1),
         "final_l": summ.final_l,
+        **env.summary(),
     }
     return RunResult(cols, record, stop_index, reason, summary, events)
 

@@ -29,7 +29,9 @@ def obstacles():
 def test_models_found():
     # Guards the parametrisation below against silently testing nothing.
     assert {p.name for p in SCENES} >= {
-        "scene_homogeneous.xml", "scene_layered.xml", "scene_obstacles.xml"
+        "scene_homogeneous.xml",
+        "scene_layered.xml",
+        "scene_obstacles.xml",
     }
 
 
@@ -109,10 +111,14 @@ def test_set_shaft_follows_path(layered):
 @pytest.mark.parametrize(
     "z, layer",
     [
-        (-1e-4, -1), (1e-4, 0),          # skin surface z = 0
-        (0.003 - 1e-4, 0), (0.003 + 1e-4, 1),  # skin / fat
-        (0.12 - 1e-4, 1), (0.12 + 1e-4, 2),    # fat / muscle
-        (0.4 - 1e-4, 2), (0.4 + 1e-4, -1),     # bottom of the block
+        (-1e-4, -1),
+        (1e-4, 0),  # skin surface z = 0
+        (0.003 - 1e-4, 0),
+        (0.003 + 1e-4, 1),  # skin / fat
+        (0.12 - 1e-4, 1),
+        (0.12 + 1e-4, 2),  # fat / muscle
+        (0.4 - 1e-4, 2),
+        (0.4 + 1e-4, -1),  # bottom of the block
     ],
 )
 def test_layer_lookup_either_side_of_boundaries(layered, z, layer):
@@ -175,10 +181,18 @@ def test_clearance_sphere_capsule_box_analytic(tmp_path):
         return np.linalg.norm(np.maximum(q, 0)) + min(q.max(), 0.0)
 
     rng = np.random.default_rng(1)
-    pts = np.concatenate([
-        rng.uniform([-0.15, -0.1, 0.1], [0.15, 0.15, 0.3], (40, 3)),
-        [[0.1, 0, 0.19], [-0.1, 0.0, 0.2015], [0, 0.1, 0.2], [0, 0.1, 0.225], [0.005, 0.09, 0.2]],
-    ])
+    pts = np.concatenate(
+        [
+            rng.uniform([-0.15, -0.1, 0.1], [0.15, 0.15, 0.3], (40, 3)),
+            [
+                [0.1, 0, 0.19],
+                [-0.1, 0.0, 0.2015],
+                [0, 0.1, 0.2],
+                [0, 0.1, 0.225],
+                [0.005, 0.09, 0.2],
+            ],
+        ]
+    )
     for p in pts:
         expected = [sphere(p), capsule(p), box(p)]
         # Native sphere-sphere/capsule/box colliders: exact up to rounding; 1e-9 m.
@@ -245,8 +259,9 @@ def test_malformed_model_file(tmp_path):
 
 def test_non_compiling_model_file(tmp_path):
     path = tmp_path / "bad_attr.xml"
-    path.write_text("<mujoco><worldbody><geom name='g' type='sphere' size='-1'/>"
-                    "</worldbody></mujoco>")
+    path.write_text(
+        "<mujoco><worldbody><geom name='g' type='sphere' size='-1'/></worldbody></mujoco>"
+    )
     with pytest.raises(ModelError, match="does not compile") as ei:
         Scene.from_file(path)
     _one_line_naming(ei.value, path)
