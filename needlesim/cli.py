@@ -23,7 +23,7 @@ def run_scenario(path: str, overrides: list[str], out: Path):
     result = sim.simulate(batch, env)
     summary = results.write_run(out, result, scen)
     if env is not None and env.frames:
-        for k, (step, name, img, uv) in enumerate(env.frames):
+        for step, name, img, uv in env.frames:
             imaging.write_frames(Path(out) / "frames", [(name, img, uv)], step)
     return scen, result, summary
 

@@ -13,7 +13,8 @@ no ODE error, no re-orthonormalisation.
 Everything is batched: the orientation is a unit quaternion of shape (N, 4) in
 MuJoCo's (w, x, y, z) order (R = rotation_from_quat(quat), shape (N, 3, 3)),
 p has shape (N, 3), kappa and u shape (N,) or scalars. One call steps N needles.
-The Euler convention is R = Rx(alpha) Ry(beta) Rz(gamma), the only Tait-Bryan sequence that reproduces the paper's rows.
+The Euler convention is R = Rx(alpha) Ry(beta) Rz(gamma), the only Tait-Bryan
+sequence that reproduces the paper's rows.
 """
 
 from __future__ import annotations
