@@ -1,0 +1,196 @@
+"""Observers and controllers against analytic answers (linear systems, Lyapunov)."""
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from needlesim import control as ctl
+from needlesim import scenario, sim
+
+
+def _scenario(**over):
+    raw = {
+        "needle": {"kappa": 6.0},
+        "insertion": {"length": 0.2, "speed": 1e-3},
+        "initial": {"x": 1e-3, "beta": 0.05, "gamma": 0.1},
+        "controller": {"type": "kallem_cowan", "kappa_nominal": 6.0},
+        "observer": {"type": "none"},
+        "measurement": {"type": "state", "mode": "continuous", "step": 1e-4},
+    }
+    for dotted, value in over.items():
+        section, key = dotted.split("__")
+        raw.setdefault(section, {})[key] = value
+    return scenario.validate(raw, "test")
+
+
+def _run(s):
+    return sim.simulate(sim.Batch.from_scenarios([s])).run_columns(0)
+
+
+def test_gains_from_poles_give_the_designed_polynomial():
+    k = ctl.gains_from_poles([-10, -20, -30])
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(ctl.companion(k)).real), [-30, -20, -10])
+
+
+def test_true_kappa_state_feedback_follows_the_designed_linear_system():
+    s = _scenario()
+    c = _run(s)
+    kappa = 6.0
+    p = np.column_stack([c["x"], c["beta"], c["gamma"]])
+    w = ctl.W(p, kappa)
+    A = ctl.companion(ctl.gains_from_poles(s["controller"]["poles"]))
+    w_lin = np.array([expm(A * l) @ w[0] for l in c["l"]])
+    # RK4 with h = 1e-4 m on poles at -25 1/m: global error ~ (h * 25)^4 ~ 4e-11 times the
+    # state scale; 1e-8 is the issue's bound and leaves two orders of margin.
+    np.testing.assert_allclose(w, w_lin, atol=1e-8)
+    assert np.abs(w[0]).max() > 1e-3  # the comparison is not trivially between zeros
+
+
+def test_observer_error_decays_at_the_designed_rate():
+    obs = ctl.HighGainObserver(np.array([[3.0, 3.0, 1.0]]), np.array([0.01]))
+    poles = obs.error_poles()
+    np.testing.assert_allclose(poles.real, -100.0, rtol=1e-4)  # (s+1)^3 / eps, eps = 0.01 m
+    # Truth: w3' = c constant, so phi0 = c is the exact nominal model and the error
+    # obeys e' = A_o e exactly. Integrate the observer ODE by RK4 with y(l) at each stage.
+    c3, h, n = 2.0, 1e-5, 6000
+
+    def w_true(l):
+        # An exact chain w1' = w2, w2' = w3, w3' = c3.
+        return np.array(
+            [
+                c3 * l**3 / 6 + 0.25 * l**2 + 0.1 * l + 0.01,
+                c3 * l**2 / 2 + 0.5 * l + 0.1,
+                c3 * l + 0.5,
+            ]
+        )
+
+    def rates(w, l):
+        return obs.rates(w, np.array([w_true(l)[0]]), np.array([c3]))
+
+    w_hat = np.zeros((1, 3))
+    l_grid = np.arange(n + 1) * h
+    errs = [w_hat[0] - w_true(0.0)]
+    for li in l_grid[:-1]:
+        k1 = rates(w_hat, li)
+        k2 = rates(w_hat + h / 2 * k1, li + h / 2)
+        k3 = rates(w_hat + h / 2 * k2, li + h / 2)
+        k4 = rates(w_hat + h * k3, li + h)
+        w_hat = w_hat + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        errs.append(w_hat[0] - w_true(li + h))
+    errs = np.array(errs)
+    A_o = obs.A_o()[0]
+    e_lin = np.array([expm(A_o * li) @ errs[0] for li in l_grid[::500]])
+    # RK4 at h / eps = 1e-3: relative error ~ 1e-12 per unit; 1e-7 of the peak is generous
+    # against rounding in the 1e6-scale gains a3 / eps^3.
+    scale = np.abs(errs).max(axis=0)
+    np.testing.assert_array_less(np.abs(errs[::500] - e_lin).max(axis=0) / scale, 1e-7)
+
+    # Decay at the designed rate: a triple pole at -100 1/m has the envelope
+    # l^2 exp(-100 l) after the peaking. The rate fitted to that envelope between 4 and 6
+    # eps lies within 25 % of 100 1/m (the lower-order terms l and 1 of the triple-pole
+    # response still bias it there); a wrong pole by a factor 1.5 would fail.
+    def norm_at(l):
+        return np.linalg.norm(errs[int(round(l / h))])
+
+    l1, l2 = 0.04, 0.06
+    rate = -(np.log(norm_at(l2) / norm_at(l1)) - 2 * np.log(l2 / l1)) / (l2 - l1)
+    assert rate == pytest.approx(100.0, rel=0.25)
+
+
+def test_observer_zoh_discretisation_is_exact_for_held_inputs():
+    obs = ctl.HighGainObserver(
+        np.array([[3.0, 3.0, 1.0], [6.0, 11.0, 6.0]]), np.array([5e-3, 2e-3])
+    )
+    dl = 1e-3  # dl / eps up to 0.5: an explicit scheme would be poor, the ZOH map is exact
+    Ad, by, bphi = obs.discretise(dl)
+    w0 = np.array([[1e-3, 0.1, 2.0], [-2e-3, 0.05, -1.0]])
+    y, phi0 = np.array([2e-3, 1e-3]), np.array([0.3, -0.2])
+    w1 = np.einsum("nij,nj->ni", Ad, w0) + by * y[:, None] + bphi * phi0[:, None]
+    # Reference: RK4 on the continuous observer with 1e4 substeps (error ~ (h/eps)^4).
+    w = w0.copy()
+    h = dl / 10_000
+    for _ in range(10_000):
+        k1 = obs.rates(w, y, phi0)
+        k2 = obs.rates(w + h / 2 * k1, y, phi0)
+        k3 = obs.rates(w + h / 2 * k2, y, phi0)
+        k4 = obs.rates(w + h * k3, y, phi0)
+        w = w + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(w1, w, rtol=1e-9, atol=1e-12)
+
+
+def test_adaptive_state_feedback_lyapunov_function_never_increases():
+    s = _scenario(
+        controller__type="adaptive",
+        controller__kappa_nominal=4.0,
+        controller__adaptation_gain=1e4,
+        insertion__length=0.15,
+        initial__beta=0.1,
+        initial__gamma=0.4,
+    )
+    c = _run(s)
+    ap = ctl.AdaptiveParams.build(
+        [1e4], [s["controller"]["lambda_poles"]], [s["controller"]["q"]], [1.0], [30.0]
+    )
+    p = np.column_stack([c["x"], c["beta"], c["gamma"]])
+    th = c["kappa_hat"]
+    zeta = np.column_stack([c["zeta_1"], c["zeta_2"], c["zeta_3"]])
+    e = np.column_stack([p[:, 0], np.sin(p[:, 1]), th * np.cos(p[:, 1]) * np.sin(p[:, 2])]) - zeta
+    V = np.array(
+        [ctl.lyapunov_value(e[i : i + 1], np.array([6.0 - th[i]]), ap)[0] for i in range(len(th))]
+    )
+    assert V[0] > 0.0 and abs(th[-1] - th[0]) > 1e-3  # adaptation did something
+    # RK4 local error ~ h^5 |d5 V| is far below 1e-12 per step; allow that much growth.
+    assert np.diff(V).max() <= 1e-12 * max(1.0, V[0]), np.diff(V).max()
+    # And V' = -e'Qe < 0 wherever e != 0: it decreased overall.
+    assert V[-1] < V[0]
+
+
+def test_projection_keeps_kappa_hat_in_bounds():
+    s = _scenario(
+        controller__type="adaptive",
+        controller__kappa_nominal=4.0,
+        controller__adaptation_gain=1e4,
+        controller__kappa_min=3.9,
+        controller__kappa_max=4.1,
+        observer__type="high_gain",
+        measurement__type="x",
+        measurement__mode="sampled",
+        initial__beta=0.2,
+        initial__gamma=0.8,
+    )
+    c = _run(s)
+    th = c["kappa_hat"]
+    assert th.min() >= 3.9 and th.max() <= 4.1
+    # The strong gain drives the estimate onto a bound, so the bound was exercised.
+    assert np.isclose(th, 3.9).any() or np.isclose(th, 4.1).any()
+
+
+@pytest.mark.parametrize("gamma0", [np.pi / 2, np.pi / 2 - 1e-9, -np.pi / 2])
+def test_singular_set_gives_no_nan(gamma0):
+    for mode in ("continuous", "sampled"):
+        s = _scenario(
+            initial__gamma=float(gamma0),
+            initial__beta=0.3,
+            measurement__mode=mode,
+            insertion__length=0.05,
+        )
+        c = _run(s)
+        for k in ("x", "beta", "gamma", "u"):
+            assert np.isfinite(c[k]).all(), (k, mode)
+        assert np.abs(c["u"]).max() <= s["controller"]["u_max"]
+
+
+def test_linearising_law_guard_and_bound():
+    params = ctl.ControlParams(
+        np.array([[1e3, 1e2, 10.0]]), np.array([50.0]), np.array([1.2]), np.array([1.3])
+    )
+    # Exactly on the singular set the denominator is replaced by c_min, and u is clipped.
+    u = ctl.linearising_control(np.array([[0.0, 0.0, np.pi / 2]]), np.array([6.0]), params)
+    assert np.isfinite(u).all() and abs(u[0]) <= 50.0
+    # Away from it the law is the textbook formula.
+    p = np.array([[1e-3, 0.1, 0.2]])
+    u = ctl.linearising_control(p, np.array([6.0]), params)
+    w = ctl.W(p, 6.0)[0]
+    v = -(params.gains[0] @ w)
+    expected = (v + 36 * np.sin(0.1)) / (6 * np.cos(0.1) * np.cos(0.2))
+    assert u[0] == pytest.approx(np.clip(expected, -50, 50), rel=1e-14)
