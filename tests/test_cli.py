@@ -1,0 +1,133 @@
+"""Scenario validation, `needlesim run` / `list`, determinism and the scene loop end to end."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from needlesim import cli, results, scenario
+from needlesim.errors import ScenarioError
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+REQUIRED = ["l", "x", "y", "z", "alpha", "beta", "gamma", "u", "kappa", "kappa_hat", "x_hat",
+            "beta_hat", "gamma_hat"]
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_every_bundled_scenario_validates(path):
+    s = scenario.load(path)
+    assert s["name"] == path.stem
+
+
+def test_unknown_keys_and_bad_values_name_file_field_and_allowed(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[controller]\ntyp = 'adaptive'\n")
+    with pytest.raises(ScenarioError, match=r"bad.toml: controller.typ: unknown key; allowed: type"):
+        scenario.load(f)
+    f.write_text("[insertion]\nlength = -1.0\n")
+    with pytest.raises(ScenarioError, match=r"insertion.length: got -1.0; allowed: a number in \(0"):
+        scenario.load(f)
+    f.write_text("[measurement]\ntype = 'ultrasound'\n")
+    with pytest.raises(ScenarioError, match=r"measurement.type: .*allowed: one of 'x', 'state'"):
+        scenario.load(f)
+    f.write_text("[bogus]\n")
+    with pytest.raises(ScenarioError, match=r"bogus: unknown key"):
+        scenario.load(f)
+    f.write_text("not = [toml")
+    with pytest.raises(ScenarioError, match=r"bad.toml: not valid TOML"):
+        scenario.load(f)
+    with pytest.raises(ScenarioError, match=r"observer.a: .* is not Hurwitz"):
+        scenario.load(ROOT / "scenarios/paper_adaptive.toml", ["observer.a=[1, 1, 5]"])
+
+
+def test_overrides_set_any_field_and_are_validated():
+    s = scenario.load(ROOT / "scenarios/paper_adaptive.toml",
+                      ["controller.adaptation_gain=0.1", "controller.type=kallem_cowan",
+                       "controller.poles=[-10, -20, -30]", "seed=3"])
+    assert s["controller"]["adaptation_gain"] == 0.1
+    assert s["controller"]["type"] == "kallem_cowan"
+    assert s["controller"]["poles"] == [-10.0, -20.0, -30.0]
+    assert s["seed"] == 3
+    with pytest.raises(ScenarioError, match=r"controller.adaptation_gain: got 'fast'"):
+        scenario.load(ROOT / "scenarios/paper_adaptive.toml", ["controller.adaptation_gain=fast"])
+
+
+def _run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "needlesim.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=300)
+
+
+def test_bad_override_exits_nonzero_with_one_line_and_no_traceback(tmp_path):
+    r = _run_cli("run", "paper_adaptive", "--set", "controller.u_max=-1", "--out", str(tmp_path))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "controller.u_max" in lines[0] and "allowed" in lines[0]
+    assert "Traceback" not in r.stderr
+    r = _run_cli("run", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2 and "missing.toml" in r.stderr and len(r.stderr.splitlines()) == 1
+
+
+def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
+    over = ["measurement.mode=sampled", "measurement.noise=4e-4", "insertion.length=0.05"]
+    for out in ("a", "b"):
+        args = ["run", "paper_adaptive", "--out", str(tmp_path / out)]
+        for o in over:
+            args += ["--set", o]
+        assert cli.main(args) == 0
+    a, b = (tmp_path / "a/trajectory.csv").read_bytes(), (tmp_path / "b/trajectory.csv").read_bytes()
+    assert a == b  # same scenario, same seed: same bytes
+    cols = results.read_trajectory(tmp_path / "a/trajectory.csv")
+    assert set(REQUIRED) <= set(cols)
+    assert np.isfinite(np.column_stack([cols[k] for k in REQUIRED])).all()
+    summary = json.loads((tmp_path / "a/summary.json").read_text())
+    for key in ("settle_length", "max_abs", "final_abs", "final_kappa_hat", "saturated_length",
+                "nan_free", "stopped_reason", "scenario"):
+        assert key in summary
+    assert summary["final_kappa_hat"] == cols["kappa_hat"][-1]
+    assert summary["max_abs"]["x"] == pytest.approx(np.abs(cols["x"]).max(), rel=0, abs=0)
+    assert summary["scenario"]["measurement"]["noise"] == 4e-4
+    # A different seed gives different noise, hence a different run.
+    cli.main(["run", "paper_adaptive", "--out", str(tmp_path / "c"), "--set", "seed=1",
+              *sum((["--set", o] for o in over), [])])
+    assert (tmp_path / "c/trajectory.csv").read_bytes() != a
+
+
+def test_list_shows_every_bundled_scenario(capsys):
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == len(SCENARIOS)
+    assert all("INVALID" not in line for line in out)
+
+
+def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_results(tmp_path):
+    # Drive the baseline with a wrong sign of kappa_nominal... simpler: head straight at the
+    # vessel with no control; the run must stop on the event and keep what it computed.
+    args = ["run", "obstacles_offplane", "--out", str(tmp_path), "--set", "controller.type=none",
+            "--set", "initial.beta=0.3", "--set", "initial.gamma=1.5707963",
+            "--set", "imaging.save_frames=2"]
+    assert cli.main(args) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    cols = results.read_trajectory(tmp_path / "trajectory.csv")
+    assert summary["stopped_reason"] in ("hit_obstacle:vessel", "left_tissue")
+    assert summary["stopped_reason"] != "completed"
+    assert summary["events"][0]["event"] == summary["stopped_reason"]
+    assert len(cols["l"]) == summary["events"][0]["step"] + 1  # rows up to the stop, kept
+    assert {"layer", "min_clearance"} <= set(cols)
+    assert summary["min_clearance"] == pytest.approx(np.nanmin(cols["min_clearance"]))
+    assert "target_error" in summary
+    assert len(list((tmp_path / "frames").glob("*.png"))) >= 2
+
+
+def test_layered_scene_switches_curvature_at_the_boundary(tmp_path):
+    assert cli.main(["run", "layered_kallem_cowan", "--out", str(tmp_path),
+                     "--set", "insertion.length=0.2"]) == 0
+    cols = results.read_trajectory(tmp_path / "trajectory.csv")
+    # Layers from models/scene_layered.xml: fat (6 1/m) until z = 0.12 m, muscle (10 1/m).
+    deep = cols["z"] > 0.12 + 1e-3
+    shallow = (cols["z"] < 0.12 - 1e-3) & (cols["z"] > 0.004)
+    assert deep.any() and shallow.any()
+    assert np.all(cols["kappa"][deep] == 10.0) and np.all(cols["kappa"][shallow] == 6.0)
