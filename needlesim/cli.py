@@ -45,6 +45,28 @@ def cmd_list(args) -> int:
     return 0
 
 
+# ---- paper (needlesim.paper) ------------------------------------------------
+def cmd_paper(args) -> int:
+    from . import paper
+
+    out = Path(args.out)
+    runs, summaries = {}, {}
+    for key, name in paper.CASES.items():
+        scen, result, summary = run_scenario(name, [], out / key)
+        runs[key], summaries[key] = (scen, result), summary
+    paths = paper.write_outputs(out, runs, summaries, do_sweep=args.sweep)
+    for key, s in summaries.items():
+        settle = s["settle_length"]
+        settle_txt = "never" if settle is None else f"{settle:.4g} m"
+        print(f"{out / key}: settled {settle_txt}, final |x| {s['final_abs']['x'] * 1e3:.3g} mm")
+    for p in paths.values():
+        print(p)
+    return 0
+
+
+# ---- end paper --------------------------------------------------------------
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="needlesim", description="Image-guided bevel-tip needle steering in 3D."
@@ -64,6 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_list = sub.add_parser("list", help="list the bundled scenarios")
     p_list.set_defaults(func=cmd_list)
+
+    # ---- paper (needlesim.paper) --------------------------------------------
+    p_paper = sub.add_parser("paper", help="the paper's case: figures, table, analysis")
+    p_paper.add_argument("--out", default="out/paper", help="results folder")
+    p_paper.add_argument("--sweep", action="store_true", help="also write sweep.md (~1 min)")
+    p_paper.set_defaults(func=cmd_paper)
+    # ---- end paper ----------------------------------------------------------
     return parser
 
 
