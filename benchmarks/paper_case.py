@@ -37,7 +37,7 @@ def run_needlesim(overrides=()):
     return r.run_columns(0), time.perf_counter() - t
 
 
-def run_reference(rtol=1e-8, atol=1e-10):
+def run_reference(rtol=1e-8, atol=1e-10, method="RK45"):
     """solve_ivp of the continuous closed loop, initial state as needlesim's."""
     b = sim.Batch.from_scenarios([load()])
     q0 = b.q0.copy()
@@ -55,7 +55,7 @@ def run_reference(rtol=1e-8, atol=1e-10):
 
     t = time.perf_counter()
     sol = solve_ivp(
-        rhs, (0.0, b.length), y0, method="RK45", rtol=rtol, atol=atol, dense_output=True
+        rhs, (0.0, b.length), y0, method=method, rtol=rtol, atol=atol, dense_output=True
     )
     return sol, time.perf_counter() - t
 
@@ -87,6 +87,10 @@ def main(argv=None):
         f"solve_ivp RK45 rtol 1e-8 atol 1e-10: {t_ref:.2f} s, {sol.nfev} RHS evaluations, "
         f"status {sol.status}"
     )
+    tight, _ = run_reference(1e-11, 1e-13, "DOP853")
+    lg = np.linspace(0.0, float(sol.t[-1]), 4001)
+    dref = np.abs(sol.sol(lg)[[0, 4, 5]] - tight.sol(lg)[[0, 4, 5]]).max()
+    print(f"reference check: max|dp| RK45(1e-8) vs DOP853(rtol 1e-11) = {dref:.1e}")
     base = load()
     print(
         f"scenario paper_adaptive: length {base['insertion']['length']} m, "

@@ -109,3 +109,55 @@ def test_wrong_kn_state_feedback_stays_hurwitz():
     # the lead's claim: with r = 1.5 the baseline in state feedback is still stable
     p = paper.baseline_poles_state_feedback(6.0, 4.0, ctl.gains_from_poles([-20.0] * 3))
     assert np.all(p.real < 0)
+
+
+def test_output_feedback_e_is_driven_by_innovation_only():
+    """In output feedback z = W(x_hat, th) = w_hat, so e' = Lambda e + H (y - w1^)
+    - e3 cos(b^) sin(g^) th': kappa - th enters e only through the innovation."""
+    rng = np.random.default_rng(1)
+    b = sim.Batch.from_scenarios([paper.load_case("paper_adaptive")])
+    checked = 0
+    for _ in range(100):
+        p = np.array([[rng.normal() * 3e-3, rng.normal() * 0.1, rng.normal() * 0.4]])
+        q = np.zeros((1, 6))
+        q[0, [0, 4, 5]] = p[0]
+        th = np.array([rng.uniform(3.0, 7.0)])
+        w = ctl.W(p, 6.0) + rng.normal(size=(1, 3)) * np.array([1e-4, 0.01, 0.1])
+        ph = ctl.W_inverse(w, th, b.params)
+        if not np.allclose(ctl.W(ph, th), w, rtol=0, atol=1e-12):
+            continue  # inverse map saturated: the identity holds only unsaturated
+        zeta = w + rng.normal(size=(1, 3)) * 1e-3
+        _, dw, dth, dzeta = sim._closed_loop_rates(b, q, w, th, zeta, b.kappa, True)
+        e = (w - zeta)[0]
+        innov = q[0, 0] - w[0, 0]
+        pred = b.adaptive.lam[0] * e + b.observer.H[0] * innov
+        pred[2] -= np.cos(ph[0, 1]) * np.sin(ph[0, 2]) * dth[0]
+        np.testing.assert_allclose((dw - dzeta)[0], pred, rtol=1e-12, atol=1e-12)
+        checked += 1
+    assert checked > 50
+
+
+def test_state_feedback_wrong_kn_is_exactly_linear_in_w():
+    """w3' = r v + kappa^2 (1/r - 1) w2 with v = -k1 w1 - k2 w2 - k3 w3 / r, exactly
+    (off the singular-set guard), w = W(p, kappa): the characteristic polynomial of
+    baseline_poles_state_feedback holds globally there, not only at p = 0."""
+    rng = np.random.default_rng(2)
+    s = paper.load_case("paper_baseline", ["measurement.type=state", "observer.type=none"])
+    b = sim.Batch.from_scenarios([s])
+    k1, k2, k3 = b.params.gains[0]
+    kappa, kn = 6.0, 4.0
+    r = kappa / kn
+    for _ in range(100):
+        x, be, g = rng.normal() * 3e-3, rng.normal() * 0.2, rng.normal() * 0.5
+        if abs(np.cos(be) * np.cos(g)) <= b.params.c_min[0]:
+            continue
+        q = np.zeros((1, 6))
+        q[0, [0, 4, 5]] = x, be, g
+        dq, *_ = sim._closed_loop_rates(
+            b, q, np.full((1, 3), np.nan), np.array([kn]), np.zeros((1, 3)), b.kappa, False
+        )
+        db, dg = dq[0, 4], dq[0, 5]
+        w3dot = kappa * (-np.sin(be) * np.sin(g) * db + np.cos(be) * np.cos(g) * dg)
+        w1, w2, w3 = x, np.sin(be), kappa * np.cos(be) * np.sin(g)
+        pred = r * (-k1 * w1 - k2 * w2 - k3 * w3 / r) + kappa**2 * (1 / r - 1) * w2
+        assert abs(w3dot - pred) <= 1e-9 * (1 + abs(pred))
