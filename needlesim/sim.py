@@ -20,8 +20,9 @@ continuous
     The continuous closed loop of the paper, integrated by classical fixed-step RK4
     with step ``measurement.step`` on the state (x, y, z, alpha, beta, gamma,
     w_hat, th, zeta), the plant written in the Euler-angle rows of model.md. With
-    the default 1e-4 m step the global error against a tight adaptive integrator is
-    below 1e-6 on p for the paper's case (``benchmarks/paper_case.py`` measures it).
+    the default 1e-4 m step the paper's case is within 1.1e-4 on p of solve_ivp
+    (RK45, rtol 1e-8), the error being in gamma at the kink where its estimate
+    saturates; x agrees to 2e-7 m (``benchmarks/paper_case.py`` measures it).
 
 The engine returns data (:class:`RunResult`); writing files is :mod:`needlesim.results`.
 """
