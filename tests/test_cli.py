@@ -78,7 +78,8 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
         for o in over:
             args += ["--set", o]
         assert cli.main(args) == 0
-    a, b = (tmp_path / "a/trajectory.csv").read_bytes(), (tmp_path / "b/trajectory.csv").read_bytes()
+    a = (tmp_path / "a/trajectory.csv").read_bytes()
+    b = (tmp_path / "b/trajectory.csv").read_bytes()
     assert a == b  # same scenario, same seed: same bytes
     cols = results.read_trajectory(tmp_path / "a/trajectory.csv")
     assert set(REQUIRED) <= set(cols)
