@@ -1,0 +1,81 @@
+"""Rerun recording of a needle-steering run (issue 4).
+
+The module turns a run result (a mapping of equal-length 1-D columns, one entry per
+control step; see :data:`REQUIRED_COLUMNS`) into a Rerun recording, following the
+patterns of Rerun's own example scripts: the same ``--headless --connect --serve --save``
+flags, a hierarchy of entity paths, static data logged once, a blueprint declared in code.
+
+Like every model and controller in needlesim it returns data and warnings and never
+prints or exits; the CLI prints the warnings.
+
+Typical use by the CLI::
+
+    parser = argparse.ArgumentParser()
+    recording.add_sink_args(parser)           # --headless --connect --serve --url --save --stdout
+    args = parser.parse_args()
+    rec = recording.Recorder.from_args(args, out_dir, camera_names=["us"])
+    for w in rec.warnings: print(w)
+    rec.log_scene(model, data)                # optional, static
+    rec.log_result(columns, events=events, frames=frames)   # or log_chunk(...) per K steps
+    for w in rec.close(): print(w)
+
+Timelines
+---------
+``step`` (sequence): the control step. ``l`` (duration): the insertion length. Rerun
+has no "length" index type, so ``l`` is logged as a duration with 1 s standing for 1 m:
+the viewer shows 25 mm of insertion as ``25ms``. The nanosecond resolution of Rerun's
+durations is 1 nm of insertion, far below anything the model resolves.
+
+Entity paths (all below an optional ``prefix``, used to overlay several runs)
+----------------------------------------------------------------------------------
+``world``                                 static ViewCoordinates (x right, y forward, z down)
+``world/tissue/<geom>``                   tissue layers from the MJCF model, translucent
+``world/obstacles/<geom>``                obstacles (vessels, bones, organs)
+``world/target`` or ``world/target/<geom>`` the target
+``world/other/<geom>``                    geoms the classifier does not recognise
+``world/needle/tip``                      Transform3D per step (+ static axes)
+``world/needle/path``                     the inserted path: one 2-point segment per step
+``world/needle/path_estimate``            the observer's path (x_hat, y, z), likewise
+``world/planned/<name>``                  planned paths (:meth:`Recorder.log_planned_path`)
+``plots/states/{x,beta,gamma}/{true,estimate}``  Scalars
+``plots/curvature/{true,estimate}``       kappa and kappa_hat
+``plots/control/u``                       spin input u (rad/m)
+``plots/clearance/min``                   min_clearance (m), steps with nan skipped
+``plots/layer``                           tissue layer index (when given)
+``cameras/<camera>/image``, ``cameras/<camera>/image/tip``   imaging frames + detected tip
+``events``                                TextLog
+
+The path segments are logged per step (cost O(N), batched like the scalars) and the 3D
+view of the blueprint shows every segment from the start of the run to the time cursor,
+so scrubbing the time line grows the path. Opened without the blueprint, a viewer shows
+the latest segment only.
+
+The observer is reduced (model.md section 2): it estimates only x, beta and gamma.
+The estimated path is therefore (x_hat, y, z): the true y and z with the estimated x.
+"""
+
+from .blueprint import make_blueprint
+from .recorder import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Recorder
+from .scene import (
+    GEOM_CATEGORY_GROUPS,
+    GEOM_CATEGORY_PREFIXES,
+    classify_geom,
+    scene_archetypes,
+)
+from .sinks import APPLICATION_ID, DEFAULT_GRPC_URL, RRD_NAME, add_sink_args, open_stream
+
+__all__ = [
+    "APPLICATION_ID",
+    "DEFAULT_GRPC_URL",
+    "GEOM_CATEGORY_GROUPS",
+    "GEOM_CATEGORY_PREFIXES",
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "RRD_NAME",
+    "Recorder",
+    "add_sink_args",
+    "classify_geom",
+    "make_blueprint",
+    "open_stream",
+    "scene_archetypes",
+]

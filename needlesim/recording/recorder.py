@@ -1,0 +1,390 @@
+"""The Recorder: logs a run result (all at once or chunk by chunk) to a Rerun stream."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from .blueprint import _join, make_blueprint
+from .scene import scene_archetypes
+from .sinks import open_stream
+
+try:  # The core's converter, once it is on main; the local copy below is identical.
+    from needlesim.kinematics import rotation_from_euler as _rotation_from_euler_core
+except ImportError:  # pragma: no cover - depends on the state of main
+    _rotation_from_euler_core = None
+
+REQUIRED_COLUMNS = (
+    "step", "l", "x", "y", "z", "alpha", "beta", "gamma",
+    "u", "kappa", "kappa_hat", "x_hat", "beta_hat", "gamma_hat",
+)  # fmt: skip
+OPTIONAL_COLUMNS = ("layer", "min_clearance")
+
+# (true column, estimate column or None, entity below plots/)
+_STATE_SERIES = (
+    ("x", "x_hat", "states/x"),
+    ("beta", "beta_hat", "states/beta"),
+    ("gamma", "gamma_hat", "states/gamma"),
+    ("kappa", "kappa_hat", "curvature"),
+)  # the legend names are the column names
+
+_TRUE_COLOR = (31, 119, 180)
+_ESTIMATE_COLOR = (255, 127, 14)
+_CONTROL_COLOR = (44, 160, 44)
+_CLEARANCE_COLOR = (214, 39, 40)
+_PATH_COLOR = (230, 230, 230)
+_PATH_ESTIMATE_COLOR = (255, 160, 40)
+_PLANNED_COLOR = (80, 200, 255)
+
+
+def _rotation_from_euler(alpha, beta, gamma) -> np.ndarray:
+    """R = Rx(alpha) Ry(beta) Rz(gamma), batched (N, 3, 3). Private; the core has one too."""
+    if _rotation_from_euler_core is not None:
+        return _rotation_from_euler_core(alpha, beta, gamma)
+    a, b, g = (np.atleast_1d(np.asarray(v, float)) for v in (alpha, beta, gamma))
+    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+    R = np.empty((a.shape[0], 3, 3))
+    R[:, 0] = np.stack([cb * cg, -cb * sg, sb], axis=-1)
+    R[:, 1] = np.stack([ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb], axis=-1)
+    R[:, 2] = np.stack([sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb], axis=-1)
+    return R
+
+
+def _quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) -> unit quaternions (N, 4) in Rerun's (x, y, z, w) order."""
+    from scipy.spatial.transform import Rotation
+
+    # scipy's as_quat() is scalar-last (x, y, z, w), which is Rerun's order already.
+    return Rotation.from_matrix(R).as_quat()
+
+
+def _as_columns(columns: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    missing = [k for k in REQUIRED_COLUMNS if k not in columns]
+    if missing:
+        raise ValueError(f"columns: missing {missing}; required: {list(REQUIRED_COLUMNS)}")
+    out = {k: np.asarray(v).reshape(-1) for k, v in columns.items()}
+    n = out["step"].shape[0]
+    bad = [k for k, v in out.items() if v.shape[0] != n]
+    if bad:
+        raise ValueError(f"columns: {bad} do not have the length of 'step' ({n})")
+    return out
+
+
+class Recorder:
+    """Writes one run (or one of several overlaid runs, see ``prefix``) to a Rerun stream.
+
+    Parameters
+    ----------
+    stream : rr.RecordingStream
+        Where to log (see :func:`open_stream` / :meth:`from_args`).
+    prefix : str
+        Entity root, ``""`` for a single run, ``runs/<name>`` when overlaying runs.
+    batched : bool
+        True: time series go out with ``rr.send_columns`` (one call per entity and chunk).
+        False: one ``rr.log`` per entity and step (same data; kept to measure the cost).
+    tip_axis_length : float
+        Length (m) of the drawn tip axes.
+    path_radius : float
+        Radius (m) of the drawn path lines.
+    color : RGB or None
+        Overrides the true-series and path colour (to tell overlaid runs apart).
+    """
+
+    def __init__(
+        self,
+        stream: rr.RecordingStream,
+        *,
+        prefix: str = "",
+        batched: bool = True,
+        tip_axis_length: float = 0.005,
+        path_radius: float = 0.0004,
+        color: tuple[int, int, int] | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.stream = stream
+        self.prefix = prefix
+        self.batched = batched
+        self.rrd_path: Path | None = None
+        self.warnings: list[str] = []
+        self._color = color
+        self._name = name
+        self._last_point: np.ndarray | None = None
+        self._last_point_hat: np.ndarray | None = None
+        self._l_by_step: dict[int, float] = {}
+        self._static_done = False
+        self._tip_axis_length = tip_axis_length
+        self._path_radius = path_radius
+        self._cameras: list[str] = []
+        self._blueprint_kwargs: dict | None = None
+
+    # ----- construction
+
+    @classmethod
+    def from_args(
+        cls,
+        args: argparse.Namespace | None,
+        out_dir: str | os.PathLike | None,
+        *,
+        camera_names: Sequence[str] = (),
+        with_clearance: bool = True,
+        recording_id: str | None = None,
+        recording_name: str | None = None,
+        batched: bool = True,
+    ) -> Recorder:
+        """Open the sinks the flags ask for (:func:`open_stream`) and send the blueprint.
+
+        ``recorder.warnings`` holds the viewer warnings for the CLI to print;
+        ``recorder.rrd_path`` the file written (None if none).
+        """
+        bp_kwargs = dict(camera_names=list(camera_names), with_clearance=with_clearance)
+        stream, rrd, warnings = open_stream(
+            args, out_dir, recording_id=recording_id, blueprint=make_blueprint(**bp_kwargs)
+        )
+        self = cls(stream, batched=batched)
+        self.rrd_path = rrd
+        self.warnings = warnings
+        self._cameras = list(camera_names)
+        self._blueprint_kwargs = bp_kwargs
+        if recording_name:
+            stream.send_recording_name(recording_name)
+        return self
+
+    def _p(self, *parts: str) -> str:
+        return _join(self.prefix, *parts)
+
+    # ----- static data
+
+    def _log_static(self) -> None:
+        if self._static_done:
+            return
+        self._static_done = True
+        log = self.stream.log
+        # z down: the needle enters along +z into the tissue below the skin (z = 0).
+        log(self._p("world"), rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+        log(self._p("world/needle/tip"), rr.TransformAxes3D(self._tip_axis_length), static=True)
+        path_color = self._color or _PATH_COLOR
+        for sub, color in (("path", path_color), ("path_estimate", _PATH_ESTIMATE_COLOR)):
+            log(
+                self._p("world/needle", sub),
+                rr.LineStrips3D.from_fields(radii=[self._path_radius], colors=[color]),
+                static=True,
+            )
+        tag = f" ({self._name})" if self._name else ""
+        true_color = self._color or _TRUE_COLOR
+        for true, est, sub in _STATE_SERIES:
+            log(
+                self._p("plots", sub, "true"),
+                rr.SeriesLines(colors=[true_color], names=[f"{true}{tag}"]),
+                static=True,
+            )
+            log(self._p("plots", sub, "estimate"),
+                rr.SeriesLines(colors=[_ESTIMATE_COLOR], names=[f"{est}{tag}"], widths=[1.5]),
+                static=True)  # fmt: skip
+        log(
+            self._p("plots/control/u"),
+            rr.SeriesLines(colors=[self._color or _CONTROL_COLOR], names=[f"u{tag}"]),
+            static=True,
+        )
+        log(self._p("plots/clearance/min"),
+            rr.SeriesLines(colors=[self._color or _CLEARANCE_COLOR], names=[f"clearance{tag}"]),
+            static=True)  # fmt: skip
+        log(self._p("plots/layer"), rr.SeriesPoints(names=[f"layer{tag}"], marker_sizes=[1.5]),
+            static=True)  # fmt: skip
+
+    def log_scene(self, model, data=None) -> list[str]:
+        """Log the MJCF model's geoms once, static, in the world frame.
+
+        Returns the names of geoms that could not be drawn (also added to ``warnings``).
+        """
+        self._log_static()
+        parts, skipped = scene_archetypes(model, data)
+        for category, name, arch in parts:
+            if category == "target" and name.lower() == "target":
+                path = self._p("world/target")
+            else:
+                path = self._p("world", category, name)
+            self.stream.log(path, arch, static=True)
+        notes = [f"rerun: geom not drawn: {s}" for s in skipped]
+        self.warnings.extend(notes)
+        return notes
+
+    def log_planned_path(
+        self, name: str, points, *, step: int | None = None, l: float | None = None
+    ) -> None:
+        """Log a planned path (points (M, 3), m) at ``world/planned/<name>``.
+
+        Static when neither ``step`` nor ``l`` is given, else at that time (a replanned
+        path replaces the previous one from then on).
+        """
+        pts = np.asarray(points, float).reshape(-1, 3)
+        arch = rr.LineStrips3D([pts], radii=[self._path_radius], colors=[_PLANNED_COLOR])
+        path = self._p("world/planned", name)
+        if step is None and l is None:
+            self.stream.log(path, arch, static=True)
+            return
+        if step is not None:
+            self.stream.set_time("step", sequence=int(step))
+        if l is not None:
+            self.stream.set_time("l", duration=float(l))
+        self.stream.log(path, arch)
+
+    # ----- time-varying data
+
+    def _series(self, path: str, steps, ls, values) -> None:
+        """One scalar series: send_columns (batched) or one rr.log per step."""
+        values = np.asarray(values, float)
+        if self.batched:
+            self.stream.send_columns(
+                path,
+                indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("l", duration=ls)],
+                columns=rr.Scalars.columns(scalars=values),
+            )
+        else:
+            for s, li, v in zip(steps.tolist(), ls.tolist(), values.tolist(), strict=True):
+                self.stream.set_time("step", sequence=s)
+                self.stream.set_time("l", duration=li)
+                self.stream.log(path, rr.Scalars(v))
+
+    def _rows(self, path: str, steps, ls, column_list, archetypes) -> None:
+        """Non-scalar per-step data: send_columns (batched) or rr.log per step."""
+        if self.batched:
+            self.stream.send_columns(
+                path,
+                indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("l", duration=ls)],
+                columns=column_list(),
+            )
+        else:
+            for s, li, arch in zip(steps.tolist(), ls.tolist(), archetypes(), strict=True):
+                self.stream.set_time("step", sequence=s)
+                self.stream.set_time("l", duration=li)
+                self.stream.log(path, arch)
+
+    def log_chunk(
+        self,
+        columns: Mapping[str, np.ndarray],
+        *,
+        events: Iterable[tuple[int, str]] = (),
+        frames: Iterable[tuple] = (),
+    ) -> None:
+        """Log a slice of consecutive steps (e.g. the last K steps of a live run).
+
+        ``columns`` as in :data:`REQUIRED_COLUMNS` (+ optional ``layer``, ``min_clearance``);
+        ``events`` (step, text) and ``frames`` (step, camera, HxWx3 uint8, tip (u, v) or
+        None) that belong to these or earlier steps. Logging a run in chunks gives the
+        same recording as :meth:`log_result` on the whole run.
+        """
+        self._log_static()
+        c = _as_columns(columns)
+        n = c["step"].shape[0]
+        if n:
+            steps = c["step"].astype(np.int64)
+            ls = c["l"].astype(float)
+            self._l_by_step.update(zip(steps.tolist(), ls.tolist(), strict=True))
+            self._log_pose_and_paths(c, steps, ls)
+            for true, est, sub in _STATE_SERIES:
+                self._series(self._p("plots", sub, "true"), steps, ls, c[true])
+                self._series(self._p("plots", sub, "estimate"), steps, ls, c[est])
+            self._series(self._p("plots/control/u"), steps, ls, c["u"])
+            if "min_clearance" in c:
+                v = c["min_clearance"].astype(float)
+                ok = np.isfinite(v)
+                if ok.any():
+                    self._series(self._p("plots/clearance/min"), steps[ok], ls[ok], v[ok])
+            if "layer" in c:
+                self._series(self._p("plots/layer"), steps, ls, c["layer"])
+        self._log_events(list(events))
+        self._log_frames(list(frames))
+
+    def log_result(
+        self,
+        columns: Mapping[str, np.ndarray],
+        *,
+        events: Iterable[tuple[int, str]] = (),
+        frames: Iterable[tuple] = (),
+    ) -> None:
+        """Log a whole run at once (same recording as logging it chunk by chunk)."""
+        self.log_chunk(columns, events=events, frames=frames)
+
+    def _log_pose_and_paths(self, c, steps, ls) -> None:
+        p = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
+        R = _rotation_from_euler(c["alpha"], c["beta"], c["gamma"])
+        q = _quat_xyzw_from_matrix(R)
+
+        def tip_rows():
+            for pi, qi in zip(p, q, strict=True):
+                yield rr.Transform3D(translation=pi, quaternion=qi)
+
+        tip_columns = lambda: rr.Transform3D.columns(translation=p, quaternion=q)  # noqa: E731
+        self._rows(self._p("world/needle/tip"), steps, ls, tip_columns, tip_rows)
+        p_hat = np.column_stack([c["x_hat"], c["y"], c["z"]]).astype(float)
+        for sub, pts, attr in (
+            ("path", p, "_last_point"),
+            ("path_estimate", p_hat, "_last_point_hat"),
+        ):
+            prev = getattr(self, attr)
+            start = np.vstack([pts[:1] if prev is None else prev[None], pts[:-1]])
+            seg = np.stack([start, pts], axis=1)  # (n, 2, 3): segment from the previous step
+            setattr(self, attr, pts[-1].copy())
+            self._rows(
+                self._p("world/needle", sub), steps, ls,
+                lambda seg=seg: rr.LineStrips3D.columns(strips=seg),
+                lambda seg=seg: (rr.LineStrips3D.from_fields(strips=[s]) for s in seg),
+            )  # fmt: skip
+
+    def _set_time_of(self, step: int) -> None:
+        self.stream.set_time("step", sequence=int(step))
+        if int(step) in self._l_by_step:
+            self.stream.set_time("l", duration=self._l_by_step[int(step)])
+
+    def _log_events(self, events: list[tuple[int, str]]) -> None:
+        if not events:
+            return
+        steps = np.array([int(s) for s, _ in events], np.int64)
+        texts = [str(t) for _, t in events]
+        known = [s in self._l_by_step for s in steps.tolist()]
+        if all(known):
+            ls = np.array([self._l_by_step[s] for s in steps.tolist()])
+            self.stream.send_columns(
+                self._p("events"),
+                indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("l", duration=ls)],
+                columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)),
+            )
+        else:  # an event before any step was logged: only its step is known
+            for s, t in zip(steps.tolist(), texts, strict=True):
+                self._set_time_of(s)
+                self.stream.log(self._p("events"), rr.TextLog(t, level="INFO"))
+
+    def _log_frames(self, frames: list[tuple]) -> None:
+        new_camera = False
+        for step, camera, image, tip in frames:
+            cam = str(camera)
+            if cam not in self._cameras:
+                self._cameras.append(cam)
+                new_camera = True
+            self._set_time_of(step)
+            base = self._p("cameras", cam, "image")
+            self.stream.log(base, rr.Image(np.asarray(image)))
+            pts = np.zeros((0, 2)) if tip is None else np.asarray(tip, float).reshape(1, 2)
+            # An empty batch clears the previous detection when the tip was not found.
+            self.stream.log(_join(base, "tip"), rr.Points2D(pts, radii=[3.0], colors=[(255, 0, 0)]))
+        if new_camera and self._blueprint_kwargs is not None:
+            self._blueprint_kwargs["camera_names"] = list(self._cameras)
+            self.stream.send_blueprint(make_blueprint(**self._blueprint_kwargs))
+
+    # ----- end
+
+    def close(self) -> list[str]:
+        """Flush and close every sink. Returns warnings (a viewer that went away)."""
+        notes: list[str] = []
+        try:
+            self.stream.flush(timeout_sec=10.0)
+        except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
+            notes.append(f"rerun: flushing to the viewer failed ({exc}); the file is complete")
+        self.stream.disconnect()
+        self.warnings.extend(notes)
+        return notes

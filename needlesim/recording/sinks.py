@@ -1,0 +1,123 @@
+"""Sinks: the .rrd file, and a viewer beside it (spawned, at a URL, or served)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import sys
+from pathlib import Path
+from urllib.parse import urlparse
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+APPLICATION_ID = "needlesim"
+DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
+RRD_NAME = "run.rrd"
+
+
+def add_sink_args(parser: argparse.ArgumentParser) -> None:
+    """Add Rerun's standard script flags to ``parser`` (wraps :func:`rr.script_add_args`).
+
+    Adds ``--headless`` (no viewer), ``--connect`` (stream to a running viewer, at ``--url``
+    or the default ``rerun+http://127.0.0.1:9876/proxy``), ``--serve`` (host gRPC + a web
+    viewer), ``--url URL``, ``--save PATH`` (the .rrd path instead of ``DIR/run.rrd``) and
+    ``--stdout`` (not supported by needlesim: gives a warning).
+    """
+    rr.script_add_args(parser)
+
+
+def _grpc_reachable(url: str, timeout: float = 0.5) -> str | None:
+    """None if something accepts TCP connections at the URL's host:port, else the reason.
+
+    Rerun's GrpcSink never fails to construct: it retries in the background, blocks
+    ``set_sinks`` for ~5 s and raises only on flush. Probing first gives a prompt warning.
+    """
+    parsed = urlparse(url)
+    if parsed.scheme not in ("rerun", "rerun+http", "rerun+https") or parsed.path != "/proxy":
+        return f"not a Rerun gRPC URL (want rerun+http://HOST:PORT/proxy): {url}"
+    host = parsed.hostname or "127.0.0.1"
+    port = parsed.port or (443 if parsed.scheme == "rerun+https" else 9876)
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return None
+    except OSError as exc:
+        return f"nobody listens at {host}:{port} ({exc.strerror or exc})"
+
+
+def _display_available() -> bool:
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def open_stream(
+    args: argparse.Namespace | None,
+    out_dir: str | os.PathLike | None,
+    *,
+    application_id: str = APPLICATION_ID,
+    recording_id: str | None = None,
+    blueprint: rrb.Blueprint | None = None,
+) -> tuple[rr.RecordingStream, Path | None, list[str]]:
+    """Open a recording stream with the sinks the flags ask for.
+
+    The file is always written when there is a path for it: ``--save PATH`` or else
+    ``out_dir/run.rrd``. A viewer is added beside it: ``--connect`` (at ``--url``),
+    ``--serve`` (gRPC server + web viewer) or, unless ``--headless``, a spawned viewer
+    (only when a display is available). A viewer that cannot be reached gives a warning
+    and the file is still written; this function never raises for a viewer problem.
+
+    Returns (stream, rrd path or None, warnings).
+    """
+    warnings: list[str] = []
+    get = (lambda k, d=None: getattr(args, k, d)) if args is not None else (lambda k, d=None: d)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+
+    rrd: Path | None = None
+    if get("save"):
+        rrd = Path(get("save"))
+    elif out_dir is not None:
+        rrd = Path(out_dir) / RRD_NAME
+    sinks: list = []
+    if rrd is not None:
+        rrd.parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(rrd)))
+
+    if get("stdout"):
+        warnings.append("rerun: --stdout is not supported by needlesim; use --save or --connect")
+    if get("serve"):
+        try:
+            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=9876)
+            sinks.append(server)
+            rec.set_sinks(*sinks, default_blueprint=blueprint)
+            rr.serve_web_viewer(open_browser=True, connect_to=DEFAULT_GRPC_URL)
+            return rec, rrd, warnings
+        except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
+            sinks = sinks[:-1]
+            warnings.append(f"rerun: could not serve a web viewer ({exc}); writing {rrd} only")
+    elif get("connect") or get("url"):
+        url = get("url") or DEFAULT_GRPC_URL
+        reason = _grpc_reachable(url)
+        if reason is None:
+            sinks.append(rr.GrpcSink(url))
+        else:
+            warnings.append(f"rerun: no viewer at {url}: {reason}; writing {rrd} only")
+    elif not get("headless", args is None) and args is not None:
+        if not _display_available():
+            warnings.append(
+                f"rerun: no display to spawn a viewer on; writing {rrd} only"
+                " (--headless silences this)"
+            )
+        else:
+            try:
+                rr.spawn(port=9876, connect=False, hide_welcome_screen=True)
+                sinks.append(rr.GrpcSink(DEFAULT_GRPC_URL))
+            except Exception as exc:  # noqa: BLE001
+                warnings.append(f"rerun: could not spawn a viewer ({exc}); writing {rrd} only")
+    if not sinks:
+        warnings.append("rerun: no file and no viewer; the recording goes nowhere")
+        rec.memory_recording()  # keep the stream valid; the data is discarded with it
+    else:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+    return rec, rrd, warnings
