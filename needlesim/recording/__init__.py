@@ -28,7 +28,7 @@ durations is 1 nm of insertion, far below anything the model resolves.
 
 Entity paths (all below an optional ``prefix``, used to overlay several runs)
 ----------------------------------------------------------------------------------
-``world``                                 static ViewCoordinates (x right, y forward, z down)
+``/``                                     static ViewCoordinates RIGHT_HAND_Z_DOWN (z = depth)
 ``world/tissue/<geom>``                   tissue layers from the MJCF model, translucent
 ``world/obstacles/<geom>``                obstacles (vessels, bones, organs)
 ``world/target`` or ``world/target/<geom>`` the target
@@ -62,7 +62,14 @@ from .scene import (
     classify_geom,
     scene_archetypes,
 )
-from .sinks import APPLICATION_ID, DEFAULT_GRPC_URL, RRD_NAME, add_sink_args, open_stream
+from .sinks import (
+    APPLICATION_ID,
+    DEFAULT_GRPC_URL,
+    RRD_NAME,
+    add_sink_args,
+    close_stream,
+    open_stream,
+)
 
 __all__ = [
     "APPLICATION_ID",
@@ -75,6 +82,7 @@ __all__ = [
     "Recorder",
     "add_sink_args",
     "classify_geom",
+    "close_stream",
     "make_blueprint",
     "open_stream",
     "scene_archetypes",

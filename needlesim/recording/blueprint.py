@@ -38,7 +38,8 @@ def make_blueprint(
     view3d = rrb.Spatial3DView(
         name="Needle in tissue",
         origin="/",
-        contents=[f"/{_join(p, 'world')}/**" for p in prefixes],
+        # A scene shared by overlaid runs is logged once at /world.
+        contents=sorted({f"/{_join(p, 'world')}/**" for p in (*prefixes, "")}),
         time_ranges=upto_cursor,
     )
     left: list = [view3d]
@@ -48,11 +49,16 @@ def make_blueprint(
             for c in camera_names
         ]
         left.append(rrb.Horizontal(*cams))
-    left.append(rrb.TextLogView(name="Events", contents=paths("events").copy() or None))
+    left.append(rrb.TextLogView(name="Events", contents=paths("events")))
     shares = [3, 2, 1] if camera_names else [4, 1]
 
     def ts(name: str, sub: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin="/", contents=paths(_join("plots", sub)))
+        return rrb.TimeSeriesView(
+            name=name,
+            origin="/",
+            contents=paths(_join("plots", sub)),
+            plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop),
+        )
 
     states = rrb.Vertical(
         ts("x (m): true / estimate", "states/x"),

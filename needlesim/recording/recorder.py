@@ -12,7 +12,7 @@ import rerun as rr
 
 from .blueprint import _join, make_blueprint
 from .scene import scene_archetypes
-from .sinks import open_stream
+from .sinks import close_stream, open_stream
 
 try:  # The core's converter, once it is on main; the local copy below is identical.
     from needlesim.kinematics import rotation_from_euler as _rotation_from_euler_core
@@ -53,6 +53,10 @@ def _rotation_from_euler(alpha, beta, gamma) -> np.ndarray:
     R[:, 1] = np.stack([ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb], axis=-1)
     R[:, 2] = np.stack([sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb], axis=-1)
     return R
+
+
+def _lighter(rgb: tuple[int, int, int], amount: float = 0.5) -> tuple[int, int, int]:
+    return tuple(int(round(c + (255 - c) * amount)) for c in rgb)
 
 
 def _quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -165,10 +169,12 @@ class Recorder:
         self._static_done = True
         log = self.stream.log
         # z down: the needle enters along +z into the tissue below the skin (z = 0).
-        log(self._p("world"), rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+        # Logged at the root: the blueprint's 3D view has origin "/" (to overlay runs).
+        log("/", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
         log(self._p("world/needle/tip"), rr.TransformAxes3D(self._tip_axis_length), static=True)
         path_color = self._color or _PATH_COLOR
-        for sub, color in (("path", path_color), ("path_estimate", _PATH_ESTIMATE_COLOR)):
+        est_path_color = _PATH_ESTIMATE_COLOR if self._color is None else _lighter(self._color)
+        for sub, color in (("path", path_color), ("path_estimate", est_path_color)):
             log(
                 self._p("world/needle", sub),
                 rr.LineStrips3D.from_fields(radii=[self._path_radius], colors=[color]),
@@ -176,6 +182,8 @@ class Recorder:
             )
         tag = f" ({self._name})" if self._name else ""
         true_color = self._color or _TRUE_COLOR
+        # Overlaid runs: each run's estimates in a lighter shade of its colour.
+        est_color = _ESTIMATE_COLOR if self._color is None else _lighter(self._color)
         for true, est, sub in _STATE_SERIES:
             log(
                 self._p("plots", sub, "true"),
@@ -183,7 +191,7 @@ class Recorder:
                 static=True,
             )
             log(self._p("plots", sub, "estimate"),
-                rr.SeriesLines(colors=[_ESTIMATE_COLOR], names=[f"{est}{tag}"], widths=[1.5]),
+                rr.SeriesLines(colors=[est_color], names=[f"{est}{tag}"], widths=[1.5]),
                 static=True)  # fmt: skip
         log(
             self._p("plots/control/u"),
@@ -380,11 +388,6 @@ class Recorder:
 
     def close(self) -> list[str]:
         """Flush and close every sink. Returns warnings (a viewer that went away)."""
-        notes: list[str] = []
-        try:
-            self.stream.flush(timeout_sec=10.0)
-        except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
-            notes.append(f"rerun: flushing to the viewer failed ({exc}); the file is complete")
-        self.stream.disconnect()
+        notes = close_stream(self.stream)
         self.warnings.extend(notes)
         return notes

@@ -103,7 +103,8 @@ def open_stream(
             sinks.append(rr.GrpcSink(url))
         else:
             warnings.append(f"rerun: no viewer at {url}: {reason}; writing {rrd} only")
-    elif not get("headless", args is None) and args is not None:
+    elif args is not None and not get("headless") and not get("save"):
+        # As in rr.script_setup: --save alone means a file and no viewer.
         if not _display_available():
             warnings.append(
                 f"rerun: no display to spawn a viewer on; writing {rrd} only"
@@ -121,3 +122,14 @@ def open_stream(
     else:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     return rec, rrd, warnings
+
+
+def close_stream(stream: rr.RecordingStream, timeout_sec: float = 10.0) -> list[str]:
+    """Flush and close every sink of ``stream``; returns warnings instead of raising."""
+    notes: list[str] = []
+    try:
+        stream.flush(timeout_sec=timeout_sec)
+    except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
+        notes.append(f"rerun: flushing to the viewer failed ({exc}); the file is complete")
+    stream.disconnect()
+    return notes
