@@ -1,0 +1,506 @@
+"""Tests of the Rerun recording against the real Rerun SDK and viewer (no mocks).
+
+Recordings are read back with Rerun's own reader (``rerun.chunk.RrdReader``; the 0.41
+SDK has no ``rerun.dataframe`` any more, and its DataFusion readers need the optional
+``datafusion`` package).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from needlesim.recording import (
+    REQUIRED_COLUMNS,
+    Recorder,
+    add_sink_args,
+    classify_geom,
+    open_stream,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+SCREENSHOT = Path("/work/shared/tools/rerun-screenshot")
+
+# float32 storage: Rerun keeps translations, quaternions, half sizes and line strips as
+# float32. For values below 1 m the float32 spacing is below 6e-8 m, so 1e-7 m (absolute)
+# is the rounding of the storage and nothing else.
+F32_ATOL = 1e-7
+# The l timeline is a duration in integer nanoseconds (1 s standing for 1 m): rounding
+# to the nearest ns is at most 0.5e-9 m.
+L_ATOL = 0.5e-9
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+def helix_columns(n: int = 240, dl: float = 1e-3, kappa: float = 4.0) -> dict[str, np.ndarray]:
+    """A consistent closed-form run: a planar arc of curvature kappa in the y-z plane.
+
+    With beta = gamma = 0 and u = 0 the model rows of model.md section 1 reduce to
+    x' = 0, y' = -sin(alpha), z' = cos(alpha), alpha' = kappa, so
+    alpha = kappa l, y = (cos(kappa l) - 1) / kappa, z = sin(kappa l) / kappa.
+    The observer columns are made-up but distinct from the true ones.
+    """
+    l = np.arange(n) * dl
+    alpha = kappa * l
+    zero = np.zeros(n)
+    x = np.full(n, 2e-3)
+    return {
+        "step": np.arange(n, dtype=np.int64),
+        "l": l,
+        "x": x,
+        "y": (np.cos(alpha) - 1.0) / kappa,
+        "z": np.sin(alpha) / kappa,
+        "alpha": alpha,
+        "beta": zero + 0.1 * np.sin(30 * l),  # not consistent with x' = 0; tests the rotation
+        "gamma": zero + 0.2 * np.cos(20 * l),
+        "u": 0.5 * np.sin(25 * l),
+        "kappa": np.full(n, kappa),
+        "kappa_hat": kappa * (1.0 - np.exp(-l / 0.05)) + 1.0 / 3.0,  # not float32-exact
+        "x_hat": x + 1e-3 * np.exp(-l / 0.02),
+        "beta_hat": 0.1 * np.sin(30 * l) + 0.01,
+        "gamma_hat": 0.2 * np.cos(20 * l) - 0.01,
+        "min_clearance": np.where(l > 0.1, 0.03 - 0.1 * l, np.nan),
+        "layer": (l > 0.12).astype(np.int64),
+    }
+
+
+MJCF = """
+<mujoco model="recording_test">
+  <compiler angle="radian"/>
+  <worldbody>
+    <geom name="tissue_fat" type="box" size="0.05 0.04 0.01" pos="0 -0.03 0.01"
+          rgba="1 0.8 0.6 1"/>
+    <geom name="layer_muscle" type="box" size="0.05 0.04 0.04" pos="0 -0.03 0.06"
+          rgba="0.8 0.3 0.3 1"/>
+    <body name="vessel_body" pos="0.0 -0.05 0.08" euler="0 1.5707963 0">
+      <geom name="vessel_a" type="capsule" size="0.004 0.03" rgba="0.2 0.2 0.9 1"/>
+    </body>
+    <geom name="bone_b" type="ellipsoid" size="0.01 0.02 0.008" pos="0.02 -0.02 0.09"
+          rgba="0.9 0.9 0.8 1"/>
+    <geom name="organ_c" type="cylinder" size="0.006 0.01" pos="-0.02 -0.02 0.05"/>
+    <geom name="target" type="sphere" size="0.004" pos="0 -0.06 0.1" rgba="0 1 0 1"/>
+    <geom name="floor" type="plane" size="0 0 1" pos="0 0 0.2"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def scene():
+    model = mujoco.MjModel.from_xml_string(MJCF)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def args_for(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_sink_args(parser)
+    return parser.parse_args(list(argv))
+
+
+def read_rrd(path: Path) -> dict[str, dict[str, list]]:
+    """entity path -> {column name -> values}, chunks concatenated in step order.
+
+    Static chunks go under the entity path + "#static".
+    """
+    out: dict[str, dict[str, list]] = {}
+    for chunk in RrdReader(path).stream():
+        rb = chunk.to_record_batch()
+        d = {}
+        for field, column in zip(rb.schema, rb.columns, strict=True):
+            if field.name in ("rerun.controls.RowId", "log_time", "log_tick"):
+                continue  # row ids, and the timelines only rr.log adds
+            if pa.types.is_duration(field.type) or pa.types.is_timestamp(field.type):
+                column = column.cast(pa.int64())  # nanoseconds, exactly
+            d[field.name] = column.to_pylist()
+        key = chunk.entity_path + ("#static" if chunk.is_static else "")
+        slot = out.setdefault(key, {})
+        for name, values in d.items():
+            slot.setdefault(name, []).extend(values)
+    for slot in out.values():  # put every entity's rows in step order
+        if "step" in slot:
+            order = np.argsort(slot["step"], kind="stable")
+            for name in slot:
+                slot[name] = [slot[name][i] for i in order]
+    return out
+
+
+def write_run(path: Path, cols, *, chunk: int | None = None, batched: bool = True, **kw):
+    rec = Recorder.from_args(args_for("--headless", "--save", str(path)), None, batched=batched)
+    if chunk is None:
+        rec.log_result(cols, **kw)
+    else:
+        n = len(cols["step"])
+        for k in range(0, n, chunk):
+            sl = {key: v[k : k + chunk] for key, v in cols.items()}
+            ev = [e for e in kw.get("events", []) if k <= e[0] < k + chunk]
+            fr = [f for f in kw.get("frames", []) if k <= f[0] < k + chunk]
+            rec.log_chunk(sl, events=ev, frames=fr)
+    assert rec.close() == []
+    return rec
+
+
+def scalar_column(data, entity) -> np.ndarray:
+    return np.array([v[0] for v in data[entity]["Scalars:scalars"]], float)
+
+
+# --------------------------------------------------------------------------- values
+
+
+def test_values_round_trip(tmp_path):
+    cols = helix_columns()
+    events = [(0, "insertion starts"), (120, "layer 1 entered")]
+    write_run(tmp_path / "run.rrd", cols, events=events)
+    data = read_rrd(tmp_path / "run.rrd")
+
+    expected = {
+        "/world/needle/tip",
+        "/world/needle/path",
+        "/world/needle/path_estimate",
+        "/plots/states/x/true",
+        "/plots/states/x/estimate",
+        "/plots/states/beta/true",
+        "/plots/states/beta/estimate",
+        "/plots/states/gamma/true",
+        "/plots/states/gamma/estimate",
+        "/plots/curvature/true",
+        "/plots/curvature/estimate",
+        "/plots/control/u",
+        "/plots/clearance/min",
+        "/plots/layer",
+        "/events",
+    }
+    assert expected <= set(data)
+
+    # Scalars are float64 in Rerun: the logged series equal the input exactly.
+    for entity, key in [
+        ("/plots/curvature/estimate", "kappa_hat"),
+        ("/plots/curvature/true", "kappa"),
+        ("/plots/states/x/estimate", "x_hat"),
+        ("/plots/states/gamma/true", "gamma"),
+        ("/plots/control/u", "u"),
+    ]:
+        np.testing.assert_array_equal(scalar_column(data, entity), cols[key])
+    kh = data["/plots/curvature/estimate"]
+    np.testing.assert_array_equal(kh["step"], cols["step"])
+    l_logged = np.array(kh["l"], np.int64) * 1e-9  # ns -> m (1 s standing for 1 m)
+    np.testing.assert_allclose(l_logged, cols["l"], rtol=0, atol=L_ATOL + 1e-15)
+
+    # Clearance: the nan rows are left out, the others are exact.
+    ok = np.isfinite(cols["min_clearance"])
+    clear = data["/plots/clearance/min"]
+    np.testing.assert_array_equal(clear["step"], cols["step"][ok])
+    np.testing.assert_array_equal(
+        scalar_column(data, "/plots/clearance/min"), cols["min_clearance"][ok]
+    )
+
+    # Tip pose: translation = (x, y, z); the quaternion turns e3 into the needle axis R e3.
+    tip = data["/world/needle/tip"]
+    trans = np.array([v[0] for v in tip["Transform3D:translation"]])
+    np.testing.assert_allclose(
+        trans, np.column_stack([cols["x"], cols["y"], cols["z"]]), rtol=0, atol=F32_ATOL
+    )
+    quat = np.array([v[0] for v in tip["Transform3D:quaternion"]], float)  # (x, y, z, w)
+    from scipy.spatial.transform import Rotation
+
+    axis = Rotation.from_quat(quat).apply([0.0, 0.0, 1.0])
+    a, b = cols["alpha"], cols["beta"]
+    needle_axis = np.column_stack([np.sin(b), -np.sin(a) * np.cos(b), np.cos(a) * np.cos(b)])
+    # quaternion stored as float32: error of a unit quaternion component <= 6e-8, doubled
+    # by the rotation, so 1e-6 leaves a safe margin and still catches any wrong convention.
+    np.testing.assert_allclose(axis, needle_axis, rtol=0, atol=1e-6)
+
+    # Paths: segment i runs from point i-1 to point i (the first one is degenerate).
+    p = np.column_stack([cols["x"], cols["y"], cols["z"]])
+    seg = np.array([v[0] for v in data["/world/needle/path"]["LineStrips3D:strips"]])
+    assert seg.shape == (len(p), 2, 3)
+    np.testing.assert_allclose(seg[:, 1], p, atol=F32_ATOL, rtol=0)
+    np.testing.assert_allclose(seg[1:, 0], p[:-1], atol=F32_ATOL, rtol=0)
+    est = np.array([v[0] for v in data["/world/needle/path_estimate"]["LineStrips3D:strips"]])
+    np.testing.assert_allclose(est[:, 1, 0], cols["x_hat"], atol=F32_ATOL, rtol=0)
+    np.testing.assert_allclose(est[:, 1, 1:], p[:, 1:], atol=F32_ATOL, rtol=0)
+
+    ev = data["/events"]
+    assert [t[0] for t in ev["TextLog:text"]] == [t for _, t in events]
+    assert ev["step"] == [s for s, _ in events]
+
+    # The blueprint travels inside the file.
+    assert RrdReader(tmp_path / "run.rrd").blueprints()
+
+
+def _comparable(data):
+    return {
+        e: {k: v for k, v in cols.items()}
+        for e, cols in data.items()
+        if not e.startswith("/__properties")
+    }
+
+
+def test_chunks_and_per_row_logging_give_the_same_recording(tmp_path):
+    cols = helix_columns(n=200)
+    events = [(3, "a"), (77, "b"), (150, "c")]
+    img = np.zeros((8, 10, 3), np.uint8)
+    frames = [(10, "us", img, (4.0, 5.0)), (90, "us", img + 50, None)]
+    write_run(tmp_path / "whole.rrd", cols, events=events, frames=frames)
+    write_run(tmp_path / "chunks.rrd", cols, chunk=37, events=events, frames=frames)
+    write_run(tmp_path / "rows.rrd", cols, chunk=64, batched=False, events=events, frames=frames)
+    whole = _comparable(read_rrd(tmp_path / "whole.rrd"))
+    assert "/cameras/us/image/tip" in whole
+    # The tip that was not detected is an empty batch, which clears the previous point.
+    assert whole["/cameras/us/image/tip"]["Points2D:positions"][1] == []
+    for other in ("chunks.rrd", "rows.rrd"):
+        data = _comparable(read_rrd(tmp_path / other))
+        assert set(data) == set(whole), other
+        for entity, columns in whole.items():
+            assert data[entity] == columns, (other, entity)
+
+
+def test_validation_names_missing_columns():
+    cols = helix_columns(n=5)
+    del cols["kappa_hat"]
+    stream, _, _ = open_stream(None, None)
+    with pytest.raises(ValueError, match="missing \\['kappa_hat'\\]"):
+        Recorder(stream).log_result(cols)
+    assert "kappa_hat" in REQUIRED_COLUMNS
+
+
+# --------------------------------------------------------------------------- scene
+
+
+def test_classifier():
+    assert classify_geom("tissue_fat") == "tissue"
+    assert classify_geom("Layer_2") == "tissue"
+    assert classify_geom("vessel_aorta") == "obstacles"
+    assert classify_geom("bone_rib") == "obstacles"
+    assert classify_geom("organ_liver") == "obstacles"
+    assert classify_geom("target") == "target"
+    assert classify_geom("floor") == "other"
+    assert classify_geom("") == "other"
+
+
+def test_static_scene_from_mjcf(tmp_path):
+    model, data = scene()
+    rec = Recorder.from_args(args_for("--headless", "--save", str(tmp_path / "s.rrd")), None)
+    assert rec.log_scene(model, data) == []
+    rec.log_result(helix_columns(n=20))
+    rec.close()
+    out = read_rrd(tmp_path / "s.rrd")
+
+    def gid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    box = out["/world/tissue/tissue_fat#static"]
+    # half sizes are stored as float32; the model's are float64 (see F32_ATOL).
+    np.testing.assert_allclose(
+        box["Boxes3D:half_sizes"][0][0], model.geom_size[gid("tissue_fat")], rtol=0, atol=F32_ATOL
+    )
+    np.testing.assert_allclose(
+        box["Boxes3D:centers"][0][0], data.geom_xpos[gid("tissue_fat")], rtol=0, atol=F32_ATOL
+    )
+    assert box["Boxes3D:colors"][0][0] & 0xFF <= 64  # tissue is translucent (alpha <= 25 %)
+    assert "/world/tissue/layer_muscle#static" in out
+
+    sphere = out["/world/target#static"]  # the geom called "target" is the target itself
+    np.testing.assert_allclose(sphere["Ellipsoids3D:half_sizes"][0][0], [0.004] * 3, atol=F32_ATOL)
+    assert sphere["Ellipsoids3D:colors"][0][0] == 0x00FF00FF  # rgba 0 1 0 1, opaque
+
+    ell = out["/world/obstacles/bone_b#static"]
+    np.testing.assert_allclose(
+        ell["Ellipsoids3D:half_sizes"][0][0], [0.01, 0.02, 0.008], atol=F32_ATOL
+    )
+
+    # The capsule lies along world x (body rotated pi/2 about y): Rerun's capsule starts
+    # at its translation and runs along its local +z for `length` = 2 * half-length.
+    cap = out["/world/obstacles/vessel_a#static"]
+    assert cap["Capsules3D:lengths"][0][0] == pytest.approx(0.06, abs=F32_ATOL)
+    assert cap["Capsules3D:radii"][0][0] == pytest.approx(0.004, abs=F32_ATOL)
+    start = np.array(cap["Capsules3D:translations"][0][0])
+    np.testing.assert_allclose(start, [-0.03, -0.05, 0.08], atol=1e-6)  # pi/2 given to 8 digits
+    q = np.array(cap["Capsules3D:quaternions"][0][0])  # (x, y, z, w)
+    from scipy.spatial.transform import Rotation
+
+    np.testing.assert_allclose(Rotation.from_quat(q).apply([0, 0, 1]), [1, 0, 0], atol=1e-6)
+
+    cyl = out["/world/obstacles/organ_c#static"]
+    assert cyl["Cylinders3D:lengths"][0][0] == pytest.approx(0.02, abs=F32_ATOL)
+    plane = out["/world/other/floor#static"]  # infinite plane drawn 0.1 m wide, flat
+    np.testing.assert_allclose(plane["Boxes3D:half_sizes"][0][0], [0.1, 0.1, 0.0], atol=F32_ATOL)
+
+
+# --------------------------------------------------------------------------- sinks
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_viewer_warns_and_still_writes_the_file(tmp_path):
+    url = f"rerun+http://127.0.0.1:{_free_port()}/proxy"
+    t0 = time.perf_counter()
+    rec = Recorder.from_args(args_for("--connect", "--url", url), tmp_path)
+    rec.log_result(helix_columns(n=50))
+    notes = rec.close()
+    elapsed = time.perf_counter() - t0
+    assert len(rec.warnings) == 1 and url in rec.warnings[0], rec.warnings
+    assert notes == []
+    # A GrpcSink to nobody blocks set_sinks ~5 s and raises on flush; the probe avoids it.
+    assert elapsed < 4.0
+    data = read_rrd(tmp_path / "run.rrd")
+    np.testing.assert_array_equal(
+        scalar_column(data, "/plots/curvature/estimate"), helix_columns(n=50)["kappa_hat"]
+    )
+
+
+def test_file_and_live_viewer_at_the_same_time(tmp_path):
+    """--connect to a real gRPC proxy (the `rerun` binary, no window): no warning, full file."""
+    port = _free_port()
+    proxy = subprocess.Popen(
+        [str(VENV_BIN / "rerun"), "--serve-grpc", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.time() + 20
+        while time.time() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        rec = Recorder.from_args(args_for("--connect", "--url", url), tmp_path)
+        rec.log_result(helix_columns(n=50))
+        assert rec.close() == []
+        assert rec.warnings == []
+    finally:
+        proxy.terminate()
+        proxy.wait(timeout=10)
+    data = read_rrd(tmp_path / "run.rrd")
+    assert len(data["/world/needle/tip"]["step"]) == 50
+
+
+def test_no_display_gives_a_warning_not_a_crash(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    if sys.platform in ("darwin", "win32"):
+        pytest.skip("a display is always assumed on macOS and Windows")
+    rec = Recorder.from_args(args_for(), tmp_path)  # default: spawn a viewer
+    rec.log_result(helix_columns(n=5))
+    rec.close()
+    assert any("no display" in w for w in rec.warnings)
+    assert (tmp_path / "run.rrd").stat().st_size > 0
+
+
+# --------------------------------------------------------------------------- viewer scripts
+
+
+def write_results(folder: Path, cols, controller: str) -> Path:
+    folder.mkdir(parents=True)
+    keys = list(cols)
+    table = np.column_stack([np.asarray(cols[k], float) for k in keys])
+    np.savetxt(folder / "trajectory.csv", table, delimiter=",", header=",".join(keys), comments="")
+    (folder / "summary.json").write_text(
+        json.dumps({"controller": controller, "events": [[0, "start"], [40, "done"]]})
+    )
+    return folder
+
+
+def run_script(name: str, *argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "viewer_scripts" / name), *argv],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+def test_viewer_scripts_save(tmp_path):
+    base = helix_columns(n=60)
+    adaptive = dict(base, kappa_hat=base["kappa_hat"] * 0.5)
+    a = write_results(tmp_path / "baseline", base, "baseline")
+    b = write_results(tmp_path / "adaptive", adaptive, "adaptive")
+
+    r = run_script("replay_results.py", str(a), "--save", str(tmp_path / "replay.rrd"))
+    assert r.returncode == 0, r.stderr
+    data = read_rrd(tmp_path / "replay.rrd")
+    # CSV round trip: np.savetxt writes 18 significant digits, so float64 survives exactly.
+    np.testing.assert_array_equal(
+        scalar_column(data, "/plots/curvature/estimate"), base["kappa_hat"]
+    )
+    assert [t[0] for t in data["/events"]["TextLog:text"]] == ["start", "done"]
+    assert "/summary#static" in data
+
+    r = run_script("overlay_runs.py", str(a), str(b), "--save", str(tmp_path / "both.rrd"))
+    assert r.returncode == 0, r.stderr
+    data = read_rrd(tmp_path / "both.rrd")
+    np.testing.assert_array_equal(
+        scalar_column(data, "/runs/adaptive/plots/curvature/estimate"), adaptive["kappa_hat"]
+    )
+    np.testing.assert_array_equal(
+        scalar_column(data, "/runs/baseline/plots/curvature/estimate"), base["kappa_hat"]
+    )
+    assert "/runs/baseline/world/needle/path" in data
+
+    r = run_script(
+        "open_recording.py", str(tmp_path / "both.rrd"), "--save", str(tmp_path / "again.rrd")
+    )
+    assert r.returncode == 0, r.stderr
+    again = read_rrd(tmp_path / "again.rrd")
+    assert set(again) == set(data)
+    assert RrdReader(tmp_path / "again.rrd").blueprints()
+
+    r = run_script("replay_results.py", str(tmp_path / "nowhere"), "--save", "x.rrd")
+    assert r.returncode == 2 and "trajectory.csv" in r.stderr
+
+
+# --------------------------------------------------------------------------- the real viewer
+
+
+def test_viewer_renders_the_recording(tmp_path):
+    if shutil.which("xvfb-run") is None and os.environ.get("CI", "").lower() != "true":
+        pytest.skip("xvfb-run is not installed (run /work/shared/tools/rerun-screenshot once)")
+    assert SCREENSHOT.is_file(), f"{SCREENSHOT} is missing"
+    model, data = scene()
+    rrd = tmp_path / "run.rrd"
+    rec = Recorder.from_args(args_for("--headless", "--save", str(rrd)), None, camera_names=["us"])
+    rec.log_scene(model, data)
+    yy, xx = np.mgrid[0:120, 0:160]
+    img = np.stack([xx * 255 // 160, yy * 255 // 120, np.full_like(xx, 90)], -1).astype(np.uint8)
+    rec.log_result(helix_columns(), events=[(0, "start")], frames=[(100, "us", img, (80, 60))])
+    rec.close()
+    png = tmp_path / "shot.png"
+    env = dict(os.environ, PATH=f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    r = subprocess.run(
+        [str(SCREENSHOT), str(rrd), str(png), "1280x800"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(png).convert("RGB"))
+    # A blank or single-colour window has std ~0 and a handful of colours; the dark
+    # viewer with plots, a 3D scene and a gradient image has std ~20+ and thousands.
+    assert pixels.std() > 8.0
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500
