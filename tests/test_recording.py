@@ -92,8 +92,12 @@ MJCF = """
     </body>
     <geom name="bone_b" type="ellipsoid" size="0.01 0.02 0.008" pos="0.02 -0.02 0.09"
           rgba="0.9 0.9 0.8 1"/>
-    <geom name="organ_c" type="cylinder" size="0.006 0.01" pos="-0.02 -0.02 0.05"/>
-    <geom name="target" type="sphere" size="0.004" pos="0 -0.06 0.1" rgba="0 1 0 1"/>
+    <geom name="organ_c" type="cylinder" size="0.006 0.01" pos="-0.02 -0.02 0.05"
+          euler="0.3 0.5 0.7"/>
+    <!-- As in models/: the target is a site; the needle's own geoms are not drawn. -->
+    <site name="target" type="sphere" size="0.004" pos="0 -0.06 0.1" rgba="0 1 0 1"/>
+    <geom name="needle_shaft_00_capsule" type="capsule" size="0.0005 0.01" pos="0 0 -0.01"/>
+    <geom name="probe" type="sphere" size="0.001" group="5"/>
     <geom name="floor" type="plane" size="0 0 1" pos="0 0 0.2"/>
   </worldbody>
 </mujoco>
@@ -291,6 +295,10 @@ def test_classifier():
     assert classify_geom("target") == "target"
     assert classify_geom("floor") == "other"
     assert classify_geom("") == "other"
+    assert classify_geom("needle_shaft_03_capsule") is None  # drawn from the columns
+    assert classify_geom("probe", group=5) is None  # models/README.md: never rendered
+    assert classify_geom("gel", group=1) == "tissue"  # the group decides when the name can't
+    assert classify_geom("tissue_x", group=2) == "tissue"  # the name wins over the group
 
 
 def test_static_scene_from_mjcf(tmp_path):
@@ -315,7 +323,8 @@ def test_static_scene_from_mjcf(tmp_path):
     assert box["Boxes3D:colors"][0][0] & 0xFF <= 64  # tissue is translucent (alpha <= 25 %)
     assert "/world/tissue/layer_muscle#static" in out
 
-    sphere = out["/world/target#static"]  # the geom called "target" is the target itself
+    assert not [e for e in out if "needle_shaft" in e or "probe" in e]
+    sphere = out["/world/target#static"]  # the site called "target" is the target itself
     np.testing.assert_allclose(sphere["Ellipsoids3D:half_sizes"][0][0], [0.004] * 3, atol=F32_ATOL)
     assert sphere["Ellipsoids3D:colors"][0][0] == 0x00FF00FF  # rgba 0 1 0 1, opaque
 
@@ -336,6 +345,18 @@ def test_static_scene_from_mjcf(tmp_path):
 
     np.testing.assert_allclose(Rotation.from_quat(q).apply([0, 0, 1]), [1, 0, 0], atol=1e-6)
 
+    # Every drawn primitive carries the geom's world rotation (a generic one for organ_c):
+    # this catches a (w, x, y, z) / (x, y, z, w) mix-up, which the capsule alone would not.
+    for name, arch in [
+        ("tissue_fat", "Boxes3D"),
+        ("vessel_a", "Capsules3D"),
+        ("bone_b", "Ellipsoids3D"),
+        ("organ_c", "Cylinders3D"),
+    ]:
+        entity = next(e for e in out if e.endswith(f"/{name}#static"))
+        qn = np.array(out[entity][f"{arch}:quaternions"][0][0], float)
+        Rq = Rotation.from_quat(qn).as_matrix()
+        np.testing.assert_allclose(Rq, data.geom_xmat[gid(name)].reshape(3, 3), atol=1e-6)
     cyl = out["/world/obstacles/organ_c#static"]
     assert cyl["Cylinders3D:lengths"][0][0] == pytest.approx(0.02, abs=F32_ATOL)
     plane = out["/world/other/floor#static"]  # infinite plane drawn 0.1 m wide, flat
@@ -417,7 +438,13 @@ def write_results(folder: Path, cols, controller: str) -> Path:
     table = np.column_stack([np.asarray(cols[k], float) for k in keys])
     np.savetxt(folder / "trajectory.csv", table, delimiter=",", header=",".join(keys), comments="")
     (folder / "summary.json").write_text(
-        json.dumps({"controller": controller, "events": [[0, "start"], [40, "done"]]})
+        json.dumps(
+            {
+                "controller": controller,
+                # the core's format, and the plain (step, text) pair
+                "events": [{"step": 0, "l": 0.0, "event": "start"}, [40, "done"]],
+            }
+        )
     )
     return folder
 

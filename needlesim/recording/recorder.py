@@ -125,6 +125,7 @@ class Recorder:
         self._path_radius = path_radius
         self._cameras: list[str] = []
         self._blueprint_kwargs: dict | None = None
+        self._clearance_auto = False
 
     # ----- construction
 
@@ -135,17 +136,20 @@ class Recorder:
         out_dir: str | os.PathLike | None,
         *,
         camera_names: Sequence[str] = (),
-        with_clearance: bool = True,
+        with_clearance: bool | None = None,
         recording_id: str | None = None,
         recording_name: str | None = None,
         batched: bool = True,
     ) -> Recorder:
         """Open the sinks the flags ask for (:func:`open_stream`) and send the blueprint.
 
+        ``camera_names``: imaging cameras to give a 2D view (cameras first seen in
+        ``frames`` are added then). ``with_clearance``: show the clearance plot; None
+        adds it when the first finite ``min_clearance`` arrives.
         ``recorder.warnings`` holds the viewer warnings for the CLI to print;
         ``recorder.rrd_path`` the file written (None if none).
         """
-        bp_kwargs = dict(camera_names=list(camera_names), with_clearance=with_clearance)
+        bp_kwargs = dict(camera_names=list(camera_names), with_clearance=bool(with_clearance))
         stream, rrd, warnings = open_stream(
             args, out_dir, recording_id=recording_id, blueprint=make_blueprint(**bp_kwargs)
         )
@@ -154,6 +158,7 @@ class Recorder:
         self.warnings = warnings
         self._cameras = list(camera_names)
         self._blueprint_kwargs = bp_kwargs
+        self._clearance_auto = with_clearance is None
         if recording_name:
             stream.send_recording_name(recording_name)
         return self
@@ -282,9 +287,9 @@ class Recorder:
         """Log a slice of consecutive steps (e.g. the last K steps of a live run).
 
         ``columns`` as in :data:`REQUIRED_COLUMNS` (+ optional ``layer``, ``min_clearance``);
-        ``events`` (step, text) and ``frames`` (step, camera, HxWx3 uint8, tip (u, v) or
-        None) that belong to these or earlier steps. Logging a run in chunks gives the
-        same recording as :meth:`log_result` on the whole run.
+        ``events`` (step, text) or (step, l, text) and ``frames`` (step, camera, HxWx3
+        uint8, tip (u, v) or None) that belong to these or earlier steps. Logging a run
+        in chunks gives the same recording as :meth:`log_result` on the whole run.
         """
         self._log_static()
         c = _as_columns(columns)
@@ -303,6 +308,7 @@ class Recorder:
                 ok = np.isfinite(v)
                 if ok.any():
                     self._series(self._p("plots/clearance/min"), steps[ok], ls[ok], v[ok])
+                    self._show_clearance()
             if "layer" in c:
                 self._series(self._p("plots/layer"), steps, ls, c["layer"])
         self._log_events(list(events))
@@ -352,8 +358,9 @@ class Recorder:
     def _log_events(self, events: list[tuple[int, str]]) -> None:
         if not events:
             return
-        steps = np.array([int(s) for s, _ in events], np.int64)
-        texts = [str(t) for _, t in events]
+        # (step, text) as in the contract, or (step, l, text) as the core's RunResult has.
+        steps = np.array([int(e[0]) for e in events], np.int64)
+        texts = [str(e[-1]) for e in events]
         known = [s in self._l_by_step for s in steps.tolist()]
         if all(known):
             ls = np.array([self._l_by_step[s] for s in steps.tolist()])
@@ -382,6 +389,13 @@ class Recorder:
             self.stream.log(_join(base, "tip"), rr.Points2D(pts, radii=[3.0], colors=[(255, 0, 0)]))
         if new_camera and self._blueprint_kwargs is not None:
             self._blueprint_kwargs["camera_names"] = list(self._cameras)
+            self.stream.send_blueprint(make_blueprint(**self._blueprint_kwargs))
+
+    def _show_clearance(self) -> None:
+        """with_clearance=None: add the clearance plot once clearance data arrives."""
+        if self._clearance_auto and self._blueprint_kwargs is not None:
+            self._clearance_auto = False
+            self._blueprint_kwargs["with_clearance"] = True
             self.stream.send_blueprint(make_blueprint(**self._blueprint_kwargs))
 
     # ----- end

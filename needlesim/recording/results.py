@@ -70,7 +70,8 @@ def read_results_dir(folder: str | Path) -> tuple[dict[str, np.ndarray], dict, l
     events = []
     for ev in summary.get("events", []) if isinstance(summary, dict) else []:
         if isinstance(ev, dict):
-            events.append((int(ev["step"]), str(ev.get("text", ""))))
+            # The core writes {"step", "l", "event"}; "text" is accepted too.
+            events.append((int(ev["step"]), str(ev.get("event", ev.get("text", "")))))
         else:
-            events.append((int(ev[0]), str(ev[1])))
+            events.append((int(ev[0]), str(ev[-1])))  # (step, text) or (step, l, text)
     return cols, summary, events

@@ -6,8 +6,10 @@ import numpy as np
 import rerun as rr
 
 # Name prefixes -> category, tried in order; the first match wins. Adapt here when the
-# scene's naming changes. Matching is case-insensitive on the geom name.
-GEOM_CATEGORY_PREFIXES: tuple[tuple[str, str], ...] = (
+# scene's naming changes. Matching is case-insensitive. None means "not drawn": the
+# needle's own geoms (the recording draws the needle from the run's columns).
+GEOM_CATEGORY_PREFIXES: tuple[tuple[str, str | None], ...] = (
+    ("needle", None),
     ("target", "target"),
     ("tissue", "tissue"),
     ("layer", "tissue"),
@@ -17,17 +19,19 @@ GEOM_CATEGORY_PREFIXES: tuple[tuple[str, str], ...] = (
     ("bone", "obstacles"),
     ("organ", "obstacles"),
 )
-# MuJoCo geom group -> category, used when the name says nothing (empty by default:
-# the scene engineer may decide e.g. {1: "tissue", 2: "obstacles"}).
-GEOM_CATEGORY_GROUPS: dict[int, str] = {}
+# MuJoCo geom/site group -> category, used when the name says nothing. These are the
+# groups of models/README.md: 0 needle (also MuJoCo's default, so not mapped),
+# 1 tissue, 2 obstacles and target, 4 needle sites, 5 the probe.
+GEOM_CATEGORY_GROUPS: dict[int, str | None] = {1: "tissue", 2: "obstacles", 4: None, 5: None}
 
 
-def classify_geom(name: str, group: int = 0) -> str:
-    """Category of a geom: 'tissue', 'obstacles', 'target' or 'other'.
+def classify_geom(name: str, group: int = 0) -> str | None:
+    """Category of a geom or site: 'tissue', 'obstacles', 'target', 'other', or None.
 
     By name prefix first (:data:`GEOM_CATEGORY_PREFIXES`: ``tissue_*``, ``layer_*``,
-    ``obstacle_*``, ``vessel_*``, ``bone_*``, ``organ_*``, ``target*``), then by MuJoCo geom
-    group (:data:`GEOM_CATEGORY_GROUPS`), else 'other'.
+    ``obstacle_*``, ``vessel_*``, ``bone_*``, ``organ_*``, ``target*``; ``needle*`` is not
+    drawn), then by MuJoCo group (:data:`GEOM_CATEGORY_GROUPS`), else 'other'. None means
+    the element is not drawn.
     """
     low = (name or "").lower()
     for prefix, category in GEOM_CATEGORY_PREFIXES:
@@ -36,73 +40,108 @@ def classify_geom(name: str, group: int = 0) -> str:
     return GEOM_CATEGORY_GROUPS.get(int(group), "other")
 
 
-def _geom_color(model, i: int, category: str) -> np.ndarray:
-    rgba = np.array(model.geom_rgba[i], float)
-    matid = int(model.geom_matid[i])
+def _color(rgba, matid: int, mat_rgba, category: str | None) -> np.ndarray:
+    rgba = np.array(rgba, float)
     if matid >= 0 and np.allclose(rgba, [0.5, 0.5, 0.5, 1.0]):
-        rgba = np.array(model.mat_rgba[matid], float)  # MuJoCo draws the material's colour
+        rgba = np.array(mat_rgba[matid], float)  # MuJoCo draws the material's colour
     if category == "tissue":
         rgba[3] = min(rgba[3], 0.25)  # translucent, so the needle inside stays visible
     return np.round(np.clip(rgba, 0, 1) * 255).astype(np.uint8)
 
 
+def _primitive(gtype: int, size, center, xmat9, color, category, plane_half_size: float):
+    """One MuJoCo primitive as a Rerun archetype, or None for a type we cannot draw."""
+    import mujoco
+
+    G = mujoco.mjtGeom
+    size = np.asarray(size, float)
+    center = np.asarray(center, float)
+    xmat = np.asarray(xmat9, float).reshape(3, 3)  # MuJoCo's xmat is row-major
+    quat_wxyz = np.empty(4)
+    mujoco.mju_mat2Quat(quat_wxyz, np.asarray(xmat9, float).reshape(9))
+    # MuJoCo quaternions are (w, x, y, z); Rerun's are (x, y, z, w).
+    quat = rr.Quaternion(xyzw=[*quat_wxyz[1:], quat_wxyz[0]])
+    fill = (
+        rr.components.FillMode.TransparentFillMajorWireframe
+        if category == "tissue"
+        else rr.components.FillMode.Solid
+    )
+    common = dict(quaternions=[quat], colors=[color], fill_mode=fill)
+    if gtype == G.mjGEOM_BOX:
+        return rr.Boxes3D(half_sizes=[size], centers=[center], **common)
+    if gtype == G.mjGEOM_PLANE:
+        hx = size[0] if size[0] > 0 else plane_half_size
+        hy = size[1] if size[1] > 0 else plane_half_size
+        return rr.Boxes3D(half_sizes=[[hx, hy, 0.0]], centers=[center], **common)
+    if gtype == G.mjGEOM_SPHERE:
+        return rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[center], **common)
+    if gtype == G.mjGEOM_ELLIPSOID:
+        return rr.Ellipsoids3D(half_sizes=[size], centers=[center], **common)
+    if gtype == G.mjGEOM_CYLINDER:
+        return rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], centers=[center], **common)
+    if gtype == G.mjGEOM_CAPSULE:
+        # Rerun's capsule runs from its translation along +z for `length`; MuJoCo's is
+        # centred on the geom position with half-length size[1] along the geom's z axis.
+        start = center - xmat[:, 2] * size[1]
+        return rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start], **common)
+    return None
+
+
 def scene_archetypes(model, data=None, *, plane_half_size: float = 0.1):
-    """Rerun archetypes for the model's geoms: list of (category, name, archetype), skipped.
+    """Rerun archetypes for the model's geoms and sites: ([(category, name, arch)], skipped).
 
     Poses are the world poses in ``data`` (geom_xpos / geom_xmat, i.e. after mj_forward);
     with ``data=None`` a fresh MjData is forwarded. Boxes, spheres, ellipsoids, capsules,
     cylinders and planes are drawn; a plane with size 0 (infinite) is drawn
-    ``plane_half_size`` (m) wide. Other geom types (meshes, height fields, SDFs) are
-    returned in ``skipped`` as "name (type)".
+    ``plane_half_size`` (m) wide. Geoms :func:`classify_geom` maps to None (the needle)
+    are left out; sites only when their name or group says what they are (the scene's
+    target is a site). Other geom types (meshes, height fields, SDFs) are returned in
+    ``skipped`` as "name (type)".
     """
     import mujoco
 
     if data is None:
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
-    G = mujoco.mjtGeom
     out, skipped = [], []
     for i in range(model.ngeom):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or f"geom_{i}"
         category = classify_geom(name, int(model.geom_group[i]))
+        if category is None:
+            continue
+        color = _color(model.geom_rgba[i], int(model.geom_matid[i]), model.mat_rgba, category)
         gtype = int(model.geom_type[i])
-        size = np.array(model.geom_size[i], float)
-        center = np.array(data.geom_xpos[i], float)
-        xmat = np.array(data.geom_xmat[i], float).reshape(3, 3)  # row-major 3x3
-        quat_wxyz = np.empty(4)
-        mujoco.mju_mat2Quat(quat_wxyz, data.geom_xmat[i])
-        # MuJoCo quaternions are (w, x, y, z); Rerun's are (x, y, z, w).
-        quat = rr.Quaternion(xyzw=[*quat_wxyz[1:], quat_wxyz[0]])
-        color = _geom_color(model, i, category)
-        fill = (
-            rr.components.FillMode.TransparentFillMajorWireframe
-            if category == "tissue"
-            else rr.components.FillMode.Solid
+        arch = _primitive(
+            gtype,
+            model.geom_size[i],
+            data.geom_xpos[i],
+            data.geom_xmat[i],
+            color,
+            category,
+            plane_half_size,
         )
-        common = dict(quaternions=[quat], colors=[color], fill_mode=fill)
-        if gtype == G.mjGEOM_BOX:
-            arch = rr.Boxes3D(half_sizes=[size], centers=[center], **common)
-        elif gtype == G.mjGEOM_PLANE:
-            hx = size[0] if size[0] > 0 else plane_half_size
-            hy = size[1] if size[1] > 0 else plane_half_size
-            arch = rr.Boxes3D(half_sizes=[[hx, hy, 0.0]], centers=[center], **common)
-        elif gtype == G.mjGEOM_SPHERE:
-            arch = rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[center], **common)
-        elif gtype == G.mjGEOM_ELLIPSOID:
-            arch = rr.Ellipsoids3D(half_sizes=[size], centers=[center], **common)
-        elif gtype == G.mjGEOM_CYLINDER:
-            arch = rr.Cylinders3D(
-                lengths=[2 * size[1]], radii=[size[0]], centers=[center], **common
-            )
-        elif gtype == G.mjGEOM_CAPSULE:
-            # Rerun's capsule runs from its translation along +z for `length`; MuJoCo's is
-            # centred on the geom position with half-length size[1] along the geom's z axis.
-            start = center - xmat[:, 2] * size[1]
-            arch = rr.Capsules3D(
-                lengths=[2 * size[1]], radii=[size[0]], translations=[start], **common
-            )
-        else:
-            skipped.append(f"{name} ({G(gtype).name})")
+        if arch is None:
+            skipped.append(f"{name} ({mujoco.mjtGeom(gtype).name})")
+            continue
+        out.append((category, name, arch))
+    for i in range(model.nsite):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_SITE, i) or ""
+        category = classify_geom(name, int(model.site_group[i]))
+        if not name or category in (None, "other"):
+            continue  # unnamed or unknown sites are markers, not scene objects
+        color = _color(model.site_rgba[i], int(model.site_matid[i]), model.mat_rgba, category)
+        gtype = int(model.site_type[i])
+        arch = _primitive(
+            gtype,
+            model.site_size[i],
+            data.site_xpos[i],
+            data.site_xmat[i],
+            color,
+            category,
+            plane_half_size,
+        )
+        if arch is None:
+            skipped.append(f"{name} ({mujoco.mjtGeom(gtype).name})")
             continue
         out.append((category, name, arch))
     return out, skipped
