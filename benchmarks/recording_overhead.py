@@ -6,10 +6,11 @@
 Three timings, each the best of ``--repeat`` (to a .rrd in a temporary folder):
 
 * produce: a closed-loop stand-in that does per step what a run does per step: one
-  closed-form SE(3) step of the needle (``needlesim.kinematics.step`` when it is
-  available, else the same exponential written out below), a Euler-angle read-back
-  and a feedback law, in a Python loop over N steps (N = 3000: the paper case at
-  dl = 1e-4 m over 0.3 m).
+  closed-form SE(3) step of the needle (the exponential written out below), a
+  Euler-angle read-back and a feedback law, in a Python loop over N steps (N = 3000:
+  the paper case at dl = 1e-4 m over 0.3 m). When the core's ``needlesim.sim`` is
+  importable, the real closed loop on the bundled ``paper_adaptive`` scenario is timed
+  too and its own columns are recorded.
 * record, send_columns: ``Recorder.log_result`` (batched, one send_columns per entity),
   and the same in chunks of ``--chunk`` steps (the live runner's pattern).
 * record, rr.log per step: ``Recorder(batched=False)``, one rr.log per entity and step.
@@ -28,10 +29,6 @@ import numpy as np
 
 from needlesim.recording import Recorder, open_stream
 
-try:
-    from needlesim.kinematics import step as _se3_step
-except ImportError:  # the core's kinematics is not on this branch yet
-    _se3_step = None
 try:  # the core's closed loop: the real cost of a run, once merged
     from needlesim import scenario as _scenario
     from needlesim import sim as _sim
@@ -77,11 +74,7 @@ def produce(n: int, dl: float = 1e-4, kappa: float = 6.0) -> dict[str, np.ndarra
         ):
             cols[k][i] = val
         kh[i] = kappa_hat
-        if _se3_step is not None:
-            Rn, pn = _se3_step(R[None], p[None], kappa, u, dl)
-            R, p = Rn[0], pn[0]
-        else:
-            R, p = _step_standin(R, p, kappa, u, dl)
+        R, p = _step_standin(R, p, kappa, u, dl)
     cols.update(
         step=np.arange(n),
         kappa=np.full(n, kappa),
@@ -143,8 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         t_rows = best(lambda: record(cols, tmp / "c", batched=False, chunk=None), args.repeat)
         size = (tmp / "a" / "run.rrd").stat().st_size
-    kin = "needlesim.kinematics.step" if _se3_step is not None else "numpy stand-in"
-    print(f"N = {n} steps; producing with {kin}; best of {args.repeat}")
+    print(f"N = {n} steps; producing with a per-step numpy SE(3) loop; best of {args.repeat}")
     print(f"  produce the run               {t_produce * 1e3:8.1f} ms")
     print(
         f"  record, send_columns (whole)  {t_cols * 1e3:8.1f} ms   "

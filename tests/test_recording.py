@@ -247,6 +247,23 @@ def test_values_round_trip(tmp_path):
     assert RrdReader(tmp_path / "run.rrd").blueprints()
 
 
+def test_planned_paths_and_core_style_events(tmp_path):
+    cols = helix_columns(n=30)
+    rec = Recorder.from_args(args_for("--headless", "--save", str(tmp_path / "p.rrd")), None)
+    plan = np.column_stack([np.zeros(5), np.linspace(0, -0.05, 5), np.linspace(0, 0.1, 5)])
+    rec.log_planned_path("initial", plan)  # static
+    rec.log_planned_path("replanned", plan * 0.5, step=10, l=0.01)  # from step 10 on
+    # The core's RunResult.events are (step, l, text) triples.
+    rec.log_result(cols, events=[(5, 0.005, "left_tissue")])
+    rec.close()
+    data = read_rrd(tmp_path / "p.rrd")
+    got = np.array(data["/world/planned/initial#static"]["LineStrips3D:strips"][0][0])
+    np.testing.assert_allclose(got, plan, atol=F32_ATOL, rtol=0)
+    assert data["/world/planned/replanned"]["step"] == [10]
+    assert data["/events"]["TextLog:text"] == [["left_tissue"]]
+    assert data["/events"]["step"] == [5]
+
+
 def _comparable(data):
     return {
         e: {k: v for k, v in cols.items()}
