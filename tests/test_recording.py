@@ -264,6 +264,19 @@ def test_planned_paths_and_core_style_events(tmp_path):
     assert data["/events"]["step"] == [5]
 
 
+def test_rows_after_a_stop_and_a_diverged_pose_are_skipped(tmp_path):
+    """The core pads stopped runs with NaN rows; a diverged run has NaN poses."""
+    cols = {k: np.asarray(v, float).copy() for k, v in helix_columns(n=40).items()}
+    for k in cols:
+        cols[k][30:] = np.nan  # stopped at step 29
+    cols["alpha"][25:30] = np.nan  # pose lost for 5 steps before the stop
+    write_run(tmp_path / "nan.rrd", cols)
+    data = read_rrd(tmp_path / "nan.rrd")
+    assert data["/plots/curvature/estimate"]["step"] == list(range(30))
+    assert data["/world/needle/tip"]["step"] == list(range(25))
+    assert data["/world/needle/path"]["step"] == list(range(25))
+
+
 def _comparable(data):
     return {
         e: {k: v for k, v in cols.items()}
@@ -276,14 +289,16 @@ def test_chunks_and_per_row_logging_give_the_same_recording(tmp_path):
     cols = helix_columns(n=200)
     events = [(3, "a"), (77, "b"), (150, "c")]
     img = np.zeros((8, 10, 3), np.uint8)
-    frames = [(10, "us", img, (4.0, 5.0)), (90, "us", img + 50, None)]
+    nan = (float("nan"), float("nan"))  # needlesim.imaging's "tip not found"
+    frames = [(10, "us", img, (4.0, 5.0)), (90, "us", img + 50, None), (120, "us", img, nan)]
     write_run(tmp_path / "whole.rrd", cols, events=events, frames=frames)
     write_run(tmp_path / "chunks.rrd", cols, chunk=37, events=events, frames=frames)
     write_run(tmp_path / "rows.rrd", cols, chunk=64, batched=False, events=events, frames=frames)
     whole = _comparable(read_rrd(tmp_path / "whole.rrd"))
     assert "/cameras/us/image/tip" in whole
     # The tip that was not detected is an empty batch, which clears the previous point.
-    assert whole["/cameras/us/image/tip"]["Points2D:positions"][1] == []
+    tips = whole["/cameras/us/image/tip"]["Points2D:positions"]
+    assert tips[0] == [[4.0, 5.0]] and tips[1] == [] and tips[2] == []
     for other in ("chunks.rrd", "rows.rrd"):
         data = _comparable(read_rrd(tmp_path / other))
         assert set(data) == set(whole), other

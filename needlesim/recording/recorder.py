@@ -293,6 +293,10 @@ class Recorder:
         """
         self._log_static()
         c = _as_columns(columns)
+        # Rows past a run's stop are NaN in the core's arrays: they have no time to log at.
+        timed = np.isfinite(c["step"].astype(float)) & np.isfinite(c["l"].astype(float))
+        if not timed.all():
+            c = {k: v[timed] for k, v in c.items()}
         n = c["step"].shape[0]
         if n:
             steps = c["step"].astype(np.int64)
@@ -325,6 +329,13 @@ class Recorder:
         self.log_chunk(columns, events=events, frames=frames)
 
     def _log_pose_and_paths(self, c, steps, ls) -> None:
+        pose = np.column_stack([c[k] for k in ("x", "y", "z", "alpha", "beta", "gamma")])
+        ok = np.isfinite(pose).all(axis=1) & np.isfinite(c["x_hat"].astype(float))
+        if not ok.any():
+            return
+        if not ok.all():  # a diverged run: draw the pose and paths up to where they exist
+            c = {k: v[ok] for k, v in c.items()}
+            steps, ls = steps[ok], ls[ok]
         p = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
         R = _rotation_from_euler(c["alpha"], c["beta"], c["gamma"])
         q = _quat_xyzw_from_matrix(R)
@@ -384,8 +395,12 @@ class Recorder:
             self._set_time_of(step)
             base = self._p("cameras", cam, "image")
             self.stream.log(base, rr.Image(np.asarray(image)))
-            pts = np.zeros((0, 2)) if tip is None else np.asarray(tip, float).reshape(1, 2)
-            # An empty batch clears the previous detection when the tip was not found.
+            # Pixel coordinates as in needlesim.imaging and in Rerun: u right, v down, the
+            # centre of pixel (row i, column j) at (j + 0.5, i + 0.5). A tip not found
+            # (None, or NaN pixels) is an empty batch: it clears the previous detection.
+            uv = None if tip is None else np.asarray(tip, float).reshape(-1)[:2]
+            found = uv is not None and uv.size == 2 and np.isfinite(uv).all()
+            pts = uv.reshape(1, 2) if found else np.zeros((0, 2))
             self.stream.log(_join(base, "tip"), rr.Points2D(pts, radii=[3.0], colors=[(255, 0, 0)]))
         if new_camera and self._blueprint_kwargs is not None:
             self._blueprint_kwargs["camera_names"] = list(self._cameras)
