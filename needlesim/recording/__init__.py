@@ -11,13 +11,23 @@ prints or exits; the CLI prints the warnings.
 Typical use by the CLI::
 
     parser = argparse.ArgumentParser()
-    recording.add_sink_args(parser)           # --headless --connect --serve --url --save --stdout
+    recording.add_sink_args(parser)      # --headless --connect --serve --url --save --stdout
     args = parser.parse_args()
-    rec = recording.Recorder.from_args(args, out_dir, camera_names=["us"])
-    for w in rec.warnings: print(w)
-    rec.log_scene(model, data)                # optional, static
-    rec.log_result(columns, events=events, frames=frames)   # or log_chunk(...) per K steps
+    rec = recording.Recorder.from_args(args, out_dir)   # writes out_dir/run.rrd
+    for w in rec.warnings: print(w)       # e.g. "rerun: no viewer at ...; writing ... only"
+    rec.log_scene(scene.model, scene.data)              # optional, static
+    # live, in chunks (sim.simulate calls on_rows(start, stop, columns_slice)):
+    result = sim.simulate(batch, on_rows=lambda a, b, cols: rec.log_chunk(cols))
+    rec.log_events(result.events[0])      # (step, l, text) events once they are known
+    # ... or all at once:  rec.log_result(result.run_columns(0), events=result.events[0])
     for w in rec.close(): print(w)
+    rr.script_teardown(args)              # keeps the process alive for --serve
+
+Flags (from ``rr.script_add_args``): no flag spawns a viewer beside the file (when a
+display exists, else a warning); ``--headless`` only the file; ``--connect [--url U]``
+streams to a running viewer (default ``rerun+http://127.0.0.1:9876/proxy``) and writes
+the file; ``--serve`` hosts gRPC on 9876 and a web viewer on 9090 and writes the file;
+``--save PATH`` writes PATH instead of ``out_dir/run.rrd`` and nothing else.
 
 Timelines
 ---------

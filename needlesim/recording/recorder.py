@@ -361,7 +361,18 @@ class Recorder:
                 lambda seg=seg: (rr.LineStrips3D.from_fields(strips=[s]) for s in seg),
             )  # fmt: skip
 
+    def log_events(self, events: Iterable[tuple]) -> None:
+        """Log events, (step, text) or (step, l, text), as TextLog entries at ``events``."""
+        self._log_static()
+        self._log_events(list(events))
+
+    def log_frames(self, frames: Iterable[tuple]) -> None:
+        """Log imaging frames (step, camera, HxWx3 uint8, tip (u, v) or None)."""
+        self._log_static()
+        self._log_frames(list(frames))
+
     def _set_time_of(self, step: int) -> None:
+        self.stream.reset_time()  # no stale l from an earlier row
         self.stream.set_time("step", sequence=int(step))
         if int(step) in self._l_by_step:
             self.stream.set_time("l", duration=self._l_by_step[int(step)])
@@ -380,9 +391,13 @@ class Recorder:
                 indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("l", duration=ls)],
                 columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)),
             )
-        else:  # an event before any step was logged: only its step is known
-            for s, t in zip(steps.tolist(), texts, strict=True):
-                self._set_time_of(s)
+        else:  # a step not logged (yet): its l from the event itself, if it has one
+            for e, s, t in zip(events, steps.tolist(), texts, strict=True):
+                self.stream.reset_time()
+                self.stream.set_time("step", sequence=s)
+                if s in self._l_by_step or len(e) == 3:
+                    li = self._l_by_step.get(s, e[1] if len(e) == 3 else None)
+                    self.stream.set_time("l", duration=float(li))
                 self.stream.log(self._p("events"), rr.TextLog(t, level="INFO"))
 
     def _log_frames(self, frames: list[tuple]) -> None:
