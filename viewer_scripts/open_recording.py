@@ -24,7 +24,13 @@ from pathlib import Path
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from needlesim.recording import add_sink_args, close_stream, make_blueprint
+from needlesim.recording import (
+    DEFAULT_GRPC_URL,
+    add_sink_args,
+    close_stream,
+    grpc_reachable,
+    make_blueprint,
+)
 
 
 def _blueprint_for(reader: RrdReader):
@@ -60,6 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         subprocess.Popen([exe, *files])  # the viewer outlives this script
         return 0
 
+    if args.connect or args.url:
+        url = args.url or DEFAULT_GRPC_URL
+        reason = grpc_reachable(url)
+        if reason is not None:
+            print(f"no viewer at {url}: {reason}", file=sys.stderr)
+            return 1
     reader = RrdReader(args.recording)
     entry = reader.recordings()[0]
     if args.layout is not None:

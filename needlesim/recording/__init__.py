@@ -78,6 +78,7 @@ from .sinks import (
     RRD_NAME,
     add_sink_args,
     close_stream,
+    grpc_reachable,
     open_stream,
 )
 
@@ -93,6 +94,7 @@ __all__ = [
     "add_sink_args",
     "classify_geom",
     "close_stream",
+    "grpc_reachable",
     "make_blueprint",
     "open_stream",
     "scene_archetypes",

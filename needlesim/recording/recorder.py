@@ -433,5 +433,7 @@ class Recorder:
     def close(self) -> list[str]:
         """Flush and close every sink. Returns warnings (a viewer that went away)."""
         notes = close_stream(self.stream)
+        if notes and self.rrd_path is not None:
+            notes = [f"{n}; {self.rrd_path} is complete" for n in notes]
         self.warnings.extend(notes)
         return notes

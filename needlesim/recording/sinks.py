@@ -28,7 +28,7 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
     rr.script_add_args(parser)
 
 
-def _grpc_reachable(url: str, timeout: float = 0.5) -> str | None:
+def grpc_reachable(url: str, timeout: float = 0.5) -> str | None:
     """None if something accepts TCP connections at the URL's host:port, else the reason.
 
     Rerun's GrpcSink never fails to construct: it retries in the background, blocks
@@ -98,7 +98,7 @@ def open_stream(
             warnings.append(f"rerun: could not serve a web viewer ({exc}); writing {rrd} only")
     elif get("connect") or get("url"):
         url = get("url") or DEFAULT_GRPC_URL
-        reason = _grpc_reachable(url)
+        reason = grpc_reachable(url)
         if reason is None:
             sinks.append(rr.GrpcSink(url))
         else:
@@ -130,6 +130,6 @@ def close_stream(stream: rr.RecordingStream, timeout_sec: float = 10.0) -> list[
     try:
         stream.flush(timeout_sec=timeout_sec)
     except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
-        notes.append(f"rerun: flushing to the viewer failed ({exc}); the file is complete")
+        notes.append(f"rerun: flushing to the viewer failed ({exc})")
     stream.disconnect()
     return notes
