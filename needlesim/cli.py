@@ -15,17 +15,52 @@ from . import imaging, results, scenario, scene_loop, sim  # noqa: E402
 from .errors import NeedlesimError
 
 
-def run_scenario(path: str, overrides: list[str], out: Path):
-    """Load, run and write one scenario. Returns (scenario, result, summary)."""
+def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=None):
+    """Load, run and write one scenario. Returns (scenario, result, summary).
+
+    ``sinks``: parsed Rerun flags (see :func:`recording.add_sink_args`) to record the run
+    (``OUT/run.rrd`` by default) and stream it live; None records nothing. ``warn`` is
+    called with each viewer warning (a viewer that cannot be reached never stops a run).
+    """
+    warn = warn or (lambda _message: None)
     scen = scenario.load(scenario.resolve(path), overrides)
     batch = sim.Batch.from_scenarios([scen])
     env = scene_loop.environment_for(scen, batch.n, batch.steps)
-    result = sim.simulate(batch, env)
-    summary = results.write_run(out, result, scen)
-    if env is not None and env.frames:
-        for step, name, img, uv in env.frames:
+    rec = on_rows = None
+    if sinks is not None:
+        from . import recording
+
+        imager = env.imager if env is not None else None
+        cams = [c.name for c in imager.cameras] if imager is not None else []
+        rec = recording.Recorder.from_args(sinks, out, camera_names=cams,
+                                           recording_name=scen["name"])
+        for w in rec.warnings:
+            warn(w)
+        if env is not None:
+            rec.log_scene(env.scene.model, env.scene.data)
+
+        def on_rows(start, stop, cols):  # live, in chunks of rows
+            rec.log_chunk(cols)
+
+    try:
+        result = sim.simulate(batch, env, on_rows=on_rows)
+        summary = results.write_run(out, result, scen)
+        frames = env.frames if env is not None else []
+        for step, name, img, uv in frames:
             imaging.write_frames(Path(out) / "frames", [(name, img, uv)], step)
+        if rec is not None:
+            rec.log_events(result.events[0])
+            if frames:
+                rec.log_frames(frames)
+    finally:  # what was streamed so far stays in the file, even after Ctrl-C
+        if rec is not None:
+            for w in rec.close():
+                warn(w)
     return scen, result, summary
+
+
+def _warn(message: str) -> None:
+    print(f"needlesim: warning: {message}", file=sys.stderr)
 
 
 def _default_out(path: str) -> Path:
@@ -34,7 +69,8 @@ def _default_out(path: str) -> Path:
 
 def cmd_run(args) -> int:
     out = Path(args.out) if args.out else _default_out(args.scenario)
-    _, _, summary = run_scenario(args.scenario, args.set or [], out)
+    sinks = None if args.no_recording else args
+    _, _, summary = run_scenario(args.scenario, args.set or [], out, sinks, _warn)
     settle = summary["settle_length"]
     settle_txt = "never" if settle is None else f"{settle:.4g} m"
     print(
@@ -61,7 +97,7 @@ def cmd_paper(args) -> int:
     out = Path(args.out)
     runs, summaries = {}, {}
     for key, name in paper.CASES.items():
-        scen, result, summary = run_scenario(name, [], out / key)
+        scen, result, summary = run_scenario(name, [], out / key, args, _warn)
         runs[key], summaries[key] = (scen, result), summary
     paths = paper.write_outputs(out, runs, summaries, do_sweep=args.sweep)
     for key, s in summaries.items():
@@ -74,6 +110,13 @@ def cmd_paper(args) -> int:
 
 
 # ---- end paper --------------------------------------------------------------
+
+
+def recording_args(parser: argparse.ArgumentParser) -> None:
+    """Rerun's own script flags (--headless, --connect, --serve, --url, --save)."""
+    from .recording import add_sink_args
+
+    add_sink_args(parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a field, e.g. --set controller.adaptation_gain=0.1",
     )
     p_run.add_argument("--out", help="results folder (default: out/<scenario>)")
+    p_run.add_argument("--no-recording", action="store_true",
+                       help="write no Rerun recording (the CSV and JSON are the same)")
+    recording_args(p_run)
     p_run.set_defaults(func=cmd_run)
 
     p_list = sub.add_parser("list", help="list the bundled scenarios")
@@ -100,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_paper = sub.add_parser("paper", help="the paper's case: figures, table, analysis")
     p_paper.add_argument("--out", default="out/paper", help="results folder")
     p_paper.add_argument("--sweep", action="store_true", help="also write sweep.md (~1 min)")
+    recording_args(p_paper)
     p_paper.set_defaults(func=cmd_paper)
     # ---- end paper ----------------------------------------------------------
     return parser
