@@ -32,8 +32,9 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
 
         imager = env.imager if env is not None else None
         cams = [c.name for c in imager.cameras] if imager is not None else []
-        rec = recording.Recorder.from_args(sinks, out, camera_names=cams,
-                                           recording_name=scen["name"])
+        rec = recording.Recorder.from_args(
+            sinks, out, camera_names=cams, recording_name=scen["name"]
+        )
         for w in rec.warnings:
             warn(w)
         if env is not None:
@@ -134,8 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a field, e.g. --set controller.adaptation_gain=0.1",
     )
     p_run.add_argument("--out", help="results folder (default: out/<scenario>)")
-    p_run.add_argument("--no-recording", action="store_true",
-                       help="write no Rerun recording (the CSV and JSON are the same)")
+    p_run.add_argument(
+        "--no-recording",
+        action="store_true",
+        help="write no Rerun recording (the CSV and JSON are the same)",
+    )
     recording_args(p_run)
     p_run.set_defaults(func=cmd_run)
 

@@ -563,3 +563,34 @@ def test_viewer_renders_the_recording(tmp_path):
     # viewer with plots, a 3D scene and a gradient image has std ~20+ and thousands.
     assert pixels.std() > 8.0
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 500
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_unchanged(tmp_path):
+    from needlesim import cli, results
+
+    common = ["run", "obstacles_offplane", "--set", "insertion.length=0.05", "--headless"]
+    assert cli.main([*common, "--out", str(tmp_path / "on")]) == 0
+    assert cli.main([*common, "--out", str(tmp_path / "off"), "--no-recording"]) == 0
+    assert not (tmp_path / "off/run.rrd").exists()
+    on = (tmp_path / "on/trajectory.csv").read_bytes()
+    assert on == (tmp_path / "off/trajectory.csv").read_bytes()  # logging changes nothing
+
+    cols = results.read_trajectory(tmp_path / "on/trajectory.csv")
+    data = read_rrd(tmp_path / "on/run.rrd")
+    # Values go through float64 unchanged, so equality is exact.
+    np.testing.assert_array_equal(
+        scalar_column(data, "/plots/curvature/estimate"), cols["kappa_hat"]
+    )
+    np.testing.assert_array_equal(scalar_column(data, "/plots/states/x/true"), cols["x"])
+    np.testing.assert_array_equal(scalar_column(data, "/plots/control/u"), cols["u"])
+    np.testing.assert_array_equal(
+        scalar_column(data, "/plots/clearance/min"), cols["min_clearance"]
+    )
+    # The scene's own geometry is there, static: tissue, the three obstacles, the target.
+    static = {k for k in data if k.endswith("#static")}
+    assert any(k.startswith("/world/tissue/") for k in static)
+    assert sum(k.startswith("/world/obstacles/") for k in static) >= 3
+    assert any(k.startswith("/world/target") for k in static)
