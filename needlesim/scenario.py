@@ -157,9 +157,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "observer": {
         "type": _c(
             "high_gain",
-            "State observer; 'none' needs measurement.type = 'state'.",
+            "State observer; 'none' needs measurement.type = 'state'; 'ekf' (extended "
+            "Kalman filter on the 6-DOF model with kappa as a state, needlesim/ekf.py) "
+            "needs measurement.type = 'position' and the sampled mode, and then gives "
+            "the controller its kappa estimate (kappa_nominal is the filter's initial kappa).",
             "high_gain",
             "none",
+            "ekf",
         ),
         "a": _l3(
             [3.0, 3.0, 1.0],
@@ -173,6 +177,39 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
         ),
+        # ---- EKF observer (observer.type = "ekf", needlesim/ekf.py) ----
+        "ekf_position_std": _f(
+            4e-4,
+            "EKF: std of the position measurement noise the filter assumes, m (each coordinate).",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "ekf_kappa_walk": _f(
+            5.0,
+            "EKF: random-walk intensity of kappa, 1/m per sqrt(m) (lets the "
+            "estimate follow a layer change; 0 holds kappa constant).",
+            lo=0.0,
+        ),
+        "ekf_angle_walk": _f(
+            0.05,
+            "EKF: random-walk intensity on alpha, beta, gamma, rad per sqrt(m) "
+            "(model error: tissue forces, torsion).",
+            lo=0.0,
+        ),
+        "ekf_angle_std": _f(
+            0.1,
+            "EKF: initial std of the angles about the scenario's initial pose "
+            "(the needle guide's entry direction), rad.",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "ekf_kappa_rel_std": _f(
+            0.5,
+            "EKF: initial std of kappa as a fraction of controller.kappa_nominal.",
+            lo=0.0,
+            lo_open=True,
+        ),
+        # ---- end EKF ----
     },
     "measurement": {
         "type": _c(
@@ -345,10 +382,39 @@ def _cross_checks(s: Scenario, file: str):
         )
     if m["type"] != "state" and o["type"] == "none":
         raise ScenarioError(
-            f"measurement.type {m['type']!r} needs an observer; allowed: 'high_gain'",
+            f"measurement.type {m['type']!r} needs an observer; allowed: 'high_gain', 'ekf'",
             file=file,
             field="observer.type",
         )
+    # ---- EKF observer cross-checks ----
+    if o["type"] == "ekf":
+        if m["type"] != "position":
+            raise ScenarioError(
+                f"observer 'ekf' needs the tip position, got measurement.type {m['type']!r}; "
+                "allowed: 'position'",
+                file=file,
+                field="measurement.type",
+            )
+        if m["mode"] != "sampled":
+            raise ScenarioError(
+                "observer 'ekf' runs at the measurement rate; allowed: 'sampled'",
+                file=file,
+                field="measurement.mode",
+            )
+        if c["type"] == "adaptive":
+            raise ScenarioError(
+                "observer 'ekf' estimates kappa itself; allowed: 'kallem_cowan', 'none'",
+                file=file,
+                field="controller.type",
+            )
+        if not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
+            raise ScenarioError(
+                f"the EKF's initial kappa {c['kappa_nominal']:g} lies outside "
+                f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
+                file=file,
+                field="controller.kappa_nominal",
+            )
+    # ---- end EKF ----
     if m["mode"] == "continuous" and m["noise"] > 0.0:
         raise ScenarioError(
             "noise needs the sampled mode; allowed: 0 in 'continuous' mode",

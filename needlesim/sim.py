@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import control as ctl
+from . import ekf as ekf_mod
 from . import kinematics as kin
 from .scenario import Scenario
 
@@ -110,6 +111,7 @@ class Batch:
     settle_x_tol: np.ndarray
     settle_angle_tol: np.ndarray
     latency_steps: int = 0  # measurement delay in control steps (sampled mode)
+    ekf: ekf_mod.EKF | None = None  # observer.type = "ekf" (needlesim/ekf.py)
 
     @classmethod
     def from_scenarios(cls, scenarios: Sequence[Scenario]) -> Batch:
@@ -157,6 +159,20 @@ class Batch:
         observer = None
         if s0["observer"]["type"] == "high_gain":
             observer = ctl.HighGainObserver(col("observer.a"), col("observer.eps"))
+        # ---- EKF observer (observer.type = "ekf") ----
+        ekf = None
+        if s0["observer"]["type"] == "ekf":
+            ekf = ekf_mod.EKF.build(
+                len(scenarios),
+                col("observer.ekf_position_std"),
+                col("observer.ekf_kappa_walk"),
+                col("observer.ekf_angle_walk"),
+                col("observer.ekf_angle_std"),
+                col("observer.ekf_kappa_rel_std"),
+                col("controller.kappa_min"),
+                col("controller.kappa_max"),
+            )
+        # ---- end EKF ----
         return cls(
             n=len(scenarios),
             controller=s0["controller"]["type"],
@@ -176,6 +192,7 @@ class Batch:
             settle_x_tol=col("summary.settle_x_tol"),
             settle_angle_tol=col("summary.settle_angle_tol"),
             latency_steps=delays.pop(),
+            ekf=ekf,
         )
 
     @property
@@ -303,7 +320,15 @@ def simulate(
     history: list[np.ndarray] = []
     y_last = b.q0[:, :3].copy()
 
+    # ---- EKF observer state (observer.type = "ekf"): s (N, 7), P (N, 7, 7) ----
+    ekf = b.ekf
+    if ekf is not None and b.mode != "sampled":
+        raise ValueError("observer 'ekf' needs measurement.mode = 'sampled'")
+    s_ekf = P_ekf = None
+
     def estimate(p_true, y):
+        if ekf is not None:  # (x_hat, beta_hat, gamma_hat) from the filter
+            return s_ekf[:, [0, 4, 5]].copy()
         if obs is None:  # full state measured; position noise acts on x, angles exact
             return np.column_stack([y, p_true[:, 1:]])
         return ctl.W_inverse(w_hat, th, b.params)
@@ -333,6 +358,14 @@ def simulate(
         y = y_pos[:, 0]
         if k == 0 and obs is not None:
             w_hat[:, 0] = y  # the observer starts at the first measurement, w2 = w3 = 0
+        # ---- EKF: initialise from the first frame, else update with it ----------
+        if ekf is not None:
+            if k == 0:
+                s_ekf, P_ekf = ekf.initial(y_pos, b.q0[:, 3:6], b.kappa_nominal)
+            else:
+                s_ekf, P_ekf = ekf.update(s_ekf, P_ekf, y_pos)
+            th = s_ekf[:, 6].copy()  # the law uses the filter's kappa
+        # ---- end EKF ----
         p_hat = estimate(p_red, y)
         if zeta is None:
             zeta = ctl.W(p_hat, th)  # e(0) = 0
@@ -405,6 +438,8 @@ def simulate(
                 if h != b.dl:
                     Ad, by, bphi = obs.discretise(h)
                 w_hat = np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
+            if ekf is not None:  # ---- EKF predict over h with the u just applied ----
+                s_ekf, P_ekf = ekf.predict(s_ekf, P_ekf, u, h)
             if adaptive:
                 dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
                 zeta = zeta + h * dzeta

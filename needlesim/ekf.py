@@ -1,0 +1,213 @@
+"""Extended Kalman filter on the 6-DOF needle model with the curvature as a state.
+
+State (per run, batched with a leading run axis N)
+
+    s = (x, y, z, alpha, beta, gamma, kappa)        m, m, m, rad, rad, rad, 1/m
+
+Process, per unit insertion length l (model.md section 1 divided by u1):
+
+    (x, y, z, alpha, beta, gamma)' = euler_rates(s, kappa, 1, u)
+    kappa' = 0 + white noise        (a random walk: it can follow a layer change)
+
+with u = u2/u1 (rad/m) the commanded spin, which is known. The roll gamma is
+integrated from u, so unlike the paper's x-only observer (principal-branch inverse
+of w) there is no mirror ambiguity when |gamma| passes pi/2.
+
+Measurement: the tip position z = (x, y, z) + v, v ~ N(0, R), R = sigma^2 I
+(stereo imaging, [R11]); H = [I3 0].
+
+Prediction
+    mean:       exact SE(3) exponential (:func:`needlesim.kinematics.step`) from the
+                pose of s, read back to Euler angles (angles therefore wrapped onto
+                (-pi, pi], beta onto [-pi/2, pi/2]); kappa held.
+    covariance: P <- F P F' + Qd, F = I + A dl + (A dl)^2 / 2 with A = df/ds the
+                analytic Jacobian (:func:`jacobian`), Qd = diag(0, 0, 0, qa^2, qa^2,
+                qa^2, qk^2) dl (continuous white noise of intensity qa^2 on each angle
+                rate and qk^2 on kappa', integrated over dl to first order). At the
+                loop's step (dl ~ 1e-4 m, |A| ~ kappa ~ 10 1/m) |A dl| ~ 1e-3, so the
+                truncation of exp(A dl) after the quadratic term is ~1e-10.
+Update: standard EKF gain, Joseph form P <- (I - KH) P (I - KH)' + K R K' (stays
+    symmetric positive semi-definite under rounding); angles wrapped afterwards.
+    kappa is then projected onto [kappa_min, kappa_max] (the controller divides by
+    it; the bounds are the controller's own projection bounds).
+
+Singularity: the Euler rows divide by cos(beta). The mean never does (it is
+propagated on SE(3)); in the Jacobian cos(beta) is replaced by
+sign(cos b) max(|cos b|, COS_BETA_MIN) with COS_BETA_MIN = 1e-3 (|beta| within
+1e-3 rad of pi/2), which keeps F finite; the needle of a plane-stabilising loop is
+nowhere near there (|beta| < 0.3 in every scenario).
+
+Initialisation (:meth:`EKF.initial`): position = first measurement with std sigma;
+angles = the scenario's initial pose (the entry direction set by the needle guide)
+with std ``angle_std`` (default 0.1 rad); kappa = kappa_nominal with std
+``kappa_rel_std * kappa_nominal`` (default 50 %). All uncorrelated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kinematics as kin
+
+#: Lower bound on |cos(beta)| in the Jacobian (see the module doc).
+COS_BETA_MIN = 1e-3
+
+_H = np.hstack([np.eye(3), np.zeros((3, 4))])
+
+
+def wrap(a):
+    """Angle(s) on (-pi, pi]."""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def rates(s: np.ndarray, u) -> np.ndarray:
+    """f(s, u) = ds/dl, (N, 7): the Euler rows at u1 = 1 and kappa' = 0."""
+    s = np.atleast_2d(s)
+    out = np.zeros_like(s)
+    out[:, :6] = kin.euler_rates(s[:, :6], s[:, 6], 1.0, u)
+    return out
+
+
+def jacobian(s: np.ndarray, u=None) -> np.ndarray:
+    """Analytic A = df/ds, (N, 7, 7), of :func:`rates` (u enters f additively, so A
+    does not depend on it). cos(beta) is clipped as described in the module doc."""
+    s = np.atleast_2d(np.asarray(s, float))
+    a, b, g, k = s[:, 3], s[:, 4], s[:, 5], s[:, 6]
+    sa, ca, sb, sg, cg = np.sin(a), np.cos(a), np.sin(b), np.sin(g), np.cos(g)
+    cb = np.cos(b)
+    cb = np.where(cb >= 0.0, 1.0, -1.0) * np.maximum(np.abs(cb), COS_BETA_MIN)
+    tb = sb / cb
+    A = np.zeros((s.shape[0], 7, 7))
+    # x' = sin b
+    A[:, 0, 4] = cb
+    # y' = -cos b sin a
+    A[:, 1, 3] = -cb * ca
+    A[:, 1, 4] = sb * sa
+    # z' = cos a cos b
+    A[:, 2, 3] = -sa * cb
+    A[:, 2, 4] = -ca * sb
+    # alpha' = k cos g / cos b
+    A[:, 3, 4] = k * cg * sb / cb**2
+    A[:, 3, 5] = -k * sg / cb
+    A[:, 3, 6] = cg / cb
+    # beta' = k sin g
+    A[:, 4, 5] = k * cg
+    A[:, 4, 6] = sg
+    # gamma' = -k cos g tan b + u
+    A[:, 5, 4] = -k * cg / cb**2
+    A[:, 5, 5] = k * sg * tb
+    A[:, 5, 6] = -cg * tb
+    return A
+
+
+def mean_step(s: np.ndarray, u, dl) -> np.ndarray:
+    """Exact SE(3) step of the state's pose over dl (kappa held); (N, 7)."""
+    quat, p = kin.pose_from_coordinates(s[:, :6])
+    quat, p = kin.step(quat, p, s[:, 6], u, dl)
+    return np.column_stack([kin.coordinates_from_pose(quat, p), s[:, 6]])
+
+
+@dataclass(frozen=True)
+class EKF:
+    """Filter parameters, each (N,) (per run).
+
+    position_std : measurement noise sigma assumed by the filter, m.
+    kappa_walk : random-walk intensity of kappa, 1/m per sqrt(m).
+    angle_walk : random-walk intensity on alpha, beta, gamma, rad per sqrt(m).
+    angle_std : initial std of the angles, rad.
+    kappa_rel_std : initial std of kappa as a fraction of the initial kappa.
+    kappa_min, kappa_max : projection bounds on kappa, 1/m.
+    """
+
+    position_std: np.ndarray
+    kappa_walk: np.ndarray
+    angle_walk: np.ndarray
+    angle_std: np.ndarray
+    kappa_rel_std: np.ndarray
+    kappa_min: np.ndarray
+    kappa_max: np.ndarray
+
+    @classmethod
+    def build(
+        cls,
+        n,
+        position_std,
+        kappa_walk,
+        angle_walk,
+        angle_std=0.1,
+        kappa_rel_std=0.5,
+        kappa_min=0.0,
+        kappa_max=np.inf,
+    ) -> EKF:
+        def arr(v):
+            return np.broadcast_to(np.asarray(v, float), (n,)).copy()
+
+        return cls(
+            *(
+                arr(v)
+                for v in (
+                    position_std,
+                    kappa_walk,
+                    angle_walk,
+                    angle_std,
+                    kappa_rel_std,
+                    kappa_min,
+                    kappa_max,
+                )
+            )
+        )
+
+    def R(self) -> np.ndarray:
+        """(N, 3, 3) measurement covariance sigma^2 I."""
+        return self.position_std[:, None, None] ** 2 * np.eye(3)
+
+    def initial(self, z, angles, kappa0) -> tuple[np.ndarray, np.ndarray]:
+        """(s, P) from the first measurement z (N, 3), prior angles (N, 3), kappa0 (N,)."""
+        z = np.atleast_2d(z)
+        n = z.shape[0]
+        kappa0 = np.broadcast_to(np.asarray(kappa0, float), (n,))
+        s = np.column_stack([z, wrap(np.atleast_2d(angles)), kappa0])
+        var = np.column_stack(
+            [
+                np.repeat(self.position_std[:, None] ** 2, 3, 1),
+                np.repeat(self.angle_std[:, None] ** 2, 3, 1),
+                (self.kappa_rel_std * kappa0) ** 2,
+            ]
+        )
+        P = np.zeros((n, 7, 7))
+        P[:, np.arange(7), np.arange(7)] = var
+        return s, P
+
+    def predict(self, s, P, u, dl) -> tuple[np.ndarray, np.ndarray]:
+        """Propagate (s, P) over an insertion dl (m) with spin u (rad/m) held."""
+        n = s.shape[0]
+        u = np.broadcast_to(np.asarray(u, float), (n,))
+        Adl = jacobian(s, u) * dl
+        F = np.eye(7) + Adl + 0.5 * Adl @ Adl
+        q = np.zeros((n, 7))
+        q[:, 3:6] = self.angle_walk[:, None] ** 2
+        q[:, 6] = self.kappa_walk**2
+        P_new = F @ P @ np.swapaxes(F, 1, 2)
+        P_new[:, np.arange(7), np.arange(7)] += q * dl
+        P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
+        return mean_step(s, u, dl), P_new
+
+    def update(self, s, P, z, Rm=None) -> tuple[np.ndarray, np.ndarray]:
+        """Measurement update with tip positions z (N, 3); Joseph form.
+
+        Rm (N, 3, 3) defaults to :meth:`R`. Returns new (s, P).
+        """
+        Rm = self.R() if Rm is None else Rm
+        innov = np.asarray(z, float) - s[:, :3]
+        S = P[:, :3, :3] + Rm
+        PHt = P[:, :, :3]  # P H'
+        K = np.swapaxes(np.linalg.solve(S, np.swapaxes(PHt, 1, 2)), 1, 2)  # (N, 7, 3)
+        s_new = s + np.einsum("nij,nj->ni", K, innov)
+        s_new[:, 3:6] = wrap(s_new[:, 3:6])
+        s_new[:, 6] = np.clip(s_new[:, 6], self.kappa_min, self.kappa_max)
+        IKH = np.eye(7) - K @ _H
+        P_new = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ Rm @ np.swapaxes(K, 1, 2)
+        P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
+        return s_new, P_new
