@@ -451,6 +451,10 @@ def simulate(
         "max_abs": summ.max_abs,
         "final_abs": np.abs(summ.final),
         "final_kappa_hat": th.copy(),
+        # EKF: the filter's final kappa std, 1/m (NaN without the EKF).
+        "final_kappa_hat_std": (
+            np.sqrt(P_ekf[:, 6, 6]) if P_ekf is not None else np.full(b.n, np.nan)
+        ),
         "saturated_length": summ.saturated,
         "nan_free": summ.finite & np.isfinite(summ.final).all(1),
         "final_l": summ.final_l,
