@@ -209,3 +209,11 @@ def test_schema_cross_checks():
                 "measurement": {"type": "position"},
             }
         )
+
+
+@pytest.mark.parametrize("name", ["obstacles_ekf", "layered_ekf"])
+def test_bundled_ekf_scenarios_build(name):
+    s = scenario.load(scenario.resolve(name))
+    b = sim.Batch.from_scenarios([s])
+    assert b.ekf is not None and b.observer is None
+    assert b.ekf.position_std[0] == pytest.approx(3e-4)
