@@ -40,7 +40,7 @@ def summary_dict(result: RunResult, i: int, scenario: Scenario) -> dict:
         if result.events
         else [],
     }
-    for key in ("target_error", "min_clearance"):
+    for key in ("target_error", "min_clearance", "final_kappa_hat_std"):
         if key in s:
             out[key] = _num(s[key][i])
     out["scenario"] = scenario.to_dict()

@@ -209,6 +209,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
         ),
+        "ekf_prior_error": _l3(
+            [0.0, 0.0, 0.0],
+            "EKF: error of the prior mean of (alpha, beta, gamma) about the true initial "
+            "pose, rad (a misaligned needle guide); the prior std stays ekf_angle_std.",
+            lo=-1.0,
+            hi=1.0,
+        ),
         # ---- end EKF ----
     },
     "measurement": {

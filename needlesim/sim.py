@@ -113,6 +113,7 @@ class Batch:
     settle_angle_tol: np.ndarray
     latency_steps: int = 0  # measurement delay in control steps (sampled mode)
     ekf: ekf_mod.EKF | None = None  # observer.type = "ekf" (needlesim/ekf.py)
+    ekf_prior_error: np.ndarray | None = None  # (N, 3) rad, added to the prior angles
 
     @classmethod
     def from_scenarios(cls, scenarios: Sequence[Scenario]) -> Batch:
@@ -194,6 +195,7 @@ class Batch:
             settle_angle_tol=col("summary.settle_angle_tol"),
             latency_steps=delays.pop(),
             ekf=ekf,
+            ekf_prior_error=col("observer.ekf_prior_error"),
         )
 
     @property
@@ -362,7 +364,7 @@ def simulate(
         # ---- EKF: initialise from the first frame, else update with it ----------
         if ekf is not None:
             if k == 0:
-                s_ekf, P_ekf = ekf.initial(y_pos, b.q0[:, 3:6], b.kappa_nominal)
+                s_ekf, P_ekf = ekf.initial(y_pos, b.q0[:, 3:6] + b.ekf_prior_error, b.kappa_nominal)
             else:
                 s_ekf, P_ekf = ekf.update(s_ekf, P_ekf, y_pos)
             th = s_ekf[:, 6].copy()  # the law uses the filter's kappa
