@@ -1,10 +1,14 @@
-"""Per-step cost of the scene loop and per-frame cost of imaging.
+"""Per-step cost of the scene loop and per-frame cost of imaging, against the core loop.
 
-Run: MUJOCO_GL=egl .venv/bin/python benchmarks/scene_step.py [--steps N]
+Run: MUJOCO_GL=egl .venv/bin/python benchmarks/scene_step.py [--repeat R]
 
-Baseline, measured in the same run: a bare numpy SE(3) step of the needle (Rodrigues
-rotation for the body twist of model.md section 1 over dl), a stand-in for the core's
-kinematics which is not on this branch.
+Everything is measured in this one run, so the ratios hold on a noisy machine:
+- baseline: the core closed loop (``sim.simulate``) on the obstacle scenario with no
+  scene (homogeneous tissue, position + Gaussian noise), per control step;
+- the same scenario inside the MuJoCo scene (mocap write, layer lookup, clearances,
+  events) without imaging, then with analytic imaging;
+- the pieces alone: one kinematics step, Scene.set_tip_pose + layer_at + clearances,
+  one analytic imaging frame, one rendered imaging frame (two 640x480 renders + segmentation).
 """
 
 from __future__ import annotations
@@ -17,16 +21,31 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
+from needlesim import kinematics as kin  # noqa: E402
+from needlesim import scenario, scene_loop, sim  # noqa: E402
 from needlesim.imaging import Imager  # noqa: E402
 from needlesim.scene import MODELS_DIR, Scene  # noqa: E402
 
+SCEN = scenario.bundled_dir() / "obstacles_offplane.toml"
 
-def rodrigues(w: np.ndarray) -> np.ndarray:
-    th = np.linalg.norm(w)
-    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * (K @ K)
+
+def best_of(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def loop_cost(overrides: list[str], repeat: int) -> tuple[float, int]:
+    s = scenario.load(SCEN, overrides)
+    b = sim.Batch.from_scenarios([s])
+
+    def go():
+        sim.simulate(b, scene_loop.environment_for(s, 1, b.steps))
+
+    return best_of(go, repeat) / (b.steps + 1), b.steps + 1
 
 
 def per_call(fn, n: int) -> float:
@@ -38,58 +57,52 @@ def per_call(fn, n: int) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=4000)
-    ap.add_argument("--frames", type=int, default=100)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
 
+    base, steps = loop_cost(["scene.model=", "imaging.mode=none", "imaging.save_frames=0",
+                             "measurement.noise=3e-4"], args.repeat)
+    scene_only, _ = loop_cost(["imaging.mode=none", "imaging.save_frames=0",
+                               "measurement.noise=3e-4"], args.repeat)
+    scene_img, _ = loop_cost(["imaging.save_frames=0"], args.repeat)
+
     scene = Scene.from_file(MODELS_DIR / "scene_obstacles.xml")
-    kappa, u, dl = 4.0, 2.0, 1e-4
-    state = {"R": np.eye(3), "p": np.array([0.003, 0.0, 0.005])}
+    pts = np.column_stack([np.linspace(-0.01, 0.01, 200), np.linspace(-0.05, 0.0, 200),
+                           np.linspace(0.01, 0.3, 200)])
+    R = np.eye(3)
+    quat, p = kin.pose_from_coordinates([0.003, 0, 0.005, 0, 0.15, 0])
 
-    def baseline(_):
-        R = state["R"]
-        # p advances along the mid-step axis; R by the body twist (kappa, 0, u) dl.
-        state["p"] = state["p"] + (R @ rodrigues(np.array([kappa, 0, u]) * dl / 2))[:, 2] * dl
-        state["R"] = R @ rodrigues(np.array([kappa, 0, u]) * dl)
-
-    path = np.stack([np.zeros(300), np.zeros(300), np.linspace(0.005, 0.3, 300)], axis=1)
+    def kin_step(i):
+        kin.step(quat, p, 4.0, 1.0, 1e-4)
 
     def scene_step(i):
-        p = path[i % 300]
-        scene.set_tip_pose(state["R"], p)
-        scene.layer_at(p)
-        scene.clearances(p)
+        q = pts[i % len(pts)]
+        scene.set_tip_pose(R, q)
+        scene.layer_at(q)
+        scene.clearances(q)
 
-    def scene_events(i):
-        scene.events(path[i % 300])
-
-    def shaft(_):
-        scene.set_shaft(path)
-
-    t_base = per_call(baseline, args.steps)
-    t_step = per_call(scene_step, args.steps)
-    t_events = per_call(scene_events, args.steps)
-    t_shaft = per_call(shaft, args.steps // 10)
-
-    analytic = Imager(scene, mode="analytic", pixel_noise_px=1.0)
+    t_kin = per_call(kin_step, 2000)
+    t_scene = per_call(scene_step, 2000)
+    analytic = Imager(scene, mode="analytic", pixel_noise_px=0.3)
+    t_analytic = per_call(lambda i: analytic.measure(pts[i % len(pts)]), 2000)
     render = Imager(scene, mode="render")
-    pts = np.array([[0.0, -0.05 * np.sin(k / 10), 0.05 + 0.002 * k] for k in range(100)])
-    t_an = per_call(lambda i: analytic.measure(pts[i % 100]), args.steps)
-    t_re = per_call(lambda i: render.measure(pts[i % 100]), args.frames)
+    t_render = per_call(lambda i: render.measure(pts[i % len(pts)]), 10)
     render.close()
 
-    def line(name, t):
-        print(f"{name:<46s} {t * 1e6:10.1f} us  {t / t_base:8.1f} x baseline")
-
-    print(f"scene_obstacles.xml: {len(scene.layer_names)} layer(s), "
-          f"{len(scene.obstacle_names)} obstacles, {scene.model.ngeom} geoms")
-    line("baseline: numpy SE(3) needle step", t_base)
-    line("scene step: set_tip_pose + layer_at + clearances", t_step)
-    line("scene events(p)", t_events)
-    line("set_shaft (300-point path)", t_shaft)
-    line("imaging frame, analytic (2 cams + triangulate)", t_an)
-    line("imaging frame, render 640x480 (2 renders)", t_re)
+    print(f"obstacle scenario, {steps} control steps, best of {args.repeat}")
+    print(f"{'what':58s} {'per step':>12s} {'x core loop':>12s}")
+    rows = [
+        ("core closed loop, no scene (baseline)", base),
+        ("closed loop in the MuJoCo scene, no imaging", scene_only),
+        ("closed loop in the scene, analytic imaging", scene_img),
+        ("  one kinematics step (kin.step, N = 1)", t_kin),
+        ("  scene queries: set_tip_pose + layer_at + clearances", t_scene),
+        ("  one analytic imaging frame (project, noise, triangulate)", t_analytic),
+        ("  one rendered imaging frame (2 x 640x480 + segmentation)", t_render),
+    ]
+    for name, t in rows:
+        print(f"{name:58s} {t * 1e6:10.1f} us {t / base:11.2f}x")
 
 
 if __name__ == "__main__":
