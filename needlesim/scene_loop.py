@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kinematics as kin
+from .errors import ModelError
 from .imaging import Imager
 from .scene import Scene, resolve_model_path
 from .sim import Environment
@@ -100,7 +101,10 @@ def environment_for(scenario, n: int, steps: int) -> SceneEnvironment | None:
     name = scenario["scene"]["model"]
     if not name:
         return None
-    scene = Scene.from_file(resolve_model_path(name, scenario.path))
+    try:
+        scene = Scene.from_file(resolve_model_path(name, scenario.path))
+    except ModelError as exc:  # say which scenario field named the model
+        raise ModelError(str(exc), file=scenario.path, field="scene.model") from None
     im = scenario["imaging"]
     imager = None
     if im["mode"] != "none" or im["save_frames"] > 0:

@@ -132,3 +132,16 @@ def test_layered_scene_switches_curvature_at_the_boundary(tmp_path):
     shallow = (cols["z"] < 0.12 - 1e-3) & (cols["z"] > 0.004)
     assert deep.any() and shallow.any()
     assert np.all(cols["kappa"][deep] == 10.0) and np.all(cols["kappa"][shallow] == 6.0)
+
+
+def test_a_scenario_naming_a_broken_or_missing_model_gives_one_line(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><geom type='box'/></worldbody></mujoco>")
+    for model in (str(bad), "no_such_model.xml"):
+        r = _run_cli("run", "obstacles_offplane", "--headless", "--out", str(tmp_path / "o"),
+                     "--set", f"scene.model={model}")
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1, r.stderr
+        assert "obstacles_offplane.toml: scene.model:" in lines[0] and Path(model).name in lines[0]
+        assert "Traceback" not in r.stderr
