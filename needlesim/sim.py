@@ -36,6 +36,7 @@ import numpy as np
 
 from . import control as ctl
 from . import kinematics as kin
+from .noise import NoiseStream
 from .scenario import Scenario
 
 # |u| counts as saturated when it is within this fraction of u_max: the law clips
@@ -235,34 +236,52 @@ class _Summary:
         return np.where(self.last_bad_l >= self.final_l, np.nan, out)
 
 
-def _measurement_noise(b: Batch):
-    """Per-run generators; each run's draws are independent of the batch it is in."""
-    rngs = [np.random.default_rng(int(s)) for s in b.seeds]
-
-    def draw(active) -> np.ndarray:
-        out = np.zeros((b.n, 3))
-        for i in np.flatnonzero(active & (b.noise > 0)):
-            out[i] = rngs[i].standard_normal(3) * b.noise[i]
-        return out
-
-    return draw
-
-
 def simulate(
     b: Batch,
     env: Environment | None = None,
     record: Sequence[int] | None = None,
     on_rows: Callable[[int, int, dict[str, np.ndarray]], None] | None = None,
     chunk: int = 256,
+    engine: str = "auto",
 ) -> RunResult:
     """Run the closed loop for every run of the batch.
 
     Parameters
     ----------
-    record : indices of runs whose trajectories are kept (default: all).
+    record : indices of runs whose trajectories are kept (default: all; ``[]`` keeps
+        none, only the per-run summaries: what a large sweep wants).
     on_rows : called as on_rows(start, stop, columns) for recorded run 0 every
         ``chunk`` rows (live streaming), columns sliced [start:stop].
+    engine : "auto" (default) runs the compiled kernel (:mod:`needlesim._kernel`,
+        numba) when ``env`` is None or a plain homogeneous :class:`Environment`, and
+        the numpy engine otherwise (an environment with its own kappa field, events
+        or extra columns is Python code called every step). "numpy" forces the numpy
+        engine, "kernel" the compiled one. The two agree to rounding
+        (tests/test_batch.py).
     """
+    if engine not in ("auto", "numpy", "kernel"):
+        raise ValueError(f"engine must be 'auto', 'numpy' or 'kernel', not {engine!r}")
+    plain = env is None or type(env) is Environment
+    if engine == "kernel" and not plain:
+        raise ValueError("the compiled kernel only handles the homogeneous Environment")
+    if engine != "numpy" and plain:
+        kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
+        return _simulate_kernel(b, np.asarray(kappa, float), record, on_rows, chunk)
+    return _simulate_numpy(b, env, record, on_rows, chunk)
+
+
+def _lengths(b: Batch) -> np.ndarray:
+    """Insertion length at each control row 0..K; the last step may be shorter."""
+    return np.minimum(np.arange(b.steps + 1) * b.dl, b.length)
+
+
+def _last_step_is_short(b: Batch, lengths: np.ndarray) -> bool:
+    """Whether the final step differs from dl by more than rounding (1e-9 relative)."""
+    return b.steps >= 1 and abs((lengths[-1] - lengths[-2]) - b.dl) > 1e-9 * b.dl
+
+
+def _simulate_numpy(b, env, record, on_rows, chunk) -> RunResult:
+    """The numpy engine: arrays over runs, a Python loop over steps."""
     env = env or Environment(b.kappa)
     record = np.arange(b.n) if record is None else np.asarray(record, int)
     K = b.steps
@@ -273,7 +292,9 @@ def simulate(
     reason = ["completed"] * b.n
     events: list[list] = [[] for _ in range(b.n)]
     active = np.ones(b.n, bool)
-    noise = _measurement_noise(b)
+    # Counter-based per-run noise: draw 0 initialises the observer, draw k + 1 is
+    # step k's measurement; values depend only on (seed, draw), never on the batch.
+    noise = NoiseStream(b.seeds, b.noise)
 
     R, pos = kin.pose_from_coordinates(b.q0)
     q = b.q0.copy()
@@ -283,15 +304,20 @@ def simulate(
     if obs is not None:
         # Observer starts at the first measurement for w1, zero for the rest.
         w_hat = np.zeros((b.n, 3))
-        w_hat[:, 0] = b.q0[:, 0] + noise(active)[:, 0]
+        w_hat[:, 0] = b.q0[:, 0] + noise.at(0)
     else:
         w_hat = np.full((b.n, 3), np.nan)
     zeta = None
 
-    if b.mode == "sampled":
-        if obs is not None:
-            Ad, by, bphi = obs.discretise(b.dl)
-    lengths = np.minimum(np.arange(K + 1) * b.dl, b.length)
+    lengths = _lengths(b)
+    if b.mode == "sampled" and obs is not None:
+        # Full steps use the discretisation over dl; a final step shorter than dl by
+        # more than rounding uses its own. (k*dl - (k-1)*dl differs from dl by an ulp
+        # at some k; that is rounding, not a shorter step.)
+        disc_full = obs.discretise(b.dl)
+        disc_last = obs.discretise(lengths[-1] - lengths[-2]) if _last_step_is_short(
+            b, lengths
+        ) else disc_full
     flushed = 0
 
     def estimate(p_true, y):
@@ -309,8 +335,8 @@ def simulate(
             q[:, 3:] = wrap_angle(q[:, 3:])
             R_cur, p_true_pos = kin.rotation_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
             p_red = q[:, [0, 4, 5]]
-        nz = noise(active) if b.mode == "sampled" else np.zeros((b.n, 3))
-        y = p_true_pos[:, 0] + nz[:, 0]
+        nz = noise.at(k + 1) if b.mode == "sampled" else np.zeros(b.n)
+        y = p_true_pos[:, 0] + nz
         p_hat = estimate(p_red, y)
         if zeta is None:
             zeta = ctl.W(p_hat, th)  # e(0) = 0
@@ -373,8 +399,7 @@ def simulate(
             pos = np.where(active[:, None], pos_new, pos)
             if obs is not None:
                 phi0 = ctl.phi(p_hat, u, th)
-                if h != b.dl:
-                    Ad, by, bphi = obs.discretise(h)
+                Ad, by, bphi = disc_last if k == K - 1 else disc_full
                 w_hat = np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
             if adaptive:
                 dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
@@ -431,3 +456,92 @@ def _rk4(b: Batch, q, w, th, zeta, kappa, h, adaptive):
     if adaptive:
         th = np.clip(th, b.adaptive.kappa_min, b.adaptive.kappa_max)
     return q, w, th, zeta
+
+
+def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk) -> RunResult:
+    """The compiled engine (:mod:`needlesim._kernel`) for homogeneous tissue.
+
+    Steps run in segments: between segments ``on_rows`` streams recorded run 0's new
+    rows, and the next block of noise is drawn (so memory stays O(N x segment)).
+    """
+    from . import _kernel as kk
+
+    n, K = b.n, b.steps
+    record = np.arange(n) if record is None else np.asarray(record, int)
+    lengths = _lengths(b)
+    rec = np.full((len(COLUMNS), record.size, K + 1), np.nan)
+    rec_slot = np.full(n, -1, np.int64)
+    rec_slot[record[::-1]] = np.arange(record.size)[::-1]  # first slot if listed twice
+
+    obs = b.observer
+    z3, z33 = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    H = obs.H if obs is not None else z3
+    disc = disc_last = (z33, z3, z3)
+    use_last = False
+    if b.mode == "sampled" and obs is not None:
+        disc = disc_last = obs.discretise(b.dl)
+        if _last_step_is_short(b, lengths):
+            use_last = True
+            disc_last = obs.discretise(lengths[-1] - lengths[-2])
+    ctrl = {"none": kk.CTRL_NONE, "kallem_cowan": kk.CTRL_KC, "adaptive": kk.CTRL_ADAPTIVE}[
+        b.controller
+    ]
+    p, ap = b.params, b.adaptive
+    c = np.ascontiguousarray
+
+    noise = NoiseStream(b.seeds, b.noise)
+    R, pos = kin.pose_from_coordinates(b.q0)
+    q = b.q0.copy()
+    th = b.kappa_nominal.copy()
+    w_hat = np.full((n, 3), np.nan)
+    if obs is not None:
+        w_hat[:] = 0.0
+        w_hat[:, 0] = b.q0[:, 0] + noise.at(0)
+    zeta, zeta_set = np.zeros((n, 3)), np.zeros(n, bool)
+    active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
+    max_abs, final = np.zeros((n, 3)), np.full((n, 3), np.nan)
+    last_bad_l, final_l, saturated = np.full(n, -np.inf), np.zeros(n), np.zeros(n)
+
+    sampled = b.mode == "sampled"
+    noisy = sampled and noise.any
+    if on_rows is not None:
+        seg = max(1, chunk)
+    else:  # bound the noise block to ~4M numbers
+        seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
+    flushed = 0
+    for k0 in range(0, K + 1, seg):
+        k1 = min(K + 1, k0 + seg)
+        # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy column when noise-free
+        block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
+        kk.run_segment(
+            k0, k1, K, lengths, b.dl, sampled, obs is not None, ctrl,
+            c(kappa, float), c(p.gains), c(p.u_max), np.sin(p.beta_max), np.sin(p.gamma_max),
+            c(p.c_min), c(ap.gamma, float), c(ap.lam), c(ap.P), c(ap.kappa_min, float),
+            c(ap.kappa_max, float), c(H), c(disc[0]), c(disc[1]), c(disc[2]),
+            c(disc_last[0]), c(disc_last[1]), c(disc_last[2]), use_last,
+            block, k0 + 1, c(b.settle_x_tol), c(b.settle_angle_tol), _SAT_REL,
+            R, pos, q, w_hat, th, zeta, zeta_set, active, stop_index, non_finite,
+            max_abs, final, last_bad_l, final_l, saturated, rec_slot, rec,
+        )  # fmt: skip
+        if on_rows is not None and record.size:
+            end = min(k1, int(stop_index[record[0]]) + 1)
+            if end > flushed:
+                on_rows(flushed, end, {nm: rec[j, 0, flushed:end] for j, nm in enumerate(COLUMNS)})
+                flushed = end
+        if not active.any():
+            break
+
+    summ = _Summary.__new__(_Summary)  # reuse settle_length's rule
+    summ.last_bad_l, summ.final_l = last_bad_l, final_l
+    summary = {
+        "settle_length": summ.settle_length(b.dl),
+        "max_abs": max_abs,
+        "final_abs": np.abs(final),
+        "final_kappa_hat": th,
+        "saturated_length": saturated,
+        "nan_free": ~non_finite & np.isfinite(final).all(1),
+        "final_l": final_l,
+    }
+    reason = ["non_finite" if f else "completed" for f in non_finite]
+    cols = {nm: rec[j] for j, nm in enumerate(COLUMNS)}
+    return RunResult(cols, record, stop_index, reason, summary, [[] for _ in range(n)])

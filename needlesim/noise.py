@@ -1,0 +1,103 @@
+"""Measurement noise as a counter-based random stream, vectorised over runs and steps.
+
+Why counter-based: run i of a batch must see exactly the noise it sees alone, for any
+batch composition, chunking or worker count. A sequential generator per run forces a
+Python loop over runs at every step. A counter-based generator instead computes each
+draw as a pure function
+
+    z = normal(key = seed_i, draw = d, coordinate = j)
+
+so any block of (runs x draws) is one vectorised numpy evaluation and the value of a
+draw never depends on which other draws were made, or when.
+
+Generator: Philox4x32-10 (Salmon, Moraes, Dror, Shaw, "Parallel random numbers: as
+easy as 1, 2, 3", SC 2011; the Random123 reference), written here in numpy uint64
+arithmetic (a 32x32-bit product fits exactly in 64 bits). Key = (low, high) 32 bits
+of the run's seed; counter = (draw, 0, coordinate, 0). The four output words give two
+53-bit uniforms u1 in (0, 1] and u2 in [0, 1), and one standard normal by Box-Muller,
+sqrt(-2 ln u1) cos(2 pi u2). The known-answer vectors of Random123 are checked in
+tests/test_batch.py.
+
+Draw numbering in the closed loop (:func:`needlesim.sim.simulate`): draw 0 initialises
+the observer, draw k + 1 is the measurement at control step k.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_M0 = np.uint64(0xD2511F53)
+_M1 = np.uint64(0xCD9E8D57)
+_W0 = np.uint64(0x9E3779B9)
+_W1 = np.uint64(0xBB67AE85)
+_MASK = np.uint64(0xFFFFFFFF)
+_S32 = np.uint64(32)
+
+
+def philox4x32(c0, c1, c2, c3, k0, k1, rounds: int = 10):
+    """Philox4x32-R on broadcastable uint32-valued arrays (held as uint64); returns 4 words."""
+    c0, c1, c2, c3, k0, k1 = (np.asarray(v, dtype=np.uint64) for v in (c0, c1, c2, c3, k0, k1))
+    for r in range(rounds):
+        if r:
+            k0 = (k0 + _W0) & _MASK
+            k1 = (k1 + _W1) & _MASK
+        p0 = _M0 * c0
+        p1 = _M1 * c2
+        c0, c1, c2, c3 = (
+            (p1 >> _S32) ^ c1 ^ k0,
+            p1 & _MASK,
+            (p0 >> _S32) ^ c3 ^ k1,
+            p0 & _MASK,
+        )
+    return c0, c1, c2, c3
+
+
+def keys_from_seeds(seeds) -> tuple[np.ndarray, np.ndarray]:
+    """Philox keys (k0, k1) of non-negative int64 seeds: their low and high 32 bits."""
+    s = np.asarray(seeds, dtype=np.int64).astype(np.uint64)
+    return s & _MASK, s >> _S32
+
+
+def standard_normal(seeds, draws, coordinate: int = 0) -> np.ndarray:
+    """Standard normals of shape (len(seeds), len(draws)): run i, draw d, coordinate j."""
+    k0, k1 = keys_from_seeds(seeds)
+    d = np.asarray(draws, dtype=np.uint64)
+    x0, x1, x2, x3 = philox4x32(
+        d[None, :] & _MASK, d[None, :] >> _S32, np.uint64(coordinate), 0, k0[:, None], k1[:, None]
+    )
+    scale = 2.0**-53
+    u1 = 1.0 - ((x0 >> np.uint64(5)) * 67108864.0 + (x1 >> np.uint64(6))) * scale  # (0, 1]
+    u2 = ((x2 >> np.uint64(5)) * 67108864.0 + (x3 >> np.uint64(6))) * scale  # [0, 1)
+    return np.ascontiguousarray(np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2))
+
+
+class NoiseStream:
+    """The x-measurement noise of N runs (m), served in blocks of draws.
+
+    ``sigma`` (N,) standard deviations, ``seeds`` (N,) the runs' seeds. Runs with
+    sigma = 0 get exact zeros.
+    """
+
+    def __init__(self, seeds, sigma, block: int = 256):
+        self.seeds = np.asarray(seeds, dtype=np.int64)
+        self.sigma = np.asarray(sigma, float)
+        self.any = bool(np.any(self.sigma > 0))
+        self.block = block
+        self._start = -1
+        self._cache = None
+
+    def draws(self, d0: int, d1: int) -> np.ndarray:
+        """Noise of draws d0 .. d1-1 for every run, shape (N, d1 - d0)."""
+        if not self.any:
+            return np.zeros((self.seeds.size, d1 - d0))
+        z = standard_normal(self.seeds, np.arange(d0, d1, dtype=np.uint64))
+        return z * self.sigma[:, None]
+
+    def at(self, d: int) -> np.ndarray:
+        """Noise of draw d for every run, shape (N,); computed a block of draws at a time."""
+        if not self.any:
+            return np.zeros(self.seeds.size)
+        if self._cache is None or not self._start <= d < self._start + self.block:
+            self._start = d
+            self._cache = self.draws(d, d + self.block)
+        return self._cache[:, d - self._start]
