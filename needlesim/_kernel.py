@@ -93,8 +93,31 @@ def _adapt(x, b, g, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
 
 
 @njit(cache=True)
-def _rates(q, w, th, z, kappa, i, has_obs, ctrl, adaptive, H, gains, sb_max, sg_max,
-           c_min, u_max, gam, lam, P, kmin, kmax, dq, dw, dz):
+def _rates(
+    q,
+    w,
+    th,
+    z,
+    kappa,
+    i,
+    has_obs,
+    ctrl,
+    adaptive,
+    H,
+    gains,
+    sb_max,
+    sg_max,
+    c_min,
+    u_max,
+    gam,
+    lam,
+    P,
+    kmin,
+    kmax,
+    dq,
+    dw,
+    dz,
+):
     """Continuous closed-loop rates into dq (6,), dw (3,), dz (3,); returns dth."""
     if has_obs:
         xh, bh, gh = _w_inverse(w[0], w[1], w[2], th, sb_max[i], sg_max[i])
@@ -198,8 +221,7 @@ def run_segment(
             if ctrl == CTRL_NONE:
                 u = 0.0
             else:
-                u = _law(xh, bh, gh, th, gains[i, 0], gains[i, 1], gains[i, 2], c_min[i],
-                         u_max[i])
+                u = _law(xh, bh, gh, th, gains[i, 0], gains[i, 1], gains[i, 2], c_min[i], u_max[i])
             if slot >= 0:
                 rec[C_STEP, slot, k] = k
                 rec[C_L, slot, k] = l
@@ -226,8 +248,10 @@ def run_segment(
                     max_abs[i, j] = av
                 final[i, j] = v
             final_l[i] = l
-            if abs(x) > settle_x_tol[i] or abs(beta) > settle_angle_tol[i] or (
-                abs(gamma) > settle_angle_tol[i]
+            if (
+                abs(x) > settle_x_tol[i]
+                or abs(beta) > settle_angle_tol[i]
+                or (abs(gamma) > settle_angle_tol[i])
             ):
                 last_bad_l[i] = l
             if abs(u) >= u_max[i] * (1.0 - sat_rel):
@@ -287,9 +311,11 @@ def run_segment(
                     bp = bphi_last[i] if last else bphi[i]
                     w0, w1, w2 = w_hat[i, 0], w_hat[i, 1], w_hat[i, 2]
                     for r in range(3):
-                        w_hat[i, r] = (A[r, 0] * w0 + A[r, 1] * w1 + A[r, 2] * w2) + (
-                            bb[r] * ymeas
-                        ) + bp[r] * phi0
+                        w_hat[i, r] = (
+                            (A[r, 0] * w0 + A[r, 1] * w1 + A[r, 2] * w2)
+                            + (bb[r] * ymeas)
+                            + bp[r] * phi0
+                        )
                 if adaptive:
                     d_th, dz0, dz1, dz2 = _adapt(
                         xh, bh, gh, th, zeta[i, 0], zeta[i, 1], zeta[i, 2], u,

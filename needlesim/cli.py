@@ -45,6 +45,82 @@ def cmd_list(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- sweep (batch)
+
+
+def cmd_sweep(args) -> int:
+    from tqdm import tqdm
+
+    from . import sweep
+
+    spec = sweep.SweepSpec.build(
+        args.scenario, args.set or [], args.vary or [], args.runs, args.chunk_size
+    )
+    out = Path(args.out) if args.out else Path("out") / f"{Path(args.scenario).stem}_sweep"
+    bars = []
+
+    def start(total, done):
+        bars.append(tqdm(total=total, initial=done, unit="run", file=sys.stderr))
+
+    def close():
+        for b in bars:
+            b.close()
+
+    try:
+        res = sweep.run_sweep(
+            spec, out, args.workers, args.scheduler, progress=lambda k: bars[0].update(k),
+            max_chunks=args.max_chunks, on_start=start,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        close()
+        print(
+            f"needlesim: interrupted; finished chunks are kept in {out}; "
+            "rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    finally:
+        close()
+    if not res.complete:
+        print(
+            f"{out}: {res.chunks_skipped + res.chunks_done} of {res.chunks_total} chunks done "
+            "(chunk limit); rerun without --max-chunks to finish"
+        )
+        return 0
+    agg = res.aggregates
+    print(
+        f"{out}: {agg['runs']} runs, success rate {agg['success_rate']:.3f}, "
+        f"settled {agg['counts']['settled']}, not NaN-free {agg['counts']['not_nan_free']}, "
+        f"stopped {agg['counts']['stopped']} ({res.chunks_skipped} chunks resumed)"
+    )
+    return 0
+
+
+def _add_sweep_parser(sub) -> None:
+    p = sub.add_parser("sweep", help="Monte Carlo sweep: many runs with sampled fields")
+    p.add_argument("scenario", help="a scenario file, or the name of a bundled one")
+    p.add_argument(
+        "--vary",
+        action="append",
+        metavar="KEY=DIST",
+        help="uniform(a,b), normal(m,s), grid(a,b,n) or choice(v,...) over a field, e.g. "
+        "needle.kappa=uniform(4,8), controller.poles[0]=grid(-30,-20,5)",
+    )
+    p.add_argument("--runs", type=int, help="number of runs (default: the grid's size)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
+    p.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
+    p.add_argument("--out", help="results folder (default: out/<scenario>_sweep)")
+    p.add_argument("--chunk-size", type=int, default=200, help="runs per chunk file")
+    p.add_argument(
+        "--max-chunks", type=int, help="stop after this many new chunks (resume later)"
+    )
+    p.set_defaults(func=cmd_sweep)
+
+
+# ---------------------------------------------------------------- end sweep
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="needlesim", description="Image-guided bevel-tip needle steering in 3D."
@@ -64,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_list = sub.add_parser("list", help="list the bundled scenarios")
     p_list.set_defaults(func=cmd_list)
+    _add_sweep_parser(sub)
     return parser
 
 

@@ -1,0 +1,758 @@
+"""Monte Carlo sweeps: many closed-loop runs with sampled scenario fields.
+
+A sweep is a base scenario, a list of ``--vary KEY=DIST`` specifications and a run
+count N. It returns data and writes files; printing is the CLI's job.
+
+Distributions (DIST)
+--------------------
+uniform(a, b)      a < b, each run draws independently
+normal(m, s)       s > 0
+grid(a, b, n)      n >= 1 evenly spaced values a .. b (numpy.linspace, exact end
+                   points). Several grid keys form their cartesian product (first
+                   key slowest); run i takes combination i mod (product size), so
+                   ``--runs`` a multiple of the product size covers it evenly.
+choice(v1, v2, ...)  each run picks one value uniformly; values may be numbers,
+                   strings (bare or quoted) or lists (for list fields)
+
+KEY is any scenario field (``needle.kappa``, ``controller.kappa_nominal``,
+``initial.beta``, ``measurement.noise``, ``observer.eps``, ...). For list fields
+(``controller.poles``, ``controller.lambda_poles``, ``controller.q``, ``observer.a``)
+a number is broadcast to every entry (``controller.poles=uniform(-30,-20)`` puts one
+sampled value in all three poles) and ``controller.poles[0]=...`` varies one entry
+(the others keep the scenario's values). Fields that set a batch's structure
+(controller/observer/measurement type, mode, insertion length) may be varied too:
+each chunk groups its runs by structure into separate batches.
+
+Every sampled scenario goes through the scenario validation; an invalid sample is a
+one-line :class:`~needlesim.errors.ScenarioError` naming the key and the run.
+
+Seeds and reproducibility
+-------------------------
+With S the base scenario's seed: sampled values of the j-th ``--vary`` come from
+``default_rng(SeedSequence(S, spawn_key=(0, j)))`` (all N values drawn at once, in the
+driver); run i's own seed (its measurement noise) is
+``SeedSequence(S, spawn_key=(1, i)).generate_state(1, uint64) >> 1``. So every number
+depends on (S, i) only: any chunk size, worker count or scheduler gives the same
+table, and run i alone (``needlesim run`` with its sampled values and seed) gives
+its row.
+
+Files (in ``out``)
+------------------
+sweep.json       the arguments; a rerun with the same ones resumes, other ones are
+                 refused
+chunks/chunk_NNNNNN.csv   one per finished chunk, written atomically (tmp + rename)
+runs.csv         the per-run table (sampled values and summary), when all chunks are done
+aggregates.json, aggregates.md   statistics (see :func:`aggregate`)
+plots/*.png      histograms and settle length against each varied key
+
+Success of a run: it completed the insertion (no stop), its state stayed finite
+(``nan_free``) and it settled (``settle_length`` defined, see results.summary_dict).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import scenario as scn
+from . import sim
+from .errors import NeedlesimError, ScenarioError
+
+DISTS = ("uniform", "normal", "grid", "choice")
+_DIST_RE = re.compile(r"^\s*([A-Za-z_]+)\s*\((.*)\)\s*$", re.S)
+_KEY_RE = re.compile(r"^([A-Za-z_]+(?:\.[A-Za-z_]+)?)(?:\[(-?\d+)\])?$")
+
+SUMMARY_COLUMNS = (
+    "settle_length",
+    "settled",
+    "max_abs_x",
+    "max_abs_beta",
+    "max_abs_gamma",
+    "final_abs_x",
+    "final_abs_beta",
+    "final_abs_gamma",
+    "kappa",
+    "final_kappa_hat",
+    "kappa_hat_error",
+    "saturated_length",
+    "nan_free",
+    "stopped_reason",
+    "final_l",
+    "success",
+)
+SUCCESS_RULE = (
+    "completed the insertion (stopped_reason = completed), nan_free, and settled "
+    "(settle_length defined: |x| <= summary.settle_x_tol and |beta|, |gamma| <= "
+    "summary.settle_angle_tol from then to the end)"
+)
+
+
+# ----------------------------------------------------------------- specifications
+
+
+@dataclass(frozen=True)
+class Vary:
+    """One ``--vary KEY=DIST``: ``field`` the dotted scenario field, ``index`` a list entry."""
+
+    text: str
+    key: str
+    field: str
+    index: int | None
+    dist: str
+    args: tuple
+
+    @property
+    def is_list_field(self) -> bool:
+        return _field(self.field).kind.startswith("list")
+
+
+def _field(dotted: str) -> scn.Field:
+    section, key = scn._split(dotted)
+    return scn.SCHEMA[section][key]
+
+
+def _err(text: str, message: str) -> ScenarioError:
+    return ScenarioError(message, file="--vary", field=text)
+
+
+def _parse_args(body: str) -> list:
+    """Arguments of a distribution: TOML values, falling back to bare strings."""
+    body = body.strip()
+    if not body:
+        return []
+    try:
+        return list(tomllib.loads(f"v = [{body}]")["v"])
+    except tomllib.TOMLDecodeError:
+        pass
+    out = []
+    for part in body.split(","):
+        part = part.strip()
+        try:
+            out.append(tomllib.loads(f"v = {part}")["v"])
+        except tomllib.TOMLDecodeError:
+            try:
+                out.append(float(part))
+            except ValueError:
+                out.append(part)
+    return out
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def parse_vary(text: str) -> Vary:
+    """Parse ``KEY=DIST``; raise a one-line ScenarioError for anything malformed."""
+    if "=" not in text:
+        raise _err(text, "not KEY=DIST; allowed: e.g. needle.kappa=uniform(4, 8)")
+    key, dist_text = (s.strip() for s in text.split("=", 1))
+    m = _KEY_RE.match(key)
+    if not m:
+        raise _err(key, "not a field name; allowed: section.key or section.key[i]")
+    dotted, index = m.group(1), m.group(2)
+    section, name = scn._split(dotted)
+    if section not in scn.SCHEMA or (section == "" and name in scn.SCHEMA):
+        allowed = ", ".join(sorted(k for k in scn.SCHEMA if k))
+        raise _err(key, f"unknown section; allowed: {allowed}")
+    if name not in scn.SCHEMA[section]:
+        raise _err(key, f"unknown key; allowed: {', '.join(scn.SCHEMA[section])}")
+    f = scn.SCHEMA[section][name]
+    is_list = f.kind.startswith("list")
+    if index is not None:
+        if not is_list:
+            raise _err(key, "an index needs a list field; allowed: no [i] here")
+        index = int(index)
+        if not 0 <= index < 3:
+            raise _err(key, f"index {index} out of range; allowed: 0, 1, 2")
+    dm = _DIST_RE.match(dist_text)
+    if not dm or dm.group(1) not in DISTS:
+        raise _err(
+            key,
+            f"bad distribution {dist_text!r}; allowed: uniform(a,b), normal(m,s), "
+            "grid(a,b,n), choice(v1,v2,...)",
+        )
+    dist, args = dm.group(1), _parse_args(dm.group(2))
+    numeric = f.kind in ("float", "int") or is_list
+    if dist in ("uniform", "normal", "grid") and not numeric:
+        raise _err(key, f"{dist} needs a numeric field; allowed: choice(...) for {f.kind}")
+    if dist == "uniform":
+        if len(args) != 2 or not all(map(_is_num, args)) or not args[0] < args[1]:
+            raise _err(key, f"uniform{tuple(args)}; allowed: uniform(a, b) with numbers a < b")
+    elif dist == "normal":
+        if len(args) != 2 or not all(map(_is_num, args)) or not args[1] > 0:
+            raise _err(key, f"normal{tuple(args)}; allowed: normal(m, s) with numbers, s > 0")
+    elif dist == "grid":
+        ok = len(args) == 3 and _is_num(args[0]) and _is_num(args[1])
+        ok = ok and isinstance(args[2], int) and not isinstance(args[2], bool) and args[2] >= 1
+        if not ok:
+            raise _err(key, f"grid{tuple(args)}; allowed: grid(a, b, n) with numbers a, b, n >= 1")
+    elif dist == "choice" and not args:
+        raise _err(key, "choice() is empty; allowed: choice(v1, v2, ...)")
+    return Vary(text, key, dotted, index, dist, tuple(args))
+
+
+@dataclass
+class SweepSpec:
+    """Everything that determines a sweep's numbers (and so its resume identity)."""
+
+    scenario_path: str
+    overrides: list[str]
+    varies: list[Vary]
+    runs: int
+    chunk_size: int = 200
+    base_raw: dict = field(default_factory=dict, repr=False)
+    base: scn.Scenario | None = field(default=None, repr=False)
+
+    @classmethod
+    def build(cls, scenario_path, overrides, vary_texts, runs=None, chunk_size=200):
+        path = scn.resolve(str(scenario_path))
+        raw = scn.read_toml(path)
+        raw = scn.apply_overrides(raw, [scn.parse_override(o) for o in overrides], str(path))
+        base = scn.validate(raw, str(path))
+        varies = [parse_vary(t) for t in vary_texts]
+        seen = set()
+        for v in varies:
+            ident = (v.field, v.index)
+            clash = (v.field, None) in seen or (v.index is None and any(
+                f == v.field for f, _ in seen
+            ))  # fmt: skip
+            if ident in seen or clash:
+                raise _err(v.key, "varied twice; allowed: each field once")
+            seen.add(ident)
+        grid_size = math.prod(v.args[2] for v in varies if v.dist == "grid")
+        if runs is None:
+            runs = grid_size if any(v.dist == "grid" for v in varies) else 1
+        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+            raise ScenarioError(f"got {runs!r}; allowed: an integer >= 1", file="--runs")
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+            raise ScenarioError(
+                f"got {chunk_size!r}; allowed: an integer >= 1", file="--chunk-size"
+            )
+        return cls(str(path), list(overrides), varies, runs, chunk_size, raw, base)
+
+    @property
+    def seed(self) -> int:
+        return int(self.base["seed"])
+
+    def identity(self) -> dict:
+        """What a resume must match: arguments and the scenario file's content."""
+        digest = hashlib.sha256(Path(self.scenario_path).read_bytes()).hexdigest()
+        return {
+            "format": 1,
+            "scenario": self.scenario_path,
+            "scenario_sha256": digest,
+            "set": self.overrides,
+            "vary": [v.text for v in self.varies],
+            "runs": self.runs,
+            "chunk_size": self.chunk_size,
+        }
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.runs // self.chunk_size)
+
+    def chunk_runs(self, c: int) -> range:
+        return range(c * self.chunk_size, min(self.runs, (c + 1) * self.chunk_size))
+
+
+# ----------------------------------------------------------------- sampling
+
+
+def run_seeds(seed: int, runs) -> np.ndarray:
+    """Run i's seed: SeedSequence(seed, spawn_key=(1, i)), 63 bits (int64 >= 0)."""
+    out = np.empty(len(runs), dtype=np.int64)
+    for j, i in enumerate(runs):
+        s = np.random.SeedSequence(seed, spawn_key=(1, int(i))).generate_state(1, np.uint64)[0]
+        out[j] = int(s >> np.uint64(1))
+    return out
+
+
+def sample(varies: list[Vary], runs: int, seed: int) -> dict[str, list]:
+    """The sampled value of every varied key for runs 0 .. runs-1 (see module doc)."""
+    out: dict[str, list] = {}
+    grids = [v for v in varies if v.dist == "grid"]
+    if grids:
+        shape = tuple(v.args[2] for v in grids)
+        combo = np.unravel_index(np.arange(runs) % math.prod(shape), shape)
+        for v, idx in zip(grids, combo, strict=True):
+            values = np.linspace(float(v.args[0]), float(v.args[1]), v.args[2])
+            out[v.key] = [float(x) for x in values[idx]]
+    for j, v in enumerate(varies):
+        if v.dist == "grid":
+            continue
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0, j)))
+        if v.dist == "uniform":
+            out[v.key] = [float(x) for x in rng.uniform(v.args[0], v.args[1], runs)]
+        elif v.dist == "normal":
+            out[v.key] = [float(x) for x in rng.normal(v.args[0], v.args[1], runs)]
+        else:
+            idx = rng.integers(0, len(v.args), runs)
+            out[v.key] = [v.args[int(k)] for k in idx]
+    return {v.key: out[v.key] for v in varies}
+
+
+def run_raw(spec: SweepSpec, values: dict[str, list], pos: int, seed: int) -> dict:
+    """The raw scenario mapping of one run: base + sampled values + its seed."""
+    raw = scn.apply_overrides(spec.base_raw, [], spec.scenario_path)  # deep copy
+    raw["seed"] = int(seed)
+    for v in spec.varies:
+        val = values[v.key][pos]
+        section, name = scn._split(v.field)
+        dst = raw if section == "" else raw.setdefault(section, {})
+        if v.is_list_field:
+            if v.index is not None:
+                cur = list(dst.get(name, spec.base.get_field(v.field)))
+                cur[v.index] = val
+                val = cur
+            elif not isinstance(val, list):
+                val = [val] * 3
+        dst[name] = val
+    return raw
+
+
+def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None):
+    """Validated scenarios of the given run indices (values sampled if not given)."""
+    runs = list(runs)
+    if values is None:
+        values = {
+            k: [vs[i] for i in runs] for k, vs in sample(spec.varies, spec.runs, spec.seed).items()
+        }
+    seeds = run_seeds(spec.seed, runs)
+    out = []
+    for pos, i in enumerate(runs):
+        raw = run_raw(spec, values, pos, seeds[pos])
+        try:
+            out.append(scn.validate(raw, spec.scenario_path))
+        except ScenarioError as exc:
+            inner = str(exc)
+            if exc.file and inner.startswith(exc.file + ": "):
+                inner = inner[len(exc.file) + 2 :]
+            culprit = next((v.key for v in spec.varies if exc.field == v.field), None)
+            shown = {v.key: values[v.key][pos] for v in spec.varies}
+            raise ScenarioError(
+                f"run {i} with {shown}: {inner}", file="--vary", field=culprit
+            ) from None
+    return out, seeds
+
+
+# ----------------------------------------------------------------- one chunk
+
+
+def _structure(s: scn.Scenario):
+    m = s["measurement"]
+    dl = s["insertion"]["speed"] / m["rate"] if m["mode"] == "sampled" else m["step"]
+    keys = ("controller.type", "observer.type", "measurement.type", "measurement.mode")
+    return tuple(s.get_field(k) for k in keys) + (s["insertion"]["length"], dl)
+
+
+def _cell(v):
+    if isinstance(v, list):
+        return json.dumps(v)
+    return v
+
+
+def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> str:
+    """Simulate chunk c; return its rows as CSV text (header included)."""
+    runs = list(spec.chunk_runs(c))
+    scenarios, seeds = build_scenarios(spec, runs, values)
+    groups: dict[tuple, list[int]] = {}
+    for pos, s in enumerate(scenarios):
+        groups.setdefault(_structure(s), []).append(pos)
+    rows: list[dict] = [dict() for _ in runs]
+    for members in groups.values():
+        batch = sim.Batch.from_scenarios([scenarios[p] for p in members])
+        res = sim.simulate(batch, record=[])
+        sm = res.summary
+        for j, pos in enumerate(members):
+            settle = float(sm["settle_length"][j])
+            reason = res.stopped_reason[j]
+            nan_free = bool(sm["nan_free"][j])
+            kappa = float(batch.kappa[j])
+            khat = float(sm["final_kappa_hat"][j])
+            row = rows[pos]
+            row.update(
+                settle_length=settle,
+                settled=not math.isnan(settle),
+                kappa=kappa,
+                final_kappa_hat=khat,
+                kappa_hat_error=khat - kappa,
+                saturated_length=float(sm["saturated_length"][j]),
+                nan_free=nan_free,
+                stopped_reason=reason,
+                final_l=float(sm["final_l"][j]),
+                success=(reason == "completed") and nan_free and not math.isnan(settle),
+            )
+            for k, name in enumerate(("x", "beta", "gamma")):
+                row[f"max_abs_{name}"] = float(sm["max_abs"][j, k])
+                row[f"final_abs_{name}"] = float(sm["final_abs"][j, k])
+    header = ["run", "seed", *[v.key for v in spec.varies], *SUMMARY_COLUMNS]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for pos, i in enumerate(runs):
+        r = rows[pos]
+        w.writerow(
+            [i, int(seeds[pos])]
+            + [_cell(values[v.key][pos]) for v in spec.varies]
+            + [_fmt(r[k]) for k in SUMMARY_COLUMNS]
+        )
+    return buf.getvalue()
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return repr(v)  # round-trips exactly; nan stays 'nan'
+    return v
+
+
+def _chunk_task(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[int, str]:
+    return c, run_chunk(spec, c, values)
+
+
+# ----------------------------------------------------------------- driver
+
+
+@dataclass
+class SweepResult:
+    """What a sweep call left on disk. ``complete`` is False after a chunk limit."""
+
+    out: Path
+    runs: int
+    chunks_total: int
+    chunks_done: int
+    chunks_skipped: int
+    complete: bool
+    table: dict[str, np.ndarray] | None = None
+    aggregates: dict | None = None
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _chunk_path(out: Path, c: int) -> Path:
+    return out / "chunks" / f"chunk_{c:06d}.csv"
+
+
+def prepare_out(spec: SweepSpec, out: Path) -> list[int]:
+    """Create or check ``out``; return the chunks still to run."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "chunks").mkdir(exist_ok=True)
+    ident = spec.identity()
+    manifest = out / "sweep.json"
+    if manifest.exists():
+        try:
+            old = json.loads(manifest.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        if old != ident:
+            diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
+            raise NeedlesimError(
+                f"holds a sweep with other arguments (differs in: {', '.join(diff)}); "
+                "allowed: the same arguments to resume it, or another --out",
+                file=str(out),
+            )
+    else:
+        _write_atomic(manifest, json.dumps(ident, indent=2) + "\n")
+    return [c for c in range(spec.n_chunks) if not _chunk_path(out, c).exists()]
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: Callable[[int], None] | None = None,
+    max_chunks: int | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> SweepResult:
+    """Run (or resume) a sweep into ``out``.
+
+    workers : local processes (1 = in this process). scheduler : address of a Dask
+    distributed scheduler ("tcp://host:port"); chunks go there instead.
+    progress : called with the number of runs of each chunk as it lands on disk.
+    max_chunks : run at most this many new chunks, then return (complete=False).
+    on_start : called as on_start(total_runs, runs_already_on_disk) once the
+        arguments are validated, before any chunk runs.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
+    out = Path(out)
+    pending = todo = prepare_out(spec, out)
+    skipped = spec.n_chunks - len(pending)
+    if max_chunks is not None:
+        pending = pending[:max_chunks]
+    all_values = sample(spec.varies, spec.runs, spec.seed)
+    # Fail fast on an invalid sample, before any work is sent out.
+    build_scenarios(spec, range(spec.runs), all_values)
+    if on_start:
+        on_start(spec.runs, spec.runs - sum(len(spec.chunk_runs(c)) for c in todo))
+
+    def values_of(c):
+        r = spec.chunk_runs(c)
+        return {k: vs[r.start : r.stop] for k, vs in all_values.items()}
+
+    def land(c, text):
+        _write_atomic(_chunk_path(out, c), text)
+        if progress:
+            progress(len(spec.chunk_runs(c)))
+
+    done = 0
+    if scheduler is not None:
+        done = _run_dask(spec, pending, values_of, land, scheduler, out)
+    elif workers == 1:
+        for c in pending:
+            land(c, run_chunk(spec, c, values_of(c)))
+            done += 1
+    else:
+        done = _run_processes(spec, pending, values_of, land, workers, out)
+    complete = skipped + done == spec.n_chunks
+    res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
+    if complete:
+        res.table, res.aggregates = finish(spec, out)
+    return res
+
+
+def _lost(out: Path, spec: SweepSpec, exc: BaseException) -> NeedlesimError:
+    have = sum(_chunk_path(out, c).exists() for c in range(spec.n_chunks))
+    return NeedlesimError(
+        f"a worker failed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+        f"{have} of {spec.n_chunks} chunks are on disk; rerun the same command to resume",
+        file=str(out),
+    )
+
+
+def _run_processes(spec, pending, values_of, land, workers, out) -> int:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    done = 0
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    try:
+        futs = [ex.submit(_chunk_task, spec, c, values_of(c)) for c in pending]
+        for f in as_completed(futs):
+            c, text = f.result()
+            land(c, text)
+            done += 1
+    except BrokenProcessPool as exc:
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise _lost(out, spec, exc) from None
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown()
+    return done
+
+
+def _run_dask(spec, pending, values_of, land, address, out) -> int:
+    from distributed import Client, as_completed
+
+    done = 0
+    try:
+        client = Client(address, timeout="10s")
+    except OSError as exc:
+        raise NeedlesimError(
+            f"cannot reach the Dask scheduler ({exc}); allowed: the address of a running "
+            "scheduler, e.g. tcp://127.0.0.1:8786",
+            file="--scheduler",
+        ) from None
+    try:
+        futs = [client.submit(_chunk_task, spec, c, values_of(c), pure=False) for c in pending]
+        try:
+            for f in as_completed(futs):
+                c, text = f.result()
+                land(c, text)
+                done += 1
+        except (KeyboardInterrupt, NeedlesimError):
+            raise
+        except Exception as exc:  # KilledWorker, lost connection, ...
+            raise _lost(out, spec, exc) from None
+        finally:
+            client.cancel(futs)
+    finally:
+        client.close()
+    return done
+
+
+# ----------------------------------------------------------------- results
+
+
+def read_table(path: Path) -> dict[str, np.ndarray]:
+    """Read runs.csv (or a chunk) into columns: numbers as float, flags as bool."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    cols: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        vals = [r[j] for r in body]
+        if name in ("settled", "nan_free", "success"):
+            cols[name] = np.array([v == "True" for v in vals], bool)
+        elif name in ("run", "seed"):
+            cols[name] = np.array([int(v) for v in vals], np.int64)
+        else:
+            try:
+                cols[name] = np.array([float(v) for v in vals])
+            except ValueError:
+                cols[name] = np.array(vals, dtype=object)
+    return cols
+
+
+def _quantiles(x: np.ndarray) -> dict:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return {"n": 0}
+    qs = np.quantile(x, [0.05, 0.25, 0.5, 0.75, 0.95])
+    return {
+        "n": int(x.size),
+        "mean": float(x.mean()),
+        "min": float(x.min()),
+        **{
+            f"q{int(p * 100):02d}": float(v)
+            for p, v in zip((0.05, 0.25, 0.5, 0.75, 0.95), qs, strict=True)
+        },
+        "max": float(x.max()),
+    }
+
+
+def aggregate(table: dict[str, np.ndarray], spec: SweepSpec) -> dict:
+    """Statistics of a finished sweep's table."""
+    n = table["run"].size
+    reason = table["stopped_reason"]
+    return {
+        "runs": int(n),
+        "success_rule": SUCCESS_RULE,
+        "success_rate": float(table["success"].mean()) if n else None,
+        "counts": {
+            "success": int(table["success"].sum()),
+            "settled": int(table["settled"].sum()),
+            "not_nan_free": int((~table["nan_free"]).sum()),
+            "stopped": int(sum(r != "completed" for r in reason)),
+        },
+        "settle_length_m": _quantiles(table["settle_length"][table["settled"]]),
+        "kappa_hat_error_per_m": _quantiles(table["kappa_hat_error"]),
+        "abs_kappa_hat_error_per_m": _quantiles(np.abs(table["kappa_hat_error"])),
+        "final_abs_x_m": _quantiles(table["final_abs_x"]),
+        "varied": [v.text for v in spec.varies],
+        "scenario": spec.scenario_path,
+        "set": spec.overrides,
+    }
+
+
+def _markdown(agg: dict) -> str:
+    c = agg["counts"]
+    lines = [
+        f"# Sweep of {agg['scenario']}",
+        "",
+        f"Varied: {', '.join(agg['varied']) or 'nothing'}; overrides: "
+        f"{', '.join(agg['set']) or 'none'}.",
+        "",
+        f"- runs: {agg['runs']}",
+        f"- success rate: {agg['success_rate']:.4f} ({c['success']} runs); success = "
+        f"{agg['success_rule']}",
+        f"- settled: {c['settled']}, not NaN-free: {c['not_nan_free']}, stopped: {c['stopped']}",
+        "",
+        "| quantity | n | mean | q05 | q25 | median | q75 | q95 | max |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for label, key in (
+        ("settle length (m), settled runs", "settle_length_m"),
+        ("kappa_hat - kappa (1/m)", "kappa_hat_error_per_m"),
+        ("abs(kappa_hat - kappa) (1/m)", "abs_kappa_hat_error_per_m"),
+        ("final abs(x) (m)", "final_abs_x_m"),
+    ):
+        q = agg[key]
+        if q["n"] == 0:
+            lines.append(f"| {label} | 0 | | | | | | | |")
+            continue
+        vals = [q[k] for k in ("mean", "q05", "q25", "q50", "q75", "q95", "max")]
+        lines.append(f"| {label} | {q['n']} | " + " | ".join(f"{v:.4g}" for v in vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Path]:
+    """Histograms of settle length, kappa_hat error, final |x|; settle length vs each key."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for key, label in (
+        ("settle_length", "settle length (m)"),
+        ("kappa_hat_error", "final kappa_hat - kappa (1/m)"),
+        ("final_abs_x", "final |x| (m)"),
+    ):
+        x = np.asarray(table[key], float)
+        x = x[np.isfinite(x)]
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        if x.size:
+            ax.hist(x, bins=min(50, max(5, int(np.sqrt(x.size)))))
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.set_title(f"{key}: {x.size} of {table['run'].size} runs finite")
+        fig.tight_layout()
+        p = folder / f"hist_{key}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    settle = np.asarray(table["settle_length"], float)
+    for v in spec.varies:
+        col = table[v.key]
+        if col.dtype == object:  # strings or lists: one position per distinct value
+            labels = sorted(set(col.tolist()))
+            xs = np.array([labels.index(c) for c in col], float)
+        else:
+            labels, xs = None, np.asarray(col, float)
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ok = np.isfinite(settle)
+        ax.plot(xs[ok], settle[ok], ".", ms=3, label="settled")
+        if (~ok).any():
+            top = np.nanmax(settle) if ok.any() else 1.0
+            ax.plot(xs[~ok], np.full((~ok).sum(), top * 1.05), "x", ms=3, color="C3",
+                    label="never settled")  # fmt: skip
+            ax.legend(fontsize=7)
+        if labels is not None:
+            ax.set_xticks(range(len(labels)), labels, fontsize=7, rotation=20)
+        ax.set_xlabel(v.key)
+        ax.set_ylabel("settle length (m)")
+        fig.tight_layout()
+        p = folder / f"settle_vs_{_safe(v.key)}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def finish(spec: SweepSpec, out: Path):
+    """Concatenate the chunks into runs.csv; write aggregates and plots."""
+    parts = []
+    for c in range(spec.n_chunks):
+        text = _chunk_path(out, c).read_text()
+        parts.append(text if c == 0 else text.split("\n", 1)[1])
+    _write_atomic(out / "runs.csv", "".join(parts))
+    table = read_table(out / "runs.csv")
+    agg = aggregate(table, spec)
+    _write_atomic(out / "aggregates.json", json.dumps(agg, indent=2) + "\n")
+    _write_atomic(out / "aggregates.md", _markdown(agg))
+    plot(table, spec, out / "plots")
+    return table, agg
