@@ -491,13 +491,13 @@ def run_sweep(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
     out = Path(out)
+    all_values = sample(spec.varies, spec.runs, spec.seed)
+    # Fail fast on an invalid sample, before any file is written or work sent out.
+    build_scenarios(spec, range(spec.runs), all_values)
     pending = todo = prepare_out(spec, out)
     skipped = spec.n_chunks - len(pending)
     if max_chunks is not None:
         pending = pending[:max_chunks]
-    all_values = sample(spec.varies, spec.runs, spec.seed)
-    # Fail fast on an invalid sample, before any work is sent out.
-    build_scenarios(spec, range(spec.runs), all_values)
     if on_start:
         on_start(spec.runs, spec.runs - sum(len(spec.chunk_runs(c)) for c in todo))
 

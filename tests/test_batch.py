@@ -1,0 +1,197 @@
+"""The batch engine: run i of a batch equals run i alone; the noise stream; engines agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from needlesim import noise, scenario, sim
+
+SCEN = scenario.bundled_dir()
+
+
+def _scen(name="paper_adaptive", **over):
+    sets = [f"{k.replace('__', '.')}={v}" for k, v in over.items()]
+    return scenario.load(SCEN / f"{name}.toml", sets)
+
+
+def _varied(name, mode, n, length, noisy):
+    """n scenarios that differ in every number a batch may vary."""
+    rng = np.random.default_rng(7)
+    out = []
+    for i in range(n):
+        over = dict(
+            measurement__mode=mode,
+            insertion__length=length,
+            needle__kappa=float(rng.uniform(4, 8)),
+            controller__kappa_nominal=float(rng.uniform(3, 7)),
+            initial__x=float(rng.uniform(-2e-3, 2e-3)),
+            initial__beta=float(rng.uniform(-0.3, 0.3)),
+            initial__gamma=float(rng.uniform(-1, 1)),
+            observer__eps=float(rng.uniform(0.004, 0.008)),
+            seed=int(rng.integers(0, 2**62)),
+        )
+        if noisy:
+            over["measurement__noise"] = float(rng.uniform(0, 2e-6)) if i else 0.0
+        s = _scen(name, **over)
+        s["controller"]["poles"] = [float(-rng.uniform(15, 35))] * 3
+        out.append(s)
+    return out
+
+
+def _assert_same(a: sim.RunResult, i: int, b: sim.RunResult, j: int, rtol: float, atol: float):
+    ca, cb = a.run_columns(i), b.run_columns(j)
+    assert ca.keys() == cb.keys()
+    for k in ca:
+        np.testing.assert_allclose(ca[k], cb[k], rtol=rtol, atol=atol, err_msg=k)
+    for k in a.summary:
+        np.testing.assert_allclose(
+            a.summary[k][i], b.summary[k][j], rtol=rtol, atol=atol, err_msg=k
+        )
+    assert a.stopped_reason[i] == b.stopped_reason[j]
+
+
+CASES = [
+    ("paper_adaptive", "sampled", True),
+    ("paper_baseline", "sampled", True),
+    ("paper_adaptive", "continuous", False),
+    ("paper_baseline", "continuous", False),
+]
+
+
+@pytest.mark.parametrize(("name", "mode", "noisy"), CASES)
+def test_kernel_batch_run_equals_single_run_bitwise(name, mode, noisy):
+    # The kernel computes each run with the same scalar code from its own inputs,
+    # so equality is exact (no tolerance).
+    scens = _varied(name, mode, 6, 0.05, noisy)
+    batch = sim.simulate(sim.Batch.from_scenarios(scens), engine="kernel")
+    for i, s in enumerate(scens):
+        alone = sim.simulate(sim.Batch.from_scenarios([s]), engine="kernel")
+        _assert_same(batch, i, alone, 0, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(("name", "mode", "noisy"), CASES)
+def test_numpy_batch_run_equals_single_run(name, mode, noisy):
+    # The numpy engine is vectorised over runs; numpy's SIMD transcendentals may take
+    # a different code path for a length-1 array than for a longer one, so allow
+    # 1e-12 (relative and absolute; the states are O(1), u is O(1e3) rad/m).
+    scens = _varied(name, mode, 4, 0.02, noisy)
+    batch = sim.simulate(sim.Batch.from_scenarios(scens), engine="numpy")
+    for i in (0, 3):
+        alone = sim.simulate(sim.Batch.from_scenarios([scens[i]]), engine="numpy")
+        _assert_same(batch, i, alone, 0, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(("name", "mode", "noisy"), CASES)
+def test_kernel_agrees_with_numpy_engine(name, mode, noisy):
+    # Same equations, different rounding (libm vs numpy SIMD, summation order). The
+    # closed loop with a high-gain observer amplifies rounding, but over 0.02 m it
+    # stays far below 1e-9: measured ~1e-13 on states; u carries 1/eps^3 ~ 1e7 gains.
+    scens = _varied(name, mode, 3, 0.02, noisy)
+    b = sim.Batch.from_scenarios(scens)
+    k, n = sim.simulate(b, engine="kernel"), sim.simulate(b, engine="numpy")
+    for i in range(len(scens)):
+        _assert_same(k, i, n, i, rtol=1e-9, atol=1e-9)
+
+
+def test_paper_case_unchanged_settle_and_estimate():
+    # Reference values of the engine before this branch (needlesim run
+    # scenarios/paper_adaptive.toml): settled 0.2312 m, final kappa_hat 3.85545982.
+    r = sim.simulate(sim.Batch.from_scenarios([_scen()]))
+    assert r.summary["settle_length"][0] == pytest.approx(0.2312, abs=1e-12)
+    assert r.summary["final_kappa_hat"][0] == pytest.approx(3.85545982, abs=5e-9)
+
+
+def test_record_subset_and_streaming():
+    scens = _varied("paper_adaptive", "sampled", 5, 0.03, True)
+    b = sim.Batch.from_scenarios(scens)
+    full = sim.simulate(b)
+    none = sim.simulate(b, record=[])
+    assert all(v.shape == (0, b.steps + 1) for v in none.columns.values())
+    for k in full.summary:
+        np.testing.assert_array_equal(full.summary[k], none.summary[k])
+    got = []
+    part = sim.simulate(b, record=[3, 1], on_rows=lambda a, z, c: got.append((a, z, c)), chunk=40)
+    _assert_same(full, 3, part, 3, rtol=0, atol=0)
+    assert got[0][0] == 0 and got[-1][1] == b.steps + 1
+    assert all(g[1] == h[0] for g, h in zip(got, got[1:], strict=False))
+    streamed = np.concatenate([c["x"] for _, _, c in got])
+    np.testing.assert_array_equal(streamed, full.run_columns(3)["x"])
+
+
+def test_custom_environment_uses_numpy_engine():
+    class Layered(sim.Environment):
+        extra_columns = ("layer",)
+
+        def observe(self, step, R, p, active):
+            return {"layer": np.zeros(len(active))}, []
+
+    s = _scen(measurement__mode="sampled", insertion__length=0.02)
+    b = sim.Batch.from_scenarios([s])
+    r = sim.simulate(b, env=Layered(b.kappa))
+    assert "layer" in r.columns
+    with pytest.raises(ValueError):
+        sim.simulate(b, env=Layered(b.kappa), engine="kernel")
+
+
+# ----------------------------------------------------------------- noise stream
+
+
+def test_philox_known_answers():
+    # Random123 kat_vectors for philox4x32-10.
+    cases = [
+        ((0, 0, 0, 0), (0, 0), (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),
+        ((0xFFFFFFFF,) * 4, (0xFFFFFFFF,) * 2, (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)),
+        (
+            (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344),
+            (0xA4093822, 0x299F31D0),
+            (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1),
+        ),
+    ]
+    for ctr, key, want in cases:
+        assert tuple(int(v) for v in noise.philox4x32(*ctr, *key)) == want
+
+
+def test_noise_same_stream_whatever_the_batch_or_block():
+    seeds = np.array([0, 1, 12345, 2**40 + 3, 2**62 + 11])
+    full = noise.standard_normal(seeds, np.arange(300, dtype=np.uint64))
+    # one run alone, any split of the draws into blocks, any order of runs
+    for i, s in enumerate(seeds):
+        alone = np.concatenate(
+            [noise.standard_normal([s], np.arange(a, b, dtype=np.uint64))[0]
+             for a, b in ((0, 7), (7, 8), (8, 150), (150, 300))]
+        )  # fmt: skip
+        np.testing.assert_array_equal(alone, full[i])
+    rev = noise.standard_normal(seeds[::-1], np.arange(300, dtype=np.uint64))
+    np.testing.assert_array_equal(rev[::-1], full)
+    # NoiseStream.at with different block sizes and a different batch
+    sig = np.array([1.0, 2.0, 0.0, 0.5, 3.0])
+    a = noise.NoiseStream(seeds, sig, block=13)
+    b = noise.NoiseStream(seeds[[4, 1]], sig[[4, 1]], block=256)
+    for d in range(0, 300, 17):
+        np.testing.assert_array_equal(a.at(d), full[:, d] * sig)
+        np.testing.assert_array_equal(b.at(d), full[[4, 1], d] * sig[[4, 1]])
+    assert not a.at(5)[2]  # sigma 0 gives exact zero
+
+
+def test_noise_is_standard_normal():
+    z = noise.standard_normal(np.arange(20), np.arange(10_000, dtype=np.uint64)).ravel()
+    # 2e5 samples: the standard error of the mean is 2.2e-3 and of the variance 3.2e-3;
+    # 5 standard errors make a false failure ~1e-6 likely.
+    assert abs(z.mean()) < 5 * 2.3e-3
+    assert abs(z.var() - 1.0) < 5 * 3.2e-3
+    assert abs(np.mean(np.abs(z) > 1.96) - 0.05) < 5 * 4.9e-4
+    # different seeds are uncorrelated
+    c = np.corrcoef(noise.standard_normal([1, 2], np.arange(50_000, dtype=np.uint64)))[0, 1]
+    assert abs(c) < 5 / np.sqrt(50_000)
+
+
+def test_noise_enters_the_loop_per_seed():
+    # Same seed in two positions of a batch: same trajectory; another seed: not.
+    s = _scen(measurement__mode="sampled", insertion__length=0.02, measurement__noise=1e-6)
+    s2 = _scen(
+        measurement__mode="sampled", insertion__length=0.02, measurement__noise=1e-6, seed=5
+    )
+    r = sim.simulate(sim.Batch.from_scenarios([s, s2, s]))
+    np.testing.assert_array_equal(r.run_columns(0)["u"], r.run_columns(2)["u"])
+    assert np.abs(r.run_columns(0)["u"] - r.run_columns(1)["u"]).max() > 0
