@@ -1,0 +1,231 @@
+"""needlesim sweep: distribution parsing, sampling, end to end, resume, Dask."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from needlesim import cli, sim, sweep
+from needlesim.errors import NeedlesimError, ScenarioError
+
+# Short sampled runs: 0.01 m at 7.5 Hz and 1 mm/s is 75 control steps.
+BASE_SET = ["measurement.mode=sampled", "insertion.length=0.01", "measurement.noise=1e-7"]
+VARY = [
+    "needle.kappa=uniform(4, 8)",
+    "controller.poles[0]=grid(-30, -20, 3)",
+    "initial.beta=normal(0.1, 0.05)",
+    "observer.eps=choice(0.004, 0.006)",
+]
+
+
+def _spec(runs=40, chunk=10, vary=VARY, sets=BASE_SET):
+    return sweep.SweepSpec.build("paper_adaptive", sets, vary, runs, chunk)
+
+
+# ----------------------------------------------------------------- parsing
+
+
+def test_each_distribution_parses():
+    v = sweep.parse_vary("needle.kappa=uniform(4, 8)")
+    assert (v.field, v.index, v.dist, v.args) == ("needle.kappa", None, "uniform", (4, 8))
+    v = sweep.parse_vary("initial.x = normal(0, 1e-3)")
+    assert (v.dist, v.args) == ("normal", (0, 1e-3))
+    v = sweep.parse_vary("controller.poles[2]=grid(-30,-20,6)")
+    assert (v.field, v.index, v.dist, v.args) == ("controller.poles", 2, "grid", (-30, -20, 6))
+    v = sweep.parse_vary("controller.type=choice(kallem_cowan, 'adaptive')")
+    assert v.args == ("kallem_cowan", "adaptive")
+    v = sweep.parse_vary("controller.q=choice([1, 1, 1], [2, 2, 2])")
+    assert v.args == ([1, 1, 1], [2, 2, 2])
+
+
+@pytest.mark.parametrize(
+    ("text", "names"),
+    [
+        ("needle.kappa", "KEY=DIST"),
+        ("needle.kapa=uniform(1,2)", "needle.kapa"),
+        ("nosuch.kappa=uniform(1,2)", "nosuch.kappa"),
+        ("needle.kappa=gauss(1,2)", "uniform(a,b)"),
+        ("needle.kappa=uniform(2,1)", "a < b"),
+        ("needle.kappa=uniform(1)", "uniform(a, b)"),
+        ("needle.kappa=normal(1,-2)", "s > 0"),
+        ("needle.kappa=grid(1,2,-3)", "n >= 1"),
+        ("needle.kappa=grid(1,2,2.5)", "n >= 1"),
+        ("needle.kappa=choice()", "empty"),
+        ("needle.kappa[0]=uniform(1,2)", "list field"),
+        ("controller.poles[3]=uniform(-2,-1)", "0, 1, 2"),
+        ("controller.type=uniform(1,2)", "numeric"),
+    ],
+)
+def test_bad_specs_are_one_line_errors(text, names):
+    with pytest.raises(ScenarioError) as exc:
+        sweep.parse_vary(text)
+    msg = str(exc.value)
+    assert "\n" not in msg and names in msg and msg.startswith("--vary")
+
+
+def test_bad_counts_and_duplicates():
+    for runs in (0, -3):
+        with pytest.raises(ScenarioError, match="--runs"):
+            _spec(runs=runs)
+    with pytest.raises(ScenarioError, match="--chunk-size"):
+        _spec(chunk=0)
+    with pytest.raises(ScenarioError, match="varied twice"):
+        _spec(vary=["needle.kappa=uniform(4,8)", "needle.kappa=normal(6,1)"])
+    with pytest.raises(ScenarioError, match="varied twice"):
+        _spec(vary=["controller.poles=uniform(-30,-20)", "controller.poles[1]=normal(-25,1)"])
+
+
+def test_out_of_range_sample_names_the_key(tmp_path):
+    spec = _spec(runs=50, vary=["needle.kappa=normal(0.5, 1)"])
+    with pytest.raises(ScenarioError) as exc:
+        sweep.run_sweep(spec, tmp_path / "s")
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith("--vary: needle.kappa: run ")
+    assert not (tmp_path / "s" / "sweep.json").exists()  # nothing written on a bad sample
+    # the same through the CLI: one line on stderr, exit 2
+    rc = cli.main(["sweep", "paper_adaptive", "--vary", "needle.kappa=normal(0.5, 1)",
+                   "--runs", "50", "--out", str(tmp_path / "c")])  # fmt: skip
+    assert rc == 2
+
+
+def test_cli_bad_spec_exits_2(capsys, tmp_path):
+    rc = cli.main(["sweep", "paper_adaptive", "--vary", "needle.kappa=gauss(1,2)",
+                   "--out", str(tmp_path / "x")])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "needle.kappa" in err[0]
+
+
+# ----------------------------------------------------------------- sampling
+
+
+def test_grid_exact_values_and_product():
+    vs = [sweep.parse_vary("needle.kappa=grid(4, 8, 5)"), sweep.parse_vary("initial.x=grid(0,1,2)")]
+    s = sweep.sample(vs, 25, seed=0)
+    # first key slowest; run i takes combination i mod 10
+    assert s["needle.kappa"][:10] == [4.0, 4.0, 5.0, 5.0, 6.0, 6.0, 7.0, 7.0, 8.0, 8.0]
+    assert s["initial.x"][:4] == [0.0, 1.0, 0.0, 1.0]
+    assert s["needle.kappa"][10:20] == s["needle.kappa"][:10]
+    spec = sweep.SweepSpec.build("paper_adaptive", [], ["needle.kappa=grid(4, 8, 5)"])
+    assert spec.runs == 5  # --runs defaults to the grid size
+
+
+def test_sampling_reproducible_and_seeded():
+    vs = [sweep.parse_vary(t) for t in VARY]
+    a, b = sweep.sample(vs, 100, seed=3), sweep.sample(vs, 100, seed=3)
+    assert a == b
+    c = sweep.sample(vs, 100, seed=4)
+    assert a["needle.kappa"] != c["needle.kappa"]
+    # prefix property: the first 40 of 100 runs are the 40 runs of a 40-run sweep
+    d = sweep.sample(vs, 40, seed=3)
+    assert all(d[k] == a[k][:40] for k in d)
+    k = np.array(a["needle.kappa"])
+    assert k.min() >= 4 and k.max() < 8
+    assert set(a["observer.eps"]) == {0.004, 0.006}
+    np.testing.assert_array_equal(sweep.run_seeds(3, [5, 0]), sweep.run_seeds(3, range(6))[[5, 0]])
+
+
+def test_list_field_broadcast_and_index():
+    spec = _spec(runs=3, vary=["controller.poles=uniform(-30,-20)", "observer.a[2]=choice(0.5)"])
+    scens, _ = sweep.build_scenarios(spec, range(3))
+    for s in scens:
+        p = s["controller"]["poles"]
+        assert p[0] == p[1] == p[2] and -30 <= p[0] < -20
+        assert s["observer"]["a"] == [3.0, 3.0, 0.5]
+
+
+# ----------------------------------------------------------------- end to end
+
+
+def _table_text(out: Path) -> str:
+    return (out / "runs.csv").read_text()
+
+
+def test_end_to_end_files_and_run_alone(tmp_path):
+    spec = _spec()
+    res = sweep.run_sweep(spec, tmp_path / "s")
+    out = tmp_path / "s"
+    assert res.complete and res.chunks_done == 4
+    t = sweep.read_table(out / "runs.csv")
+    assert t["run"].tolist() == list(range(40))
+    assert set(VARY[0].split("=")[:1]) <= set(t)
+    agg = json.loads((out / "aggregates.json").read_text())
+    assert agg["runs"] == 40 and 0 <= agg["success_rate"] <= 1
+    assert agg["counts"]["success"] == int(t["success"].sum())
+    assert "success rate" in (out / "aggregates.md").read_text()
+    pngs = sorted(p.name for p in (out / "plots").glob("*.png"))
+    assert len(pngs) == 3 + len(VARY)
+    assert all((out / "plots" / p).read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    # row i equals run i simulated alone
+    scens, seeds = sweep.build_scenarios(spec, [0, 17, 39])
+    for s, i in zip(scens, (0, 17, 39), strict=True):
+        r = sim.simulate(sim.Batch.from_scenarios([s]))
+        assert t["seed"][i] == s["seed"]
+        np.testing.assert_array_equal(t["final_kappa_hat"][i], r.summary["final_kappa_hat"][0])
+        np.testing.assert_array_equal(t["max_abs_x"][i], r.summary["max_abs"][0, 0])
+        np.testing.assert_array_equal(t["settle_length"][i], r.summary["settle_length"][0])
+
+
+def test_chunking_and_workers_do_not_change_results(tmp_path):
+    sweep.run_sweep(_spec(chunk=40), tmp_path / "one")
+    sweep.run_sweep(_spec(chunk=7), tmp_path / "seven", workers=2)
+    assert _table_text(tmp_path / "one") == _table_text(tmp_path / "seven")
+
+
+def test_interrupt_and_resume(tmp_path):
+    ref = tmp_path / "ref"
+    sweep.run_sweep(_spec(), ref)
+    out = tmp_path / "cut"
+    part = sweep.run_sweep(_spec(), out, max_chunks=2)
+    assert not part.complete and not (out / "runs.csv").exists()
+    assert len(list((out / "chunks").glob("chunk_*.csv"))) == 2
+    rest = sweep.run_sweep(_spec(), out)
+    assert rest.complete and rest.chunks_skipped == 2 and rest.chunks_done == 2
+    assert _table_text(out) == _table_text(ref)
+    with pytest.raises(NeedlesimError, match="other arguments.*runs"):
+        sweep.run_sweep(_spec(runs=41), out)
+
+
+def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
+    # A real SIGINT to a CLI process that is mid-sweep (chunks of 5 runs of 0.1 m).
+    args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",
+            "--set", "insertion.length=0.1", "--vary", "needle.kappa=uniform(4,8)",
+            "--runs", "60", "--chunk-size", "5", "--out", str(tmp_path / "s")]  # fmt: skip
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "needlesim.cli", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    chunks = tmp_path / "s" / "chunks"
+    t0 = time.time()
+    while time.time() - t0 < 60 and len(list(chunks.glob("chunk_*.csv"))) < 2:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    kept = sorted(chunks.glob("chunk_*.csv"))
+    if proc.returncode == 0:  # the sweep finished before the signal landed
+        pytest.skip("sweep finished before SIGINT")
+    assert proc.returncode == 130 and "resume" in err
+    assert 2 <= len(kept) < 12 and not list(chunks.glob("*.tmp*"))
+    assert cli.main(args) == 0
+    ref = tmp_path / "ref"
+    assert cli.main([*args[:-1], str(ref)]) == 0
+    assert _table_text(tmp_path / "s") == _table_text(ref)
+
+
+def test_dask_local_cluster_equals_local(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = tmp_path / "local"
+    sweep.run_sweep(_spec(), local)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:  # fmt: skip
+        res = sweep.run_sweep(_spec(), tmp_path / "dask", scheduler=cluster.scheduler_address)
+    assert res.complete
+    assert _table_text(tmp_path / "dask") == _table_text(local)
