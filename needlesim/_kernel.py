@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # column order of the record array, the same as sim.COLUMNS
 C_STEP, C_L, C_X, C_Y, C_Z, C_ALPHA, C_BETA, C_GAMMA = 0, 1, 2, 3, 4, 5, 6, 7
@@ -52,11 +52,11 @@ def _w_inverse(w0, w1, w2, th, sb_max, sg_max):
 
 
 @njit(cache=True)
-def _law(x, b, g, th, k1, k2, k3, c_min, u_max):
-    sb, cb = math.sin(b), math.cos(b)
-    w2 = th * cb * math.sin(g)
+def _law(x, sb, cb, sg, cg, th, k1, k2, k3, c_min, u_max):
+    """The linearising law at p_hat = (x, b, g), given sin/cos of b and g."""
+    w2 = th * cb * sg
     v = -(x * k1 + sb * k2 + w2 * k3)
-    c = cb * math.cos(g)
+    c = cb * cg
     s = 1.0 if c >= 0.0 else -1.0
     ac = abs(c)
     # np.maximum propagates NaN
@@ -69,9 +69,8 @@ def _law(x, b, g, th, k1, k2, k3, c_min, u_max):
 
 
 @njit(cache=True)
-def _adapt(x, b, g, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
+def _adapt(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
     """(dth, dzeta0, dzeta1, dzeta2) of control.adaptation_rates for one run."""
-    sb, cb, sg, cg = math.sin(b), math.cos(b), math.sin(g), math.cos(g)
     g00, g01, g02 = sb, 0.0, th * cb * cg * u
     g11, g12 = cb * sg, -th * sb
     g22 = cb * sg
@@ -123,10 +122,13 @@ def _rates(
         xh, bh, gh = _w_inverse(w[0], w[1], w[2], th, sb_max[i], sg_max[i])
     else:
         xh, bh, gh = q[0], q[4], q[5]
+    # each sin/cos of the estimate once (the same values numpy computes repeatedly)
+    sbh, cbh, sgh, cgh = math.sin(bh), math.cos(bh), math.sin(gh), math.cos(gh)
     if ctrl == CTRL_NONE:
         u = 0.0
     else:
-        u = _law(xh, bh, gh, th, gains[i, 0], gains[i, 1], gains[i, 2], c_min[i], u_max[i])
+        u = _law(xh, sbh, cbh, sgh, cgh, th, gains[i, 0], gains[i, 1], gains[i, 2], c_min[i],
+                 u_max[i])  # fmt: skip
     a, b, g = q[3], q[4], q[5]
     sb, cb = math.sin(b), math.cos(b)
     cg = math.cos(g)
@@ -138,7 +140,7 @@ def _rates(
     dq[5] = -kappa * cg * math.tan(b) + u
     if has_obs:
         innov = q[0] - w[0]
-        phi0 = -th * th * math.sin(bh) + th * math.cos(bh) * math.cos(gh) * u
+        phi0 = -th * th * sbh + th * cbh * cgh * u
         dw[0] = w[1] + H[i, 0] * innov
         dw[1] = w[2] + H[i, 1] * innov
         dw[2] = phi0 + H[i, 2] * innov
@@ -146,7 +148,7 @@ def _rates(
         dw[0] = dw[1] = dw[2] = 0.0
     if adaptive:
         dth, dz[0], dz[1], dz[2] = _adapt(
-            xh, bh, gh, th, z[0], z[1], z[2], u, gam[i], lam[i], P[i], kmin[i], kmax[i]
+            xh, sbh, cbh, sgh, cgh, th, z[0], z[1], z[2], u, gam[i], lam[i], P[i], kmin[i], kmax[i]
         )
         return dth
     dz[0] = dz[1] = dz[2] = 0.0
@@ -156,6 +158,193 @@ def _rates(
 @njit(cache=True)
 def _wrap(a):
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
+
+
+@njit(cache=True)
+def _run_one(
+    i, k0, k1, K, lengths, dl, sampled, has_obs, ctrl,
+    kappa_true, gains, u_max, sb_max, sg_max, c_min,
+    gam, lam, P, kmin, kmax,
+    H, Ad, by, bphi, Ad_last, by_last, bphi_last, use_last,
+    noise, noise_d0, settle_x_tol, settle_angle_tol, sat_rel,
+    R, pos, q, w_hat, th_all, zeta, zeta_set,
+    active, stop_index, non_finite,
+    max_abs, final, last_bad_l, final_l, saturated,
+    rec_slot, rec,
+):  # fmt: skip
+    """Run i through steps k0 .. k1-1 (see run_segment)."""
+    adaptive = ctrl == CTRL_ADAPTIVE
+    dq = np.empty((4, 6))
+    dw = np.empty((4, 3))
+    dz = np.empty((4, 3))
+    dth = np.empty(4)
+    qs = np.empty(6)
+    ws = np.empty(3)
+    zs = np.empty(3)
+    Rn = np.empty((3, 3))
+    if not active[i]:
+        return
+    th = th_all[i]
+    kap = kappa_true[i]
+    slot = rec_slot[i]
+    for k in range(k0, k1):
+        l = lengths[k]
+        if sampled:
+            x, y_, zc = pos[i, 0], pos[i, 1], pos[i, 2]
+            beta = math.asin(_clip(R[i, 0, 2], -1.0, 1.0))
+            gamma = math.atan2(-R[i, 0, 1], R[i, 0, 0])
+            alpha = math.atan2(-R[i, 1, 2], R[i, 2, 2])
+        else:
+            for j in range(3, 6):
+                q[i, j] = _wrap(q[i, j])
+            x, y_, zc = q[i, 0], q[i, 1], q[i, 2]
+            sa, ca = math.sin(q[i, 3]), math.cos(q[i, 3])
+            cbq = math.cos(q[i, 4])
+            alpha = math.atan2(sa * cbq, ca * cbq)
+            beta, gamma = q[i, 4], q[i, 5]
+        ymeas = x + noise[i, k + 1 - noise_d0]
+        if has_obs:
+            xh, bh, gh = _w_inverse(w_hat[i, 0], w_hat[i, 1], w_hat[i, 2], th, sb_max[i], sg_max[i])
+        else:
+            xh, bh, gh = ymeas, beta, gamma
+        sbh, cbh, sgh, cgh = math.sin(bh), math.cos(bh), math.sin(gh), math.cos(gh)
+        if not zeta_set[i]:
+            zeta[i, 0] = xh
+            zeta[i, 1] = sbh
+            zeta[i, 2] = th * cbh * sgh
+            zeta_set[i] = True
+        if ctrl == CTRL_NONE:
+            u = 0.0
+        else:
+            u = _law(xh, sbh, cbh, sgh, cgh, th, gains[i, 0], gains[i, 1], gains[i, 2],
+                     c_min[i], u_max[i])  # fmt: skip
+        if slot >= 0:
+            rec[C_STEP, slot, k] = k
+            rec[C_L, slot, k] = l
+            rec[C_X, slot, k] = x
+            rec[C_Y, slot, k] = y_
+            rec[C_Z, slot, k] = zc
+            rec[C_ALPHA, slot, k] = alpha
+            rec[C_BETA, slot, k] = beta
+            rec[C_GAMMA, slot, k] = gamma
+            rec[C_U, slot, k] = u
+            rec[C_KAPPA, slot, k] = kap
+            rec[C_KHAT, slot, k] = th
+            rec[C_XHAT, slot, k] = xh
+            rec[C_BHAT, slot, k] = bh
+            rec[C_GHAT, slot, k] = gh
+        h = lengths[k + 1] - l if k < K else 0.0
+        # streaming summary (sim._Summary.update)
+        for j, v in enumerate((x, beta, gamma)):
+            av = abs(v)
+            m = max_abs[i, j]
+            if av != av or m != m:
+                max_abs[i, j] = math.nan
+            elif av > m:
+                max_abs[i, j] = av
+            final[i, j] = v
+        final_l[i] = l
+        if (
+            abs(x) > settle_x_tol[i]
+            or abs(beta) > settle_angle_tol[i]
+            or (abs(gamma) > settle_angle_tol[i])
+        ):
+            last_bad_l[i] = l
+        if abs(u) >= u_max[i] * (1.0 - sat_rel):
+            saturated[i] += h
+        finite = (
+            math.isfinite(x) and math.isfinite(y_) and math.isfinite(zc)
+            and math.isfinite(alpha) and math.isfinite(beta) and math.isfinite(gamma)
+            and math.isfinite(u) and math.isfinite(th)
+        )  # fmt: skip
+        if not finite:
+            non_finite[i] = True
+            stop_index[i] = k
+            active[i] = False
+            break
+        if k == K:
+            break
+        # ---- advance over [l, l + h] with u held ---------------------------
+        if sampled:
+            wx = kap * h
+            wz = u * h
+            t = math.hypot(wx, wz)
+            t2 = t * t
+            if t < SMALL_ANGLE:
+                a_ = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+                b_ = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+                c_ = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0
+            else:
+                a_ = math.sin(t) / t
+                b_ = (1.0 - math.cos(t)) / (t * t)
+                c_ = (t - math.sin(t)) / t**3
+            d00 = 1.0 - b_ * wz * wz
+            d01 = -a_ * wz
+            d02 = b_ * wx * wz
+            d10 = a_ * wz
+            d11 = 1.0 - b_ * (wx * wx + wz * wz)
+            d12 = -a_ * wx
+            d20 = b_ * wx * wz
+            d21 = a_ * wx
+            d22 = 1.0 - b_ * wx * wx
+            p0 = c_ * wx * wz * h
+            p1 = -b_ * wx * h
+            p2 = (1.0 - c_ * wx * wx) * h
+            for r in range(3):
+                r0, r1, r2 = R[i, r, 0], R[i, r, 1], R[i, r, 2]
+                pos[i, r] += r0 * p0 + r1 * p1 + r2 * p2
+                Rn[r, 0] = r0 * d00 + r1 * d10 + r2 * d20
+                Rn[r, 1] = r0 * d01 + r1 * d11 + r2 * d21
+                Rn[r, 2] = r0 * d02 + r1 * d12 + r2 * d22
+            for r in range(3):
+                for c in range(3):
+                    R[i, r, c] = Rn[r, c]
+            if has_obs:
+                phi0 = -th * th * sbh + th * cbh * cgh * u
+                last = use_last and k == K - 1
+                A = Ad_last[i] if last else Ad[i]
+                bb = by_last[i] if last else by[i]
+                bp = bphi_last[i] if last else bphi[i]
+                w0, w1, w2 = w_hat[i, 0], w_hat[i, 1], w_hat[i, 2]
+                for r in range(3):
+                    w_hat[i, r] = (
+                        (A[r, 0] * w0 + A[r, 1] * w1 + A[r, 2] * w2)
+                        + (bb[r] * ymeas)
+                        + bp[r] * phi0
+                    )
+            if adaptive:
+                d_th, dz0, dz1, dz2 = _adapt(
+                    xh, sbh, cbh, sgh, cgh, th, zeta[i, 0], zeta[i, 1], zeta[i, 2], u,
+                    gam[i], lam[i], P[i], kmin[i], kmax[i],
+                )  # fmt: skip
+                zeta[i, 0] += h * dz0
+                zeta[i, 1] += h * dz1
+                zeta[i, 2] += h * dz2
+                th = _clip(th + h * d_th, kmin[i], kmax[i])
+        else:
+            # classical RK4 on (q, w_hat, th, zeta), kappa held
+            for s in range(4):
+                c = 0.0 if s == 0 else (h / 2.0 if s < 3 else h)
+                for j in range(6):
+                    qs[j] = q[i, j] + c * dq[s - 1, j] if s else q[i, j]
+                for j in range(3):
+                    ws[j] = w_hat[i, j] + c * dw[s - 1, j] if s else w_hat[i, j]
+                    zs[j] = zeta[i, j] + c * dz[s - 1, j] if s else zeta[i, j]
+                ts = th + c * dth[s - 1] if s else th
+                dth[s] = _rates(
+                    qs, ws, ts, zs, kap, i, has_obs, ctrl, adaptive, H, gains, sb_max,
+                    sg_max, c_min, u_max, gam, lam, P, kmin, kmax, dq[s], dw[s], dz[s],
+                )  # fmt: skip
+            h6 = h / 6.0
+            for j in range(6):
+                q[i, j] = q[i, j] + h6 * (dq[0, j] + 2 * dq[1, j] + 2 * dq[2, j] + dq[3, j])
+            for j in range(3):
+                w_hat[i, j] = w_hat[i, j] + h6 * (dw[0, j] + 2 * dw[1, j] + 2 * dw[2, j] + dw[3, j])
+                zeta[i, j] = zeta[i, j] + h6 * (dz[0, j] + 2 * dz[1, j] + 2 * dz[2, j] + dz[3, j])
+            th = th + h6 * (dth[0] + 2 * dth[1] + 2 * dth[2] + dth[3])
+            if adaptive:
+                th = _clip(th, kmin[i], kmax[i])
+    th_all[i] = th
 
 
 @njit(cache=True)
@@ -175,181 +364,124 @@ def run_segment(
     noise[i, d - noise_d0] is run i's x-noise of draw d (draw k + 1 at step k).
     rec_slot[i] >= 0 selects run i's row in rec (columns, runs, K + 1).
     """
-    n = kappa_true.shape[0]
-    adaptive = ctrl == CTRL_ADAPTIVE
-    dq = np.empty((4, 6))
-    dw = np.empty((4, 3))
-    dz = np.empty((4, 3))
-    dth = np.empty(4)
-    qs = np.empty(6)
-    ws = np.empty(3)
-    zs = np.empty(3)
-    Rn = np.empty((3, 3))
-    for i in range(n):
-        if not active[i]:
-            continue
-        th = th_all[i]
-        kap = kappa_true[i]
-        slot = rec_slot[i]
-        for k in range(k0, k1):
-            l = lengths[k]
-            if sampled:
-                x, y_, zc = pos[i, 0], pos[i, 1], pos[i, 2]
-                beta = math.asin(_clip(R[i, 0, 2], -1.0, 1.0))
-                gamma = math.atan2(-R[i, 0, 1], R[i, 0, 0])
-                alpha = math.atan2(-R[i, 1, 2], R[i, 2, 2])
-            else:
-                for j in range(3, 6):
-                    q[i, j] = _wrap(q[i, j])
-                x, y_, zc = q[i, 0], q[i, 1], q[i, 2]
-                sa, ca = math.sin(q[i, 3]), math.cos(q[i, 3])
-                cbq = math.cos(q[i, 4])
-                alpha = math.atan2(sa * cbq, ca * cbq)
-                beta, gamma = q[i, 4], q[i, 5]
-            ymeas = x + noise[i, k + 1 - noise_d0]
-            if has_obs:
-                xh, bh, gh = _w_inverse(
-                    w_hat[i, 0], w_hat[i, 1], w_hat[i, 2], th, sb_max[i], sg_max[i]
-                )
-            else:
-                xh, bh, gh = ymeas, beta, gamma
-            if not zeta_set[i]:
-                zeta[i, 0] = xh
-                zeta[i, 1] = math.sin(bh)
-                zeta[i, 2] = th * math.cos(bh) * math.sin(gh)
-                zeta_set[i] = True
-            if ctrl == CTRL_NONE:
-                u = 0.0
-            else:
-                u = _law(xh, bh, gh, th, gains[i, 0], gains[i, 1], gains[i, 2], c_min[i], u_max[i])
-            if slot >= 0:
-                rec[C_STEP, slot, k] = k
-                rec[C_L, slot, k] = l
-                rec[C_X, slot, k] = x
-                rec[C_Y, slot, k] = y_
-                rec[C_Z, slot, k] = zc
-                rec[C_ALPHA, slot, k] = alpha
-                rec[C_BETA, slot, k] = beta
-                rec[C_GAMMA, slot, k] = gamma
-                rec[C_U, slot, k] = u
-                rec[C_KAPPA, slot, k] = kap
-                rec[C_KHAT, slot, k] = th
-                rec[C_XHAT, slot, k] = xh
-                rec[C_BHAT, slot, k] = bh
-                rec[C_GHAT, slot, k] = gh
-            h = lengths[k + 1] - l if k < K else 0.0
-            # streaming summary (sim._Summary.update)
-            for j, v in enumerate((x, beta, gamma)):
-                av = abs(v)
-                m = max_abs[i, j]
-                if av != av or m != m:
-                    max_abs[i, j] = math.nan
-                elif av > m:
-                    max_abs[i, j] = av
-                final[i, j] = v
-            final_l[i] = l
-            if (
-                abs(x) > settle_x_tol[i]
-                or abs(beta) > settle_angle_tol[i]
-                or (abs(gamma) > settle_angle_tol[i])
-            ):
-                last_bad_l[i] = l
-            if abs(u) >= u_max[i] * (1.0 - sat_rel):
-                saturated[i] += h
-            finite = (
-                math.isfinite(x) and math.isfinite(y_) and math.isfinite(zc)
-                and math.isfinite(alpha) and math.isfinite(beta) and math.isfinite(gamma)
-                and math.isfinite(u) and math.isfinite(th)
-            )  # fmt: skip
-            if not finite:
-                non_finite[i] = True
-                stop_index[i] = k
-                active[i] = False
-                break
-            if k == K:
-                break
-            # ---- advance over [l, l + h] with u held ---------------------------
-            if sampled:
-                wx = kap * h
-                wz = u * h
-                t = math.hypot(wx, wz)
-                t2 = t * t
-                if t < SMALL_ANGLE:
-                    a_ = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
-                    b_ = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
-                    c_ = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0
-                else:
-                    a_ = math.sin(t) / t
-                    b_ = (1.0 - math.cos(t)) / (t * t)
-                    c_ = (t - math.sin(t)) / t**3
-                d00 = 1.0 - b_ * wz * wz
-                d01 = -a_ * wz
-                d02 = b_ * wx * wz
-                d10 = a_ * wz
-                d11 = 1.0 - b_ * (wx * wx + wz * wz)
-                d12 = -a_ * wx
-                d20 = b_ * wx * wz
-                d21 = a_ * wx
-                d22 = 1.0 - b_ * wx * wx
-                p0 = c_ * wx * wz * h
-                p1 = -b_ * wx * h
-                p2 = (1.0 - c_ * wx * wx) * h
-                for r in range(3):
-                    r0, r1, r2 = R[i, r, 0], R[i, r, 1], R[i, r, 2]
-                    pos[i, r] += r0 * p0 + r1 * p1 + r2 * p2
-                    Rn[r, 0] = r0 * d00 + r1 * d10 + r2 * d20
-                    Rn[r, 1] = r0 * d01 + r1 * d11 + r2 * d21
-                    Rn[r, 2] = r0 * d02 + r1 * d12 + r2 * d22
-                for r in range(3):
-                    for c in range(3):
-                        R[i, r, c] = Rn[r, c]
-                if has_obs:
-                    phi0 = -th * th * math.sin(bh) + th * math.cos(bh) * math.cos(gh) * u
-                    last = use_last and k == K - 1
-                    A = Ad_last[i] if last else Ad[i]
-                    bb = by_last[i] if last else by[i]
-                    bp = bphi_last[i] if last else bphi[i]
-                    w0, w1, w2 = w_hat[i, 0], w_hat[i, 1], w_hat[i, 2]
-                    for r in range(3):
-                        w_hat[i, r] = (
-                            (A[r, 0] * w0 + A[r, 1] * w1 + A[r, 2] * w2)
-                            + (bb[r] * ymeas)
-                            + bp[r] * phi0
-                        )
-                if adaptive:
-                    d_th, dz0, dz1, dz2 = _adapt(
-                        xh, bh, gh, th, zeta[i, 0], zeta[i, 1], zeta[i, 2], u,
-                        gam[i], lam[i], P[i], kmin[i], kmax[i],
-                    )  # fmt: skip
-                    zeta[i, 0] += h * dz0
-                    zeta[i, 1] += h * dz1
-                    zeta[i, 2] += h * dz2
-                    th = _clip(th + h * d_th, kmin[i], kmax[i])
-            else:
-                # classical RK4 on (q, w_hat, th, zeta), kappa held
-                for s in range(4):
-                    c = 0.0 if s == 0 else (h / 2.0 if s < 3 else h)
-                    for j in range(6):
-                        qs[j] = q[i, j] + c * dq[s - 1, j] if s else q[i, j]
-                    for j in range(3):
-                        ws[j] = w_hat[i, j] + c * dw[s - 1, j] if s else w_hat[i, j]
-                        zs[j] = zeta[i, j] + c * dz[s - 1, j] if s else zeta[i, j]
-                    ts = th + c * dth[s - 1] if s else th
-                    dth[s] = _rates(
-                        qs, ws, ts, zs, kap, i, has_obs, ctrl, adaptive, H, gains, sb_max,
-                        sg_max, c_min, u_max, gam, lam, P, kmin, kmax, dq[s], dw[s], dz[s],
-                    )  # fmt: skip
-                h6 = h / 6.0
-                for j in range(6):
-                    q[i, j] = q[i, j] + h6 * (dq[0, j] + 2 * dq[1, j] + 2 * dq[2, j] + dq[3, j])
-                for j in range(3):
-                    w_hat[i, j] = w_hat[i, j] + h6 * (
-                        dw[0, j] + 2 * dw[1, j] + 2 * dw[2, j] + dw[3, j]
-                    )
-                    zeta[i, j] = zeta[i, j] + h6 * (
-                        dz[0, j] + 2 * dz[1, j] + 2 * dz[2, j] + dz[3, j]
-                    )
-                th = th + h6 * (dth[0] + 2 * dth[1] + 2 * dth[2] + dth[3])
-                if adaptive:
-                    th = _clip(th, kmin[i], kmax[i])
-        th_all[i] = th
+    for i in range(kappa_true.shape[0]):
+        _run_one(
+            i,
+            k0,
+            k1,
+            K,
+            lengths,
+            dl,
+            sampled,
+            has_obs,
+            ctrl,
+            kappa_true,
+            gains,
+            u_max,
+            sb_max,
+            sg_max,
+            c_min,
+            gam,
+            lam,
+            P,
+            kmin,
+            kmax,
+            H,
+            Ad,
+            by,
+            bphi,
+            Ad_last,
+            by_last,
+            bphi_last,
+            use_last,
+            noise,
+            noise_d0,
+            settle_x_tol,
+            settle_angle_tol,
+            sat_rel,
+            R,
+            pos,
+            q,
+            w_hat,
+            th_all,
+            zeta,
+            zeta_set,
+            active,
+            stop_index,
+            non_finite,
+            max_abs,
+            final,
+            last_bad_l,
+            final_l,
+            saturated,
+            rec_slot,
+            rec,
+        )
+
+
+@njit(cache=True, parallel=True)
+def run_segment_parallel(
+    k0, k1, K, lengths, dl, sampled, has_obs, ctrl,
+    kappa_true, gains, u_max, sb_max, sg_max, c_min,
+    gam, lam, P, kmin, kmax,
+    H, Ad, by, bphi, Ad_last, by_last, bphi_last, use_last,
+    noise, noise_d0, settle_x_tol, settle_angle_tol, sat_rel,
+    R, pos, q, w_hat, th_all, zeta, zeta_set,
+    active, stop_index, non_finite,
+    max_abs, final, last_bad_l, final_l, saturated,
+    rec_slot, rec,
+):  # fmt: skip
+    """run_segment with the runs spread over numba's threads (prange); same numbers."""
+    for i in prange(kappa_true.shape[0]):
+        _run_one(
+            i,
+            k0,
+            k1,
+            K,
+            lengths,
+            dl,
+            sampled,
+            has_obs,
+            ctrl,
+            kappa_true,
+            gains,
+            u_max,
+            sb_max,
+            sg_max,
+            c_min,
+            gam,
+            lam,
+            P,
+            kmin,
+            kmax,
+            H,
+            Ad,
+            by,
+            bphi,
+            Ad_last,
+            by_last,
+            bphi_last,
+            use_last,
+            noise,
+            noise_d0,
+            settle_x_tol,
+            settle_angle_tol,
+            sat_rel,
+            R,
+            pos,
+            q,
+            w_hat,
+            th_all,
+            zeta,
+            zeta_set,
+            active,
+            stop_index,
+            non_finite,
+            max_abs,
+            final,
+            last_bad_l,
+            final_l,
+            saturated,
+            rec_slot,
+            rec,
+        )

@@ -243,6 +243,7 @@ def simulate(
     on_rows: Callable[[int, int, dict[str, np.ndarray]], None] | None = None,
     chunk: int = 256,
     engine: str = "auto",
+    threads: int = 1,
 ) -> RunResult:
     """Run the closed loop for every run of the batch.
 
@@ -258,6 +259,8 @@ def simulate(
         or extra columns is Python code called every step). "numpy" forces the numpy
         engine, "kernel" the compiled one. The two agree to rounding
         (tests/test_batch.py).
+    threads : kernel only: spread the runs over this many threads (numba prange);
+        the numbers do not depend on it. Keep 1 inside worker processes.
     """
     if engine not in ("auto", "numpy", "kernel"):
         raise ValueError(f"engine must be 'auto', 'numpy' or 'kernel', not {engine!r}")
@@ -266,7 +269,7 @@ def simulate(
         raise ValueError("the compiled kernel only handles the homogeneous Environment")
     if engine != "numpy" and plain:
         kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
-        return _simulate_kernel(b, np.asarray(kappa, float), record, on_rows, chunk)
+        return _simulate_kernel(b, np.asarray(kappa, float), record, on_rows, chunk, threads)
     return _simulate_numpy(b, env, record, on_rows, chunk)
 
 
@@ -458,7 +461,7 @@ def _rk4(b: Batch, q, w, th, zeta, kappa, h, adaptive):
     return q, w, th, zeta
 
 
-def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk) -> RunResult:
+def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, threads=1) -> RunResult:
     """The compiled engine (:mod:`needlesim._kernel`) for homogeneous tissue.
 
     Steps run in segments: between segments ``on_rows`` streams recorded run 0's new
@@ -509,11 +512,17 @@ def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk) -> Run
     else:  # bound the noise block to ~4M numbers
         seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
     flushed = 0
+    segment = kk.run_segment
+    if threads > 1 and n > 1:
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        segment = kk.run_segment_parallel
     for k0 in range(0, K + 1, seg):
         k1 = min(K + 1, k0 + seg)
         # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy column when noise-free
         block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-        kk.run_segment(
+        segment(
             k0, k1, K, lengths, b.dl, sampled, obs is not None, ctrl,
             c(kappa, float), c(p.gains), c(p.u_max), np.sin(p.beta_max), np.sin(p.gamma_max),
             c(p.c_min), c(ap.gamma, float), c(ap.lam), c(ap.P), c(ap.kappa_min, float),

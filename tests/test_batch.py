@@ -195,3 +195,11 @@ def test_noise_enters_the_loop_per_seed():
     r = sim.simulate(sim.Batch.from_scenarios([s, s2, s]))
     np.testing.assert_array_equal(r.run_columns(0)["u"], r.run_columns(2)["u"])
     assert np.abs(r.run_columns(0)["u"] - r.run_columns(1)["u"]).max() > 0
+
+
+def test_kernel_threads_give_the_same_numbers():
+    scens = _varied("paper_adaptive", "sampled", 8, 0.02, True)
+    b = sim.Batch.from_scenarios(scens)
+    one, two = sim.simulate(b, engine="kernel"), sim.simulate(b, engine="kernel", threads=2)
+    for i in range(len(scens)):
+        _assert_same(one, i, two, i, rtol=0, atol=0)
