@@ -4,8 +4,15 @@ One engine serves a single run and a batch of N runs: every state is an array
 with a leading run axis, and a batch is N scenarios that share their structure
 (controller type, observer type, measurement type and mode, insertion length and
 step) but may differ in every number (true kappa, initial pose, gains, eps,
-noise, seed...). Run i of a batch is bit-identical to the same run alone: each
-run draws its noise from its own generator, seeded by its own seed.
+noise, seed...). Run i of a batch gives the same numbers as the same run alone:
+its noise is a counter-based stream keyed by its own seed (Philox,
+:mod:`needlesim.noise`: draw d of run i is a pure function of (seed_i, d)).
+
+Two engines run the same equations (``simulate(engine=...)``): a compiled numba
+kernel (:mod:`needlesim._kernel`, the default for homogeneous tissue: one run at a
+time, bit-identical alone or batched, ~1-2 us per run and control step) and the
+numpy engine below (arrays over runs, a Python loop over steps; used when the
+environment is Python code, e.g. a MuJoCo scene). They agree to rounding.
 
 Two modes (``measurement.mode``):
 
@@ -273,6 +280,19 @@ def simulate(
     return _simulate_numpy(b, env, record, on_rows, chunk)
 
 
+def _discretise(obs: ctl.HighGainObserver, h: float):
+    """obs.discretise(h), one matrix exponential per distinct (a, eps) of the batch.
+
+    scipy's expm of these stiff 5x5 matrices costs ~20 ms each, and a sweep's runs
+    mostly share their observer; the rows are copied, so the numbers are unchanged.
+    """
+    keys = np.column_stack([obs.a, obs.eps])
+    uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    sub = ctl.HighGainObserver(np.ascontiguousarray(uniq[:, :3]), uniq[:, 3].copy())
+    return tuple(np.ascontiguousarray(m[inverse]) for m in sub.discretise(h))
+
+
 def _lengths(b: Batch) -> np.ndarray:
     """Insertion length at each control row 0..K; the last step may be shorter."""
     return np.minimum(np.arange(b.steps + 1) * b.dl, b.length)
@@ -317,10 +337,10 @@ def _simulate_numpy(b, env, record, on_rows, chunk) -> RunResult:
         # Full steps use the discretisation over dl; a final step shorter than dl by
         # more than rounding uses its own. (k*dl - (k-1)*dl differs from dl by an ulp
         # at some k; that is rounding, not a shorter step.)
-        disc_full = obs.discretise(b.dl)
-        disc_last = obs.discretise(lengths[-1] - lengths[-2]) if _last_step_is_short(
-            b, lengths
-        ) else disc_full
+        disc_full = _discretise(obs, b.dl)
+        disc_last = disc_full
+        if _last_step_is_short(b, lengths):
+            disc_last = _discretise(obs, lengths[-1] - lengths[-2])
     flushed = 0
 
     def estimate(p_true, y):
@@ -482,10 +502,10 @@ def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, thread
     disc = disc_last = (z33, z3, z3)
     use_last = False
     if b.mode == "sampled" and obs is not None:
-        disc = disc_last = obs.discretise(b.dl)
+        disc = disc_last = _discretise(obs, b.dl)
         if _last_step_is_short(b, lengths):
             use_last = True
-            disc_last = obs.discretise(lengths[-1] - lengths[-2])
+            disc_last = _discretise(obs, lengths[-1] - lengths[-2])
     ctrl = {"none": kk.CTRL_NONE, "kallem_cowan": kk.CTRL_KC, "adaptive": kk.CTRL_ADAPTIVE}[
         b.controller
     ]

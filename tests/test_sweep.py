@@ -229,3 +229,47 @@ def test_dask_local_cluster_equals_local(tmp_path):
         res = sweep.run_sweep(_spec(), tmp_path / "dask", scheduler=cluster.scheduler_address)
     assert res.complete
     assert _table_text(tmp_path / "dask") == _table_text(local)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                stat = (p / "stat").read_text()
+                ppid = int(stat.rsplit(")", 1)[1].split()[1])
+                cmd = (p / "cmdline").read_bytes()
+            except (OSError, IndexError, ValueError):
+                continue
+            if ppid == pid and b"spawn_main" in cmd:
+                out.append(int(p.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
+    # SIGKILL one worker process of `--workers 2` after some chunks landed.
+    args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",
+            "--set", "insertion.length=0.1", "--vary", "needle.kappa=uniform(4,8)",
+            "--runs", "80", "--chunk-size", "5", "--workers", "2",
+            "--out", str(tmp_path / "s")]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "needlesim.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    chunks = tmp_path / "s" / "chunks"
+    t0 = time.time()
+    while time.time() - t0 < 90 and len(list(chunks.glob("chunk_*.csv"))) < 2:
+        time.sleep(0.02)
+    workers = _children(proc.pid)
+    assert workers, "no worker process found"
+    os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=90)
+    if proc.returncode == 0:
+        pytest.skip("sweep finished before the worker was killed")
+    assert proc.returncode == 2 and "worker failed" in err and "resume" in err
+    assert len(err.strip().splitlines()[-1]) and not list(chunks.glob("*.tmp*"))
+    kept = len(list(chunks.glob("chunk_*.csv")))
+    assert 2 <= kept < 16
+    assert cli.main(args) == 0  # resume
+    ref = tmp_path / "ref"
+    assert cli.main([*args[:-1], str(ref)]) == 0
+    assert _table_text(tmp_path / "s") == _table_text(ref)
