@@ -15,6 +15,9 @@ batch. The noise comes in precomputed (numpy Philox, :mod:`needlesim.noise`).
 Differences to the numpy engine are rounding only (libm versus numpy's SIMD
 transcendentals, summation order); tests/test_batch.py bounds them.
 
+error_model="numpy": a division by zero gives inf or NaN as in the numpy engine
+(then the run stops as non-finite) instead of raising, and costs no check.
+
 Everything here mirrors :mod:`needlesim.control` and :mod:`needlesim.kinematics`;
 the formulas are documented there.
 """
@@ -34,7 +37,7 @@ CTRL_NONE, CTRL_KC, CTRL_ADAPTIVE = 0, 1, 2
 SMALL_ANGLE = 1e-4  # kinematics._SMALL_ANGLE
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _clip(v, lo, hi):
     # np.clip semantics for finite bounds; NaN propagates
     if v < lo:
@@ -44,14 +47,14 @@ def _clip(v, lo, hi):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _w_inverse(w0, w1, w2, th, sb_max, sg_max):
     b = math.asin(_clip(w1, -sb_max, sb_max))
     sg = _clip(w2 / (th * math.cos(b)), -sg_max, sg_max)
     return w0, b, math.asin(sg)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _law(x, sb, cb, sg, cg, th, k1, k2, k3, c_min, u_max):
     """The linearising law at p_hat = (x, b, g), given sin/cos of b and g."""
     w2 = th * cb * sg
@@ -68,7 +71,7 @@ def _law(x, sb, cb, sg, cg, th, k1, k2, k3, c_min, u_max):
     return _clip(u, -u_max, u_max)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _adapt(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
     """(dth, dzeta0, dzeta1, dzeta2) of control.adaptation_rates for one run."""
     g00, g01, g02 = sb, 0.0, th * cb * cg * u
@@ -91,7 +94,7 @@ def _adapt(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
     return dth, dz0, dz1, dz2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _rates(
     q,
     w,
@@ -118,25 +121,31 @@ def _rates(
     dz,
 ):
     """Continuous closed-loop rates into dq (6,), dw (3,), dz (3,); returns dth."""
+    # The rates need the estimate only through sin and cos, so the inverse map is
+    # taken without asin: sin(asin(s)) = s and cos(asin(s)) = sqrt(1 - s^2) (|s| < 1
+    # after the saturation). Same values as control.W_inverse to rounding; the
+    # transcendentals bound this kernel's speed, and this removes 7 of 13.
+    a, b, g = q[3], q[4], q[5]
+    sb, cb = math.sin(b), math.cos(b)
+    sg, cg = math.sin(g), math.cos(g)
     if has_obs:
-        xh, bh, gh = _w_inverse(w[0], w[1], w[2], th, sb_max[i], sg_max[i])
+        xh = w[0]
+        sbh = _clip(w[1], -sb_max[i], sb_max[i])
+        cbh = math.sqrt(1.0 - sbh * sbh)
+        sgh = _clip(w[2] / (th * cbh), -sg_max[i], sg_max[i])
+        cgh = math.sqrt(1.0 - sgh * sgh)
     else:
-        xh, bh, gh = q[0], q[4], q[5]
-    # each sin/cos of the estimate once (the same values numpy computes repeatedly)
-    sbh, cbh, sgh, cgh = math.sin(bh), math.cos(bh), math.sin(gh), math.cos(gh)
+        xh, sbh, cbh, sgh, cgh = q[0], sb, cb, sg, cg
     if ctrl == CTRL_NONE:
         u = 0.0
     else:
         u = _law(xh, sbh, cbh, sgh, cgh, th, gains[i, 0], gains[i, 1], gains[i, 2], c_min[i],
                  u_max[i])  # fmt: skip
-    a, b, g = q[3], q[4], q[5]
-    sb, cb = math.sin(b), math.cos(b)
-    cg = math.cos(g)
     dq[0] = sb
     dq[1] = -cb * math.sin(a)
     dq[2] = math.cos(a) * cb
     dq[3] = kappa * cg / cb
-    dq[4] = kappa * math.sin(g)
+    dq[4] = kappa * sg
     dq[5] = -kappa * cg * math.tan(b) + u
     if has_obs:
         innov = q[0] - w[0]
@@ -155,12 +164,12 @@ def _rates(
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _wrap(a):
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run_one(
     i, k0, k1, K, lengths, dl, sampled, has_obs, ctrl,
     kappa_true, gains, u_max, sb_max, sg_max, c_min,
@@ -347,7 +356,7 @@ def _run_one(
     th_all[i] = th
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_segment(
     k0, k1, K, lengths, dl, sampled, has_obs, ctrl,
     kappa_true, gains, u_max, sb_max, sg_max, c_min,
@@ -419,7 +428,7 @@ def run_segment(
         )
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def run_segment_parallel(
     k0, k1, K, lengths, dl, sampled, has_obs, ctrl,
     kappa_true, gains, u_max, sb_max, sg_max, c_min,

@@ -167,6 +167,10 @@ def parse_vary(text: str) -> Vary:
         raise _err(key, f"unknown section; allowed: {allowed}")
     if name not in scn.SCHEMA[section]:
         raise _err(key, f"unknown key; allowed: {', '.join(scn.SCHEMA[section])}")
+    if dotted == "seed":
+        raise _err(
+            key, "each run's seed is derived from the scenario seed; allowed: any other field"
+        )
     f = scn.SCHEMA[section][name]
     is_list = f.kind.startswith("list")
     if index is not None:
@@ -321,8 +325,11 @@ def run_raw(spec: SweepSpec, values: dict[str, list], pos: int, seed: int) -> di
     return raw
 
 
-def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None):
-    """Validated scenarios of the given run indices (values sampled if not given)."""
+def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None, keep=True):
+    """Validated scenarios of the given run indices (values sampled if not given).
+
+    keep=False only validates (returns an empty list): the driver's fail-fast check.
+    """
     runs = list(runs)
     if values is None:
         values = {
@@ -333,7 +340,9 @@ def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None
     for pos, i in enumerate(runs):
         raw = run_raw(spec, values, pos, seeds[pos])
         try:
-            out.append(scn.validate(raw, spec.scenario_path))
+            s = scn.validate(raw, spec.scenario_path)
+            if keep:
+                out.append(s)
         except ScenarioError as exc:
             inner = str(exc)
             if exc.file and inner.startswith(exc.file + ": "):
@@ -493,7 +502,7 @@ def run_sweep(
     out = Path(out)
     all_values = sample(spec.varies, spec.runs, spec.seed)
     # Fail fast on an invalid sample, before any file is written or work sent out.
-    build_scenarios(spec, range(spec.runs), all_values)
+    build_scenarios(spec, range(spec.runs), all_values, keep=False)
     pending = todo = prepare_out(spec, out)
     skipped = spec.n_chunks - len(pending)
     if max_chunks is not None:

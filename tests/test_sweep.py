@@ -62,6 +62,7 @@ def test_each_distribution_parses():
         ("needle.kappa[0]=uniform(1,2)", "list field"),
         ("controller.poles[3]=uniform(-2,-1)", "0, 1, 2"),
         ("controller.type=uniform(1,2)", "numeric"),
+        ("seed=choice(1, 2)", "derived"),
     ],
 )
 def test_bad_specs_are_one_line_errors(text, names):
