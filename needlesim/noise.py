@@ -18,13 +18,23 @@ of the run's seed; counter = (draw, 0, coordinate, 0). The four output words giv
 sqrt(-2 ln u1) cos(2 pi u2). The known-answer vectors of Random123 are checked in
 tests/test_batch.py.
 
+Two implementations of the same stream: :func:`standard_normal` in plain numpy (the
+readable reference, checked against the known answers) and :func:`_normal_block`,
+the same arithmetic compiled with numba, which :class:`NoiseStream` uses for both
+engines (numpy's Philox needs ~100 array temporaries per block and was a fifth of a
+noisy sweep's time). Their uint32 words are identical; their normals agree to a few
+ulp (numpy's and libm's log and cos may round differently), tests/test_batch.py.
+
 Draw numbering in the closed loop (:func:`needlesim.sim.simulate`): draw 0 initialises
 the observer, draw k + 1 is the measurement at control step k.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 _M0 = np.uint64(0xD2511F53)
 _M1 = np.uint64(0xCD9E8D57)
@@ -71,6 +81,58 @@ def standard_normal(seeds, draws, coordinate: int = 0) -> np.ndarray:
     return np.ascontiguousarray(np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2))
 
 
+_U32 = 0xFFFFFFFF
+
+
+@njit(cache=True, inline="always")
+def _philox_words(c0, c1, c2, c3, k0, k1):
+    """Philox4x32-10 on uint64 scalars holding 32-bit values (numba)."""
+    m0, m1 = np.uint64(0xD2511F53), np.uint64(0xCD9E8D57)
+    w0, w1 = np.uint64(0x9E3779B9), np.uint64(0xBB67AE85)
+    mask, s32 = np.uint64(_U32), np.uint64(32)
+    for r in range(10):
+        if r:
+            k0 = (k0 + w0) & mask
+            k1 = (k1 + w1) & mask
+        p0 = m0 * c0
+        p1 = m1 * c2
+        c0, c1, c2, c3 = (p1 >> s32) ^ c1 ^ k0, p1 & mask, (p0 >> s32) ^ c3 ^ k1, p0 & mask
+    return c0, c1, c2, c3
+
+
+@njit(cache=True)
+def philox_words_nb(c0, c1, c2, c3, k0, k1):
+    """Test hook: the compiled Philox on Python ints."""
+    return _philox_words(
+        np.uint64(c0), np.uint64(c1), np.uint64(c2), np.uint64(c3), np.uint64(k0), np.uint64(k1)
+    )
+
+
+@njit(cache=True)
+def _normal_block(k0, k1, d0, coordinate, out):
+    """out[i, j] = standard normal of run key (k0[i], k1[i]), draw d0 + j (numba)."""
+    mask, s32 = np.uint64(_U32), np.uint64(32)
+    s5, s6 = np.uint64(5), np.uint64(6)
+    scale = 2.0**-53
+    cj = np.uint64(coordinate)
+    zero = np.uint64(0)
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            d = np.uint64(d0 + j)
+            x0, x1, x2, x3 = _philox_words(d & mask, d >> s32, cj, zero, k0[i], k1[i])
+            u1 = 1.0 - (float(x0 >> s5) * 67108864.0 + float(x1 >> s6)) * scale
+            u2 = (float(x2 >> s5) * 67108864.0 + float(x3 >> s6)) * scale
+            out[i, j] = math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+def standard_normal_compiled(seeds, d0: int, d1: int, coordinate: int = 0) -> np.ndarray:
+    """The compiled twin of :func:`standard_normal` for draws d0 .. d1-1."""
+    k0, k1 = keys_from_seeds(seeds)
+    out = np.empty((k0.size, d1 - d0))
+    _normal_block(k0, k1, d0, coordinate, out)
+    return out
+
+
 class NoiseStream:
     """The x-measurement noise of N runs (m), served in blocks of draws.
 
@@ -90,8 +152,7 @@ class NoiseStream:
         """Noise of draws d0 .. d1-1 for every run, shape (N, d1 - d0)."""
         if not self.any:
             return np.zeros((self.seeds.size, d1 - d0))
-        z = standard_normal(self.seeds, np.arange(d0, d1, dtype=np.uint64))
-        return z * self.sigma[:, None]
+        return standard_normal_compiled(self.seeds, d0, d1) * self.sigma[:, None]
 
     def at(self, d: int) -> np.ndarray:
         """Noise of draw d for every run, shape (N,); computed a block of draws at a time."""

@@ -154,17 +154,19 @@ def test_philox_known_answers():
 
 def test_noise_same_stream_whatever_the_batch_or_block():
     seeds = np.array([0, 1, 12345, 2**40 + 3, 2**62 + 11])
-    full = noise.standard_normal(seeds, np.arange(300, dtype=np.uint64))
-    # one run alone, any split of the draws into blocks, any order of runs
-    for i, s in enumerate(seeds):
-        alone = np.concatenate(
-            [noise.standard_normal([s], np.arange(a, b, dtype=np.uint64))[0]
-             for a, b in ((0, 7), (7, 8), (8, 150), (150, 300))]
-        )  # fmt: skip
-        np.testing.assert_array_equal(alone, full[i])
-    rev = noise.standard_normal(seeds[::-1], np.arange(300, dtype=np.uint64))
-    np.testing.assert_array_equal(rev[::-1], full)
-    # NoiseStream.at with different block sizes and a different batch
+    for gen in (
+        lambda s, a, b: noise.standard_normal(s, np.arange(a, b, dtype=np.uint64)),
+        noise.standard_normal_compiled,
+    ):
+        full = gen(seeds, 0, 300)
+        # one run alone, any split of the draws into blocks, any order of runs
+        for i, s in enumerate(seeds):
+            alone = np.concatenate(
+                [gen([s], a, b)[0] for a, b in ((0, 7), (7, 8), (8, 150), (150, 300))]
+            )
+            np.testing.assert_array_equal(alone, full[i])
+        np.testing.assert_array_equal(gen(seeds[::-1], 0, 300)[::-1], full)
+    # NoiseStream (the compiled generator) with different block sizes and batches
     sig = np.array([1.0, 2.0, 0.0, 0.5, 3.0])
     a = noise.NoiseStream(seeds, sig, block=13)
     b = noise.NoiseStream(seeds[[4, 1]], sig[[4, 1]], block=256)
@@ -172,6 +174,19 @@ def test_noise_same_stream_whatever_the_batch_or_block():
         np.testing.assert_array_equal(a.at(d), full[:, d] * sig)
         np.testing.assert_array_equal(b.at(d), full[[4, 1], d] * sig[[4, 1]])
     assert not a.at(5)[2]  # sigma 0 gives exact zero
+
+
+def test_compiled_noise_is_the_numpy_reference():
+    # Integer words: identical (Random123 known answers again, compiled).
+    want = (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1)
+    ctr = (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344, 0xA4093822, 0x299F31D0)
+    assert tuple(int(v) for v in noise.philox_words_nb(*ctr)) == want
+    # Normals: numpy's SIMD log/cos and libm's may differ in the last bit or two, so
+    # allow 1e-15 absolute on values of magnitude < 6 (a few ulp).
+    seeds = np.array([0, 7, 2**62 + 11])
+    ref = noise.standard_normal(seeds, np.arange(3, 5000, dtype=np.uint64))
+    np.testing.assert_allclose(noise.standard_normal_compiled(seeds, 3, 5000), ref, rtol=0,
+                               atol=1e-15)  # fmt: skip
 
 
 def test_noise_is_standard_normal():
