@@ -6,8 +6,10 @@ initial.beta sampled. Measures the whole `needlesim sweep` path (sampling and
 validation of 10,000 scenarios, chunks of 200 runs, chunk files, runs.csv,
 aggregates, plots):
 
-- tracemalloc peak of this process (Python and numpy allocations),
-- ru_maxrss of this process and of the largest worker process (RUSAGE_CHILDREN),
+- time and ru_maxrss of this process and of the largest worker process
+  (RUSAGE_CHILDREN), from an untraced pass,
+- tracemalloc peak of this process (Python and numpy allocations), from a second
+  pass (tracing slows the Python parts, so it is not timed),
 
 and, for scale, what keeping every trajectory would take.
 
@@ -50,21 +52,25 @@ def main():
     assert steps == a.steps, steps
     sim.simulate(sim.Batch.from_scenarios([spec.base]), record=[])  # load the kernel
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    tracemalloc.start()
+    # pass 1, untraced: time and resident memory
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         res = sweep.run_sweep(spec, tmp, workers=a.workers)
         dt = time.perf_counter() - t
+        size = sum(p.stat().st_size for p in sweep.Path(tmp).rglob("*") if p.is_file())
+    # pass 2, traced: tracemalloc's peak of Python and numpy allocations (slower)
+    tracemalloc.start()
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep.run_sweep(spec, tmp, workers=a.workers)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        size = sum(p.stat().st_size for p in sweep.Path(tmp).rglob("*") if p.is_file())
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rss_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     full = a.runs * (steps + 1) * len(sim.COLUMNS) * 8 / 2**20
     print(f"{a.runs} runs x {steps} steps, {a.workers} worker(s): {dt:.1f} s "
           f"({dt / (a.runs * steps) * 1e6:.2f} us per run-step), success rate "
           f"{res.aggregates['success_rate']:.3f}")  # fmt: skip
-    print(f"tracemalloc peak (this process, during the sweep): {peak / 2**20:.1f} MiB")
+    print(f"tracemalloc peak (this process, second pass): {peak / 2**20:.1f} MiB")
     print(
         f"ru_maxrss this process: {rss:.0f} MiB (before the sweep: {rss0:.0f} MiB, "
         "the imported libraries and the compiled kernel)"
