@@ -195,10 +195,11 @@ def test_interrupt_and_resume(tmp_path):
 
 
 def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
-    # A real SIGINT to a CLI process that is mid-sweep (chunks of 5 runs of 0.1 m).
+    # A real SIGINT to a CLI process that is mid-sweep (80 chunks of 5 runs of 0.3 m,
+    # so that it is still running when the signal lands).
     args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",
-            "--set", "insertion.length=0.1", "--vary", "needle.kappa=uniform(4,8)",
-            "--runs", "60", "--chunk-size", "5", "--out", str(tmp_path / "s")]  # fmt: skip
+            "--set", "insertion.length=0.3", "--vary", "needle.kappa=uniform(4,8)",
+            "--runs", "400", "--chunk-size", "5", "--out", str(tmp_path / "s")]  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "needlesim.cli", *args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
@@ -212,7 +213,7 @@ def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
     if proc.returncode == 0:  # the sweep finished before the signal landed
         pytest.skip("sweep finished before SIGINT")
     assert proc.returncode == 130 and "resume" in err
-    assert 2 <= len(kept) < 12 and not list(chunks.glob("*.tmp*"))
+    assert 2 <= len(kept) < 80 and not list(chunks.glob("*.tmp*"))
     assert cli.main(args) == 0
     ref = tmp_path / "ref"
     assert cli.main([*args[:-1], str(ref)]) == 0
@@ -251,8 +252,8 @@ def _children(pid: int) -> list[int]:
 def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
     # SIGKILL one worker process of `--workers 2` after some chunks landed.
     args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",
-            "--set", "insertion.length=0.1", "--vary", "needle.kappa=uniform(4,8)",
-            "--runs", "80", "--chunk-size", "5", "--workers", "2",
+            "--set", "insertion.length=0.3", "--vary", "needle.kappa=uniform(4,8)",
+            "--runs", "400", "--chunk-size", "5", "--workers", "2",
             "--out", str(tmp_path / "s")]  # fmt: skip
     proc = subprocess.Popen([sys.executable, "-m", "needlesim.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
@@ -269,7 +270,7 @@ def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
     assert proc.returncode == 2 and "worker failed" in err and "resume" in err
     assert len(err.strip().splitlines()[-1]) and not list(chunks.glob("*.tmp*"))
     kept = len(list(chunks.glob("chunk_*.csv")))
-    assert 2 <= kept < 16
+    assert 2 <= kept < 80
     assert cli.main(args) == 0  # resume
     ref = tmp_path / "ref"
     assert cli.main([*args[:-1], str(ref)]) == 0
