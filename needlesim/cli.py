@@ -52,9 +52,19 @@ def cmd_sweep(args) -> int:
     from tqdm import tqdm
 
     from . import sweep
+    from .errors import ScenarioError
 
+    record = []
+    for part in (args.record or "").split(","):
+        if part.strip():
+            try:
+                record.append(int(part))
+            except ValueError:
+                raise ScenarioError(
+                    f"got {part.strip()!r}; allowed: comma-separated run indices", file="--record"
+                ) from None
     spec = sweep.SweepSpec.build(
-        args.scenario, args.set or [], args.vary or [], args.runs, args.chunk_size
+        args.scenario, args.set or [], args.vary or [], args.runs, args.chunk_size, record
     )
     out = Path(args.out) if args.out else Path("out") / f"{Path(args.scenario).stem}_sweep"
     bars = []
@@ -114,6 +124,9 @@ def _add_sweep_parser(sub) -> None:
     p.add_argument("--chunk-size", type=int, default=200, help="runs per chunk file")
     p.add_argument(
         "--max-chunks", type=int, help="stop after this many new chunks (resume later)"
+    )
+    p.add_argument(
+        "--record", metavar="RUNS", help="write the full trajectories of these runs, e.g. 0,17"
     )
     p.set_defaults(func=cmd_sweep)
 

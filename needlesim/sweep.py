@@ -41,6 +41,8 @@ Files (in ``out``)
 sweep.json       the arguments; a rerun with the same ones resumes, other ones are
                  refused
 chunks/chunk_NNNNNN.csv   one per finished chunk, written atomically (tmp + rename)
+trajectories/run_NNNNNN.csv   full trajectories of the runs asked for (``--record``;
+                 same columns as ``needlesim run``'s trajectory.csv)
 runs.csv         the per-run table (sampled values and summary), when all chunks are done
 aggregates.json, aggregates.md   statistics (see :func:`aggregate`)
 plots/*.png      histograms and settle length against each varied key
@@ -65,8 +67,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import results, sim
 from . import scenario as scn
-from . import sim
 from .errors import NeedlesimError, ScenarioError
 
 DISTS = ("uniform", "normal", "grid", "choice")
@@ -215,11 +217,12 @@ class SweepSpec:
     varies: list[Vary]
     runs: int
     chunk_size: int = 200
+    record: tuple[int, ...] = ()
     base_raw: dict = field(default_factory=dict, repr=False)
     base: scn.Scenario | None = field(default=None, repr=False)
 
     @classmethod
-    def build(cls, scenario_path, overrides, vary_texts, runs=None, chunk_size=200):
+    def build(cls, scenario_path, overrides, vary_texts, runs=None, chunk_size=200, record=()):
         path = scn.resolve(str(scenario_path))
         raw = scn.read_toml(path)
         raw = scn.apply_overrides(raw, [scn.parse_override(o) for o in overrides], str(path))
@@ -243,7 +246,15 @@ class SweepSpec:
             raise ScenarioError(
                 f"got {chunk_size!r}; allowed: an integer >= 1", file="--chunk-size"
             )
-        return cls(str(path), list(overrides), varies, runs, chunk_size, raw, base)
+        record = tuple(sorted(set(record)))
+        bad = [
+            r for r in record if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r < runs
+        ]
+        if bad:
+            raise ScenarioError(
+                f"got run {bad[0]!r}; allowed: run indices 0 .. {runs - 1}", file="--record"
+            )
+        return cls(str(path), list(overrides), varies, runs, chunk_size, record, raw, base)
 
     @property
     def seed(self) -> int:
@@ -260,6 +271,7 @@ class SweepSpec:
             "vary": [v.text for v in self.varies],
             "runs": self.runs,
             "chunk_size": self.chunk_size,
+            "record": list(self.record),
         }
 
     @property
@@ -371,17 +383,22 @@ def _cell(v):
     return v
 
 
-def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> str:
-    """Simulate chunk c; return its rows as CSV text (header included)."""
+def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[str, dict]:
+    """Simulate chunk c; return its rows as CSV text (header included) and the
+    trajectories {run: columns} of the runs of ``spec.record`` in this chunk."""
     runs = list(spec.chunk_runs(c))
     scenarios, seeds = build_scenarios(spec, runs, values)
     groups: dict[tuple, list[int]] = {}
     for pos, s in enumerate(scenarios):
         groups.setdefault(_structure(s), []).append(pos)
     rows: list[dict] = [dict() for _ in runs]
+    trajectories: dict[int, dict] = {}
     for members in groups.values():
         batch = sim.Batch.from_scenarios([scenarios[p] for p in members])
-        res = sim.simulate(batch, record=[])
+        keep = [j for j, pos in enumerate(members) if runs[pos] in spec.record]
+        res = sim.simulate(batch, record=keep)
+        for j in keep:
+            trajectories[runs[members[j]]] = res.run_columns(j)
         sm = res.summary
         for j, pos in enumerate(members):
             settle = float(sm["settle_length"][j])
@@ -416,7 +433,7 @@ def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> str:
             + [_cell(values[v.key][pos]) for v in spec.varies]
             + [_fmt(r[k]) for k in SUMMARY_COLUMNS]
         )
-    return buf.getvalue()
+    return buf.getvalue(), trajectories
 
 
 def _fmt(v):
@@ -425,8 +442,8 @@ def _fmt(v):
     return v
 
 
-def _chunk_task(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[int, str]:
-    return c, run_chunk(spec, c, values)
+def _chunk_task(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[int, str, dict]:
+    return c, *run_chunk(spec, c, values)
 
 
 # ----------------------------------------------------------------- driver
@@ -514,7 +531,14 @@ def run_sweep(
         r = spec.chunk_runs(c)
         return {k: vs[r.start : r.stop] for k, vs in all_values.items()}
 
-    def land(c, text):
+    def land(c, text, trajectories):
+        # trajectories first: the chunk file is what marks the chunk as done
+        for i, cols in trajectories.items():
+            folder = out / "trajectories"
+            folder.mkdir(exist_ok=True)
+            tmp = folder / f"run_{i:06d}.csv.tmp{os.getpid()}"
+            results.write_trajectory(tmp, cols)
+            os.replace(tmp, folder / f"run_{i:06d}.csv")
         _write_atomic(_chunk_path(out, c), text)
         if progress:
             progress(len(spec.chunk_runs(c)))
@@ -524,7 +548,7 @@ def run_sweep(
         done = _run_dask(spec, pending, values_of, land, scheduler, out)
     elif workers == 1:
         for c in pending:
-            land(c, run_chunk(spec, c, values_of(c)))
+            land(c, *run_chunk(spec, c, values_of(c)))
             done += 1
     else:
         done = _run_processes(spec, pending, values_of, land, workers, out)
@@ -554,8 +578,8 @@ def _run_processes(spec, pending, values_of, land, workers, out) -> int:
     try:
         futs = [ex.submit(_chunk_task, spec, c, values_of(c)) for c in pending]
         for f in as_completed(futs):
-            c, text = f.result()
-            land(c, text)
+            c, text, trajectories = f.result()
+            land(c, text, trajectories)
             done += 1
     except BrokenProcessPool as exc:
         ex.shutdown(wait=False, cancel_futures=True)
@@ -583,8 +607,8 @@ def _run_dask(spec, pending, values_of, land, address, out) -> int:
         futs = [client.submit(_chunk_task, spec, c, values_of(c), pure=False) for c in pending]
         try:
             for f in as_completed(futs):
-                c, text = f.result()
-                land(c, text)
+                c, text, trajectories = f.result()
+                land(c, text, trajectories)
                 done += 1
         except (KeyboardInterrupt, NeedlesimError):
             raise

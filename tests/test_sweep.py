@@ -26,8 +26,8 @@ VARY = [
 ]
 
 
-def _spec(runs=40, chunk=10, vary=VARY, sets=BASE_SET):
-    return sweep.SweepSpec.build("paper_adaptive", sets, vary, runs, chunk)
+def _spec(runs=40, chunk=10, vary=VARY, sets=BASE_SET, record=()):
+    return sweep.SweepSpec.build("paper_adaptive", sets, vary, runs, chunk, record)
 
 
 # ----------------------------------------------------------------- parsing
@@ -78,6 +78,8 @@ def test_bad_counts_and_duplicates():
             _spec(runs=runs)
     with pytest.raises(ScenarioError, match="--chunk-size"):
         _spec(chunk=0)
+    with pytest.raises(ScenarioError, match="--record"):
+        _spec(record=(40,))
     with pytest.raises(ScenarioError, match="varied twice"):
         _spec(vary=["needle.kappa=uniform(4,8)", "needle.kappa=normal(6,1)"])
     with pytest.raises(ScenarioError, match="varied twice"):
@@ -172,6 +174,22 @@ def test_end_to_end_files_and_run_alone(tmp_path):
         np.testing.assert_array_equal(t["final_kappa_hat"][i], r.summary["final_kappa_hat"][0])
         np.testing.assert_array_equal(t["max_abs_x"][i], r.summary["max_abs"][0, 0])
         np.testing.assert_array_equal(t["settle_length"][i], r.summary["settle_length"][0])
+
+
+def test_recorded_runs_write_their_trajectories(tmp_path):
+    from needlesim import results
+
+    sweep.run_sweep(_spec(record=(3, 25)), tmp_path / "s")
+    files = sorted(p.name for p in (tmp_path / "s" / "trajectories").iterdir())
+    assert files == ["run_000003.csv", "run_000025.csv"]
+    (s,), _ = sweep.build_scenarios(_spec(), [25])
+    alone = sim.simulate(sim.Batch.from_scenarios([s])).run_columns(0)
+    got = results.read_trajectory(tmp_path / "s" / "trajectories" / "run_000025.csv")
+    for k, v in alone.items():  # written with %.17g: exact round trip
+        np.testing.assert_array_equal(got[k], v, err_msg=k)
+    # the table does not depend on which runs are recorded
+    sweep.run_sweep(_spec(), tmp_path / "plain")
+    assert _table_text(tmp_path / "s") == _table_text(tmp_path / "plain")
 
 
 def test_chunking_and_workers_do_not_change_results(tmp_path):
