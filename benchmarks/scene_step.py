@@ -61,15 +61,19 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
 
-    base, steps = loop_cost(["scene.model=", "imaging.mode=none", "imaging.save_frames=0",
-                             "measurement.noise=3e-4"], args.repeat)
-    scene_only, _ = loop_cost(["imaging.mode=none", "imaging.save_frames=0",
-                               "measurement.noise=3e-4"], args.repeat)
+    base, steps = loop_cost(
+        ["scene.model=", "imaging.mode=none", "imaging.save_frames=0", "measurement.noise=3e-4"],
+        args.repeat,
+    )
+    scene_only, _ = loop_cost(
+        ["imaging.mode=none", "imaging.save_frames=0", "measurement.noise=3e-4"], args.repeat
+    )
     scene_img, _ = loop_cost(["imaging.save_frames=0"], args.repeat)
 
     scene = Scene.from_file(MODELS_DIR / "scene_obstacles.xml")
-    pts = np.column_stack([np.linspace(-0.01, 0.01, 200), np.linspace(-0.05, 0.0, 200),
-                           np.linspace(0.01, 0.3, 200)])
+    pts = np.column_stack(
+        [np.linspace(-0.01, 0.01, 200), np.linspace(-0.05, 0.0, 200), np.linspace(0.01, 0.3, 200)]
+    )
     R = np.eye(3)
     quat, p = kin.pose_from_coordinates([0.003, 0, 0.005, 0, 0.15, 0])
 

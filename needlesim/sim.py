@@ -4,8 +4,15 @@ One engine serves a single run and a batch of N runs: every state is an array
 with a leading run axis, and a batch is N scenarios that share their structure
 (controller type, observer type, measurement type and mode, insertion length and
 step) but may differ in every number (true kappa, initial pose, gains, eps,
-noise, seed...). Run i of a batch is bit-identical to the same run alone: each
-run draws its noise from its own generator, seeded by its own seed.
+noise, seed...). Run i of a batch gives the same numbers as the same run alone:
+its noise is a counter-based stream keyed by its own seed (Philox,
+:mod:`needlesim.noise`: draw d of run i is a pure function of (seed_i, d)).
+
+Two engines run the same equations (``simulate(engine=...)``): a compiled numba
+kernel (:mod:`needlesim._kernel`, the default for homogeneous tissue: one run at a
+time, bit-identical alone or batched, ~1-2 us per run and control step) and the
+numpy engine below (arrays over runs, a Python loop over steps; used when the
+environment is Python code, e.g. a MuJoCo scene). They agree to rounding.
 
 Two modes (``measurement.mode``):
 
@@ -38,6 +45,7 @@ import numpy as np
 from . import control as ctl
 from . import ekf as ekf_mod
 from . import kinematics as kin
+from .noise import NoiseStream
 from .scenario import Scenario
 
 # |u| counts as saturated when it is within this fraction of u_max: the law clips
@@ -263,34 +271,70 @@ class _Summary:
         return np.where(self.last_bad_l >= self.final_l, np.nan, out)
 
 
-def _measurement_noise(b: Batch):
-    """Per-run generators; each run's draws are independent of the batch it is in."""
-    rngs = [np.random.default_rng(int(s)) for s in b.seeds]
-
-    def draw(active) -> np.ndarray:
-        out = np.zeros((b.n, 3))
-        for i in np.flatnonzero(active & (b.noise > 0)):
-            out[i] = rngs[i].standard_normal(3) * b.noise[i]
-        return out
-
-    return draw
-
-
 def simulate(
     b: Batch,
     env: Environment | None = None,
     record: Sequence[int] | None = None,
     on_rows: Callable[[int, int, dict[str, np.ndarray]], None] | None = None,
     chunk: int = 256,
+    engine: str = "auto",
+    threads: int = 1,
 ) -> RunResult:
     """Run the closed loop for every run of the batch.
 
     Parameters
     ----------
-    record : indices of runs whose trajectories are kept (default: all).
+    record : indices of runs whose trajectories are kept (default: all; ``[]`` keeps
+        none, only the per-run summaries: what a large sweep wants).
     on_rows : called as on_rows(start, stop, columns) for recorded run 0 every
         ``chunk`` rows (live streaming), columns sliced [start:stop].
+    engine : "auto" (default) runs the compiled kernel (:mod:`needlesim._kernel`,
+        numba) when ``env`` is None or a plain homogeneous :class:`Environment`, and
+        the numpy engine otherwise (an environment with its own kappa field, events
+        or extra columns is Python code called every step). "numpy" forces the numpy
+        engine, "kernel" the compiled one. The two agree to rounding
+        (tests/test_batch.py).
+    threads : kernel only: spread the runs over this many threads (numba prange);
+        the numbers do not depend on it. Keep 1 inside worker processes.
     """
+    if engine not in ("auto", "numpy", "kernel"):
+        raise ValueError(f"engine must be 'auto', 'numpy' or 'kernel', not {engine!r}")
+    # The kernel covers homogeneous tissue with the paper's observers; the EKF, image
+    # latency and Python environments (a MuJoCo scene) run on the numpy engine.
+    plain = (env is None or type(env) is Environment) and b.ekf is None and b.latency_steps == 0
+    if engine == "kernel" and not plain:
+        raise ValueError("the compiled kernel handles homogeneous tissue without EKF or latency")
+    if engine != "numpy" and plain:
+        kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
+        return _simulate_kernel(b, np.asarray(kappa, float), record, on_rows, chunk, threads)
+    return _simulate_numpy(b, env, record, on_rows, chunk)
+
+
+def _discretise(obs: ctl.HighGainObserver, h: float):
+    """obs.discretise(h), one matrix exponential per distinct (a, eps) of the batch.
+
+    scipy's expm of these stiff 5x5 matrices costs ~20 ms each, and a sweep's runs
+    mostly share their observer; the rows are copied, so the numbers are unchanged.
+    """
+    keys = np.column_stack([obs.a, obs.eps])
+    uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    sub = ctl.HighGainObserver(np.ascontiguousarray(uniq[:, :3]), uniq[:, 3].copy())
+    return tuple(np.ascontiguousarray(m[inverse]) for m in sub.discretise(h))
+
+
+def _lengths(b: Batch) -> np.ndarray:
+    """Insertion length at each control row 0..K; the last step may be shorter."""
+    return np.minimum(np.arange(b.steps + 1) * b.dl, b.length)
+
+
+def _last_step_is_short(b: Batch, lengths: np.ndarray) -> bool:
+    """Whether the final step differs from dl by more than rounding (1e-9 relative)."""
+    return b.steps >= 1 and abs((lengths[-1] - lengths[-2]) - b.dl) > 1e-9 * b.dl
+
+
+def _simulate_numpy(b, env, record, on_rows, chunk) -> RunResult:
+    """The numpy engine: arrays over runs, a Python loop over steps."""
     env = env or Environment(b.kappa)
     record = np.arange(b.n) if record is None else np.asarray(record, int)
     K = b.steps
@@ -301,7 +345,9 @@ def simulate(
     reason = ["completed"] * b.n
     events: list[list] = [[] for _ in range(b.n)]
     active = np.ones(b.n, bool)
-    noise = _measurement_noise(b)
+    # Counter-based per-run noise: draw k + 1 is step k's measurement; values depend
+    # only on (seed, draw, coordinate), never on the batch.
+    noise = NoiseStream(b.seeds, b.noise)
 
     quat, pos = kin.pose_from_coordinates(b.q0)
     q = b.q0.copy()
@@ -315,10 +361,15 @@ def simulate(
         w_hat = np.full((b.n, 3), np.nan)
     zeta = None
 
-    if b.mode == "sampled":
-        if obs is not None:
-            Ad, by, bphi = obs.discretise(b.dl)
-    lengths = np.minimum(np.arange(K + 1) * b.dl, b.length)
+    lengths = _lengths(b)
+    if b.mode == "sampled" and obs is not None:
+        # Full steps use the discretisation over dl; a final step shorter than dl by
+        # more than rounding uses its own. (k*dl - (k-1)*dl differs from dl by an ulp
+        # at some k; that is rounding, not a shorter step.)
+        disc_full = _discretise(obs, b.dl)
+        disc_last = disc_full
+        if _last_step_is_short(b, lengths):
+            disc_last = _discretise(obs, lengths[-1] - lengths[-2])
     flushed = 0
     history: list[np.ndarray] = []
     y_last = b.q0[:, :3].copy()
@@ -352,7 +403,9 @@ def simulate(
         seen = history[max(0, len(history) - 1 - b.latency_steps)]
         if len(history) > b.latency_steps + 1:
             history.pop(0)
-        nz = noise(active) if b.mode == "sampled" else np.zeros((b.n, 3))
+        # Step k's measurement is draw k + 1 of each run's counter-based stream;
+        # coordinates 0, 1, 2 are the x, y, z noise (the kernel uses the same x).
+        nz = noise.at3(k + 1) if b.mode == "sampled" else np.zeros((b.n, 3))
         imaged = env.measure(seen, active)
         y_pos = seen + nz if imaged is None else imaged
         # A frame in which the tip is not found keeps the previous measurement.
@@ -438,8 +491,7 @@ def simulate(
             pos = np.where(active[:, None], pos_new, pos)
             if obs is not None:
                 phi0 = ctl.phi(p_hat, u, th)
-                if h != b.dl:
-                    Ad, by, bphi = obs.discretise(h)
+                Ad, by, bphi = disc_last if k == K - 1 else disc_full
                 w_hat = np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
             if ekf is not None:  # ---- EKF predict over h with the u just applied ----
                 s_ekf, P_ekf = ekf.predict(s_ekf, P_ekf, u, h)
@@ -503,3 +555,99 @@ def _rk4(b: Batch, q, w, th, zeta, kappa, h, adaptive):
     if adaptive:
         th = np.clip(th, b.adaptive.kappa_min, b.adaptive.kappa_max)
     return q, w, th, zeta
+
+
+def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, threads=1) -> RunResult:
+    """The compiled engine (:mod:`needlesim._kernel`) for homogeneous tissue.
+
+    Steps run in segments: between segments ``on_rows`` streams recorded run 0's new
+    rows, and the next block of noise is drawn (so memory stays O(N x segment)).
+    """
+    from . import _kernel as kk
+
+    n, K = b.n, b.steps
+    record = np.arange(n) if record is None else np.asarray(record, int)
+    lengths = _lengths(b)
+    rec = np.full((len(COLUMNS), record.size, K + 1), np.nan)
+    rec_slot = np.full(n, -1, np.int64)
+    rec_slot[record[::-1]] = np.arange(record.size)[::-1]  # first slot if listed twice
+
+    obs = b.observer
+    z3, z33 = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    H = obs.H if obs is not None else z3
+    disc = disc_last = (z33, z3, z3)
+    use_last = False
+    if b.mode == "sampled" and obs is not None:
+        disc = disc_last = _discretise(obs, b.dl)
+        if _last_step_is_short(b, lengths):
+            use_last = True
+            disc_last = _discretise(obs, lengths[-1] - lengths[-2])
+    ctrl = {"none": kk.CTRL_NONE, "kallem_cowan": kk.CTRL_KC, "adaptive": kk.CTRL_ADAPTIVE}[
+        b.controller
+    ]
+    p, ap = b.params, b.adaptive
+    c = np.ascontiguousarray
+
+    noise = NoiseStream(b.seeds, b.noise)
+    R, pos = kin.pose_from_coordinates(b.q0)  # R: unit quaternions (N, 4), (w, x, y, z)
+    q = b.q0.copy()
+    th = b.kappa_nominal.copy()
+    w_hat = np.full((n, 3), np.nan)
+    if obs is not None:
+        w_hat[:] = 0.0
+        # The observer starts at the first measurement (step 0's, draw 1), w2 = w3 = 0.
+        w_hat[:, 0] = b.q0[:, 0] + noise.at(1)
+    zeta, zeta_set = np.zeros((n, 3)), np.zeros(n, bool)
+    active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
+    max_abs, final = np.zeros((n, 3)), np.full((n, 3), np.nan)
+    last_bad_l, final_l, saturated = np.full(n, -np.inf), np.zeros(n), np.zeros(n)
+
+    sampled = b.mode == "sampled"
+    noisy = sampled and noise.any
+    if on_rows is not None:
+        seg = max(1, chunk)
+    else:  # bound the noise block to ~4M numbers
+        seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
+    flushed = 0
+    segment = kk.run_segment
+    if threads > 1 and n > 1:
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        segment = kk.run_segment_parallel
+    for k0 in range(0, K + 1, seg):
+        k1 = min(K + 1, k0 + seg)
+        # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy column when noise-free
+        block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
+        segment(
+            k0, k1, K, lengths, b.dl, sampled, obs is not None, ctrl,
+            c(kappa, float), c(p.gains), c(p.u_max), np.sin(p.beta_max), np.sin(p.gamma_max),
+            c(p.c_min), c(ap.gamma, float), c(ap.lam), c(ap.P), c(ap.kappa_min, float),
+            c(ap.kappa_max, float), c(H), c(disc[0]), c(disc[1]), c(disc[2]),
+            c(disc_last[0]), c(disc_last[1]), c(disc_last[2]), use_last,
+            block, k0 + 1, c(b.settle_x_tol), c(b.settle_angle_tol), _SAT_REL,
+            R, pos, q, w_hat, th, zeta, zeta_set, active, stop_index, non_finite,
+            max_abs, final, last_bad_l, final_l, saturated, rec_slot, rec,
+        )  # fmt: skip
+        if on_rows is not None and record.size:
+            end = min(k1, int(stop_index[record[0]]) + 1)
+            if end > flushed:
+                on_rows(flushed, end, {nm: rec[j, 0, flushed:end] for j, nm in enumerate(COLUMNS)})
+                flushed = end
+        if not active.any():
+            break
+
+    summ = _Summary.__new__(_Summary)  # reuse settle_length's rule
+    summ.last_bad_l, summ.final_l = last_bad_l, final_l
+    summary = {
+        "settle_length": summ.settle_length(b.dl),
+        "max_abs": max_abs,
+        "final_abs": np.abs(final),
+        "final_kappa_hat": th,
+        "saturated_length": saturated,
+        "nan_free": ~non_finite & np.isfinite(final).all(1),
+        "final_l": final_l,
+    }
+    reason = ["non_finite" if f else "completed" for f in non_finite]
+    cols = {nm: rec[j] for j, nm in enumerate(COLUMNS)}
+    return RunResult(cols, record, stop_index, reason, summary, [[] for _ in range(n)])

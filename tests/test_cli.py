@@ -13,8 +13,21 @@ from needlesim.errors import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
-REQUIRED = ["l", "x", "y", "z", "alpha", "beta", "gamma", "u", "kappa", "kappa_hat", "x_hat",
-            "beta_hat", "gamma_hat"]
+REQUIRED = [
+    "l",
+    "x",
+    "y",
+    "z",
+    "alpha",
+    "beta",
+    "gamma",
+    "u",
+    "kappa",
+    "kappa_hat",
+    "x_hat",
+    "beta_hat",
+    "gamma_hat",
+]
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
@@ -45,9 +58,15 @@ def test_unknown_keys_and_bad_values_name_file_field_and_allowed(tmp_path):
 
 
 def test_overrides_set_any_field_and_are_validated():
-    s = scenario.load(ROOT / "scenarios/paper_adaptive.toml",
-                      ["controller.adaptation_gain=0.1", "controller.type=kallem_cowan",
-                       "controller.poles=[-10, -20, -30]", "seed=3"])
+    s = scenario.load(
+        ROOT / "scenarios/paper_adaptive.toml",
+        [
+            "controller.adaptation_gain=0.1",
+            "controller.type=kallem_cowan",
+            "controller.poles=[-10, -20, -30]",
+            "seed=3",
+        ],
+    )
     assert s["controller"]["adaptation_gain"] == 0.1
     assert s["controller"]["type"] == "kallem_cowan"
     assert s["controller"]["poles"] == [-10.0, -20.0, -30.0]
@@ -57,8 +76,13 @@ def test_overrides_set_any_field_and_are_validated():
 
 
 def _run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "needlesim.cli", *args], capture_output=True,
-                          text=True, cwd=ROOT, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "needlesim.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
 
 
 def test_bad_override_exits_nonzero_with_one_line_and_no_traceback(tmp_path):
@@ -85,15 +109,32 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
     assert set(REQUIRED) <= set(cols)
     assert np.isfinite(np.column_stack([cols[k] for k in REQUIRED])).all()
     summary = json.loads((tmp_path / "a/summary.json").read_text())
-    for key in ("settle_length", "max_abs", "final_abs", "final_kappa_hat", "saturated_length",
-                "nan_free", "stopped_reason", "scenario"):
+    for key in (
+        "settle_length",
+        "max_abs",
+        "final_abs",
+        "final_kappa_hat",
+        "saturated_length",
+        "nan_free",
+        "stopped_reason",
+        "scenario",
+    ):
         assert key in summary
     assert summary["final_kappa_hat"] == cols["kappa_hat"][-1]
     assert summary["max_abs"]["x"] == pytest.approx(np.abs(cols["x"]).max(), rel=0, abs=0)
     assert summary["scenario"]["measurement"]["noise"] == 4e-4
     # A different seed gives different noise, hence a different run.
-    cli.main(["run", "paper_adaptive", "--out", str(tmp_path / "c"), "--set", "seed=1",
-              *sum((["--set", o] for o in over), [])])
+    cli.main(
+        [
+            "run",
+            "paper_adaptive",
+            "--out",
+            str(tmp_path / "c"),
+            "--set",
+            "seed=1",
+            *sum((["--set", o] for o in over), []),
+        ]
+    )
     assert (tmp_path / "c/trajectory.csv").read_bytes() != a
 
 
@@ -107,9 +148,20 @@ def test_list_shows_every_bundled_scenario(capsys):
 def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_results(tmp_path):
     # Drive the baseline with a wrong sign of kappa_nominal... simpler: head straight at the
     # vessel with no control; the run must stop on the event and keep what it computed.
-    args = ["run", "obstacles_offplane", "--out", str(tmp_path), "--set", "controller.type=none",
-            "--set", "initial.beta=0.3", "--set", "initial.gamma=1.5707963",
-            "--set", "imaging.save_frames=2"]
+    args = [
+        "run",
+        "obstacles_offplane",
+        "--out",
+        str(tmp_path),
+        "--set",
+        "controller.type=none",
+        "--set",
+        "initial.beta=0.3",
+        "--set",
+        "initial.gamma=1.5707963",
+        "--set",
+        "imaging.save_frames=2",
+    ]
     assert cli.main(args) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     cols = results.read_trajectory(tmp_path / "trajectory.csv")
@@ -124,8 +176,12 @@ def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_resu
 
 
 def test_layered_scene_switches_curvature_at_the_boundary(tmp_path):
-    assert cli.main(["run", "layered_kallem_cowan", "--out", str(tmp_path),
-                     "--set", "insertion.length=0.2"]) == 0
+    assert (
+        cli.main(
+            ["run", "layered_kallem_cowan", "--out", str(tmp_path), "--set", "insertion.length=0.2"]
+        )
+        == 0
+    )
     cols = results.read_trajectory(tmp_path / "trajectory.csv")
     # Layers from models/scene_layered.xml: fat (6 1/m) until z = 0.12 m, muscle (10 1/m).
     deep = cols["z"] > 0.12 + 1e-3
@@ -138,8 +194,15 @@ def test_a_scenario_naming_a_broken_or_missing_model_gives_one_line(tmp_path):
     bad = tmp_path / "bad.xml"
     bad.write_text("<mujoco><worldbody><geom type='box'/></worldbody></mujoco>")
     for model in (str(bad), "no_such_model.xml"):
-        r = _run_cli("run", "obstacles_offplane", "--headless", "--out", str(tmp_path / "o"),
-                     "--set", f"scene.model={model}")
+        r = _run_cli(
+            "run",
+            "obstacles_offplane",
+            "--headless",
+            "--out",
+            str(tmp_path / "o"),
+            "--set",
+            f"scene.model={model}",
+        )
         assert r.returncode == 2
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1, r.stderr
