@@ -342,9 +342,13 @@ def _run_one(
                     xh, sbh, cbh, sgh, cgh, th, zeta[i, 0], zeta[i, 1], zeta[i, 2], u,
                     gam[i], lam[i], P[i], kmin[i], kmax[i],
                 )  # fmt: skip
-                zeta[i, 0] += h * dz0
-                zeta[i, 1] += h * dz1
-                zeta[i, 2] += h * dz2
+                # zeta' = r + lam zeta with r held over h: exact (ZOH) update, stable
+                # for any h * |lam|, as in sim._zoh_diagonal.
+                for r, dzr in ((0, dz0), (1, dz1), (2, dz2)):
+                    lr = lam[i, r]
+                    z_old = zeta[i, r]
+                    rr = dzr - lr * z_old
+                    zeta[i, r] = math.exp(lr * h) * z_old + math.expm1(lr * h) / lr * rr
                 th = _clip(th + h * d_th, kmin[i], kmax[i])
         else:
             # classical RK4 on (q, w_hat, th, zeta), kappa held

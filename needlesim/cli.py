@@ -68,16 +68,40 @@ def _default_out(path: str) -> Path:
     return Path("out") / Path(path).stem
 
 
+def _fmt(value, unit: str = "", none: str = "n/a") -> str:
+    """A summary number for people: 4 significant digits, ``none`` for null (NaN)."""
+    return none if value is None else f"{value:.4g}{unit}"
+
+
+def prepare_out(out: Path) -> Path:
+    """Create the results folder before any work, so a bad --out fails at once."""
+    if out.exists() and not out.is_dir():
+        raise NeedlesimError(
+            "exists and is not a folder; allowed: a folder path", file=str(out), field="--out"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise NeedlesimError(
+            f"cannot be created ({exc.strerror}); allowed: a writable folder path",
+            file=str(out),
+            field="--out",
+        ) from None
+    return out
+
+
 def cmd_run(args) -> int:
-    out = Path(args.out) if args.out else _default_out(args.scenario)
+    out = prepare_out(Path(args.out) if args.out else _default_out(args.scenario))
     sinks = None if args.no_recording else args
     _, _, summary = run_scenario(args.scenario, args.set or [], out, sinks, _warn)
-    settle = summary["settle_length"]
-    settle_txt = "never" if settle is None else f"{settle:.4g} m"
     print(
-        f"{out}: {summary['stopped_reason']} at l = {summary['final_l']:.4g} m, "
-        f"settled {settle_txt}, final kappa_hat {summary['final_kappa_hat']:.4g} 1/m"
+        f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
+        f"settled {_fmt(summary['settle_length'], ' m', 'never')}, "
+        f"final kappa_hat {_fmt(summary['final_kappa_hat'], ' 1/m')}"
     )
+    if summary["stopped_reason"] == "interrupted":
+        print(f"needlesim: interrupted; the rows computed so far are in {out}", file=sys.stderr)
+        return 130
     return 0
 
 
@@ -95,16 +119,18 @@ def cmd_list(args) -> int:
 def cmd_paper(args) -> int:
     from . import paper
 
-    out = Path(args.out)
+    out = prepare_out(Path(args.out))
     runs, summaries = {}, {}
     for key, name in paper.CASES.items():
         scen, result, summary = run_scenario(name, [], out / key, args, _warn)
         runs[key], summaries[key] = (scen, result), summary
     paths = paper.write_outputs(out, runs, summaries, do_sweep=args.sweep)
     for key, s in summaries.items():
-        settle = s["settle_length"]
-        settle_txt = "never" if settle is None else f"{settle:.4g} m"
-        print(f"{out / key}: settled {settle_txt}, final |x| {s['final_abs']['x'] * 1e3:.3g} mm")
+        x_mm = None if s["final_abs"]["x"] is None else s["final_abs"]["x"] * 1e3
+        print(
+            f"{out / key}: settled {_fmt(s['settle_length'], ' m', 'never')}, "
+            f"final |x| {_fmt(x_mm, ' mm')}"
+        )
     for p in paths.values():
         print(p)
     return 0

@@ -27,7 +27,8 @@ def summary_dict(result: RunResult, i: int, scenario: Scenario) -> dict:
         "settle_length": _num(s["settle_length"][i]),
         "settle_rule": (
             "first l (m) after which |x| <= summary.settle_x_tol and |beta|, |gamma| <= "
-            "summary.settle_angle_tol hold to the end of the run; null if never"
+            "summary.settle_angle_tol hold to the end of the run, over at least "
+            "summary.settle_hold; null if never"
         ),
         "max_abs": dict(zip(STATE_KEYS, map(_num, s["max_abs"][i]), strict=True)),
         "final_abs": dict(zip(STATE_KEYS, map(_num, s["final_abs"][i]), strict=True)),

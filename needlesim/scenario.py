@@ -18,6 +18,8 @@ from typing import Any
 from .errors import ScenarioError
 
 PI_2 = math.pi / 2
+# Control steps per run at most: 5e6 rows of ~20 float columns are ~0.8 GB.
+MAX_STEPS = 5_000_000
 
 
 @dataclass(frozen=True)
@@ -290,6 +292,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "settle_angle_tol": _f(
             0.05, "... and |beta|, |gamma| stay below this, rad.", lo=0.0, lo_open=True
         ),
+        "settle_hold": _f(
+            0.01,
+            "... and the test held over at least this length at the end of the run, m "
+            "(a run that only dips inside the tolerance on its last rows is not settled).",
+            lo=0.0,
+        ),
     },
 }
 
@@ -456,9 +464,30 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field="observer.a",
         )
-    if m["mode"] == "continuous" and m["step"] > s["insertion"]["length"]:
+    length = s["insertion"]["length"]
+    if m["mode"] == "continuous":
+        dl, where = m["step"], "measurement.step"
+    else:
+        dl, where = s["insertion"]["speed"] / m["rate"], "measurement.rate"
+    if dl > length:
         raise ScenarioError(
-            "step exceeds the insertion length", file=file, field="measurement.step"
+            f"the control step {dl:.3g} m exceeds the insertion length {length:g} m; "
+            "allowed: a step no longer than the insertion",
+            file=file,
+            field=where,
+        )
+    if length / dl > MAX_STEPS:
+        raise ScenarioError(
+            f"{length / dl:.3g} control steps (length / step); allowed: at most {MAX_STEPS:.0e}",
+            file=file,
+            field=where,
+        )
+    if im["latency"] > 0 and (m["type"] == "state" or o["type"] == "ekf"):
+        raise ScenarioError(
+            "latency delays a position measurement; allowed: 0 with measurement.type "
+            "'state' or observer.type 'ekf' (the EKF fuses each frame as current)",
+            file=file,
+            field="imaging.latency",
         )
 
 
@@ -530,12 +559,25 @@ def apply_overrides(raw: dict, overrides: list[tuple[str, Any]], file: str) -> d
 
 def read_toml(path: str | Path) -> dict:
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError("is a folder; allowed: a scenario .toml file", file=str(path))
     if not path.is_file():
         raise ScenarioError("no such scenario file", file=str(path))
     try:
-        return tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"not valid TOML ({exc})", file=str(path)) from None
+    except UnicodeDecodeError:
+        raise ScenarioError("not UTF-8 text; allowed: a TOML file", file=str(path)) from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot be read ({exc.strerror})", file=str(path)) from None
+    if not raw:
+        raise ScenarioError(
+            "is empty; allowed: a scenario with at least a [needle], "
+            "[insertion] and [controller] table",
+            file=str(path),
+        )
+    return raw
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:

@@ -120,6 +120,7 @@ class Batch:
     settle_x_tol: np.ndarray
     settle_angle_tol: np.ndarray
     latency_steps: int = 0  # measurement delay in control steps (sampled mode)
+    settle_hold: np.ndarray | float = 0.0  # (N,) m the settle test must hold at the end
     ekf: ekf_mod.EKF | None = None  # observer.type = "ekf" (needlesim/ekf.py)
     ekf_prior_error: np.ndarray | None = None  # (N, 3) rad, added to the prior angles
 
@@ -201,6 +202,7 @@ class Batch:
             seeds=np.array([s["seed"] for s in scenarios], dtype=np.int64),
             settle_x_tol=col("summary.settle_x_tol"),
             settle_angle_tol=col("summary.settle_angle_tol"),
+            settle_hold=col("summary.settle_hold"),
             latency_steps=delays.pop(),
             ekf=ekf,
             ekf_prior_error=col("observer.ekf_prior_error"),
@@ -265,10 +267,19 @@ class _Summary:
         sat = np.abs(u) >= b.params.u_max * (1.0 - _SAT_REL)
         self.saturated += np.where(a & sat, dl_next, 0.0)
 
-    def settle_length(self, dl):
-        """First l after which the settle test holds to the end; NaN if never."""
-        out = np.where(np.isinf(self.last_bad_l), 0.0, self.last_bad_l + dl)
-        return np.where(self.last_bad_l >= self.final_l, np.nan, out)
+    def settle_length(self, lengths: np.ndarray, hold: np.ndarray) -> np.ndarray:
+        """First row length after which the settle test holds to the end; NaN if never.
+
+        "Settled" also needs the test to have held over at least ``hold`` (m) at the end
+        of the run, so a run that only dips inside the tolerance on its last rows does
+        not count. The settle point is the row after the last failing one (the grid's
+        own lengths, so a shorter final step is handled).
+        """
+        never_bad = np.isinf(self.last_bad_l)
+        idx = np.searchsorted(lengths, np.where(never_bad, -1.0, self.last_bad_l), side="right")
+        out = np.where(never_bad, 0.0, lengths[np.minimum(idx, lengths.size - 1)])
+        ok = (self.last_bad_l < self.final_l) & (self.final_l - out >= hold - 1e-12)
+        return np.where(ok, out, np.nan)
 
 
 def simulate(
@@ -308,6 +319,21 @@ def simulate(
         kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
         return _simulate_kernel(b, np.asarray(kappa, float), record, on_rows, chunk, threads)
     return _simulate_numpy(b, env, record, on_rows, chunk)
+
+
+def _keep(active: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    """``new`` for active runs, ``old`` for stopped ones (leading axis = runs)."""
+    return np.where(active.reshape((-1,) + (1,) * (np.ndim(old) - 1)), new, old)
+
+
+def _zoh_diagonal(zeta: np.ndarray, dzeta: np.ndarray, lam: np.ndarray, h: float) -> np.ndarray:
+    """Advance zeta' = r + lam * zeta (lam diagonal, < 0) over h with r held (exact ZOH).
+
+    ``dzeta`` is the rate at the start, so r = dzeta - lam * zeta. Unlike an Euler step,
+    which diverges once h * |lam| > 2, this is stable and exact for any step.
+    """
+    r = dzeta - lam * zeta
+    return np.exp(lam * h) * zeta + np.expm1(lam * h) / lam * r
 
 
 def _discretise(obs: ctl.HighGainObserver, h: float):
@@ -387,122 +413,143 @@ def _simulate_numpy(b, env, record, on_rows, chunk) -> RunResult:
             return np.column_stack([y, p_true[:, 1:]])
         return ctl.W_inverse(w_hat, th, b.params)
 
-    for k in range(K + 1):
-        l = lengths[k]
-        if b.mode == "sampled":
-            quat_cur, p_true_pos = quat, pos
-            p_red = kin.reduced_from_pose(quat, pos)
-        else:
-            # RK4 integrates the angles unwrapped; report them on (-pi, pi].
-            q[:, 3:] = wrap_angle(q[:, 3:])
-            quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
-            p_red = q[:, [0, 4, 5]]
-        # Measurement: the tip as it was latency_steps ago (held at the entry point
-        # before the first delayed frame), from imaging or with Gaussian noise.
-        history.append(p_true_pos.copy())
-        seen = history[max(0, len(history) - 1 - b.latency_steps)]
-        if len(history) > b.latency_steps + 1:
-            history.pop(0)
-        # Step k's measurement is draw k + 1 of each run's counter-based stream;
-        # coordinates 0, 1, 2 are the x, y, z noise (the kernel uses the same x).
-        nz = noise.at3(k + 1) if b.mode == "sampled" else np.zeros((b.n, 3))
-        imaged = env.measure(seen, active)
-        y_pos = seen + nz if imaged is None else imaged
-        # A frame in which the tip is not found keeps the previous measurement.
-        y_pos = np.where(np.isfinite(y_pos), y_pos, y_last)
-        y_last = y_pos
-        y = y_pos[:, 0]
-        if k == 0 and obs is not None:
-            w_hat[:, 0] = y  # the observer starts at the first measurement, w2 = w3 = 0
-        # ---- EKF: initialise from the first frame, else update with it ----------
-        if ekf is not None:
-            if k == 0:
-                s_ekf, P_ekf = ekf.initial(y_pos, b.q0[:, 3:6] + b.ekf_prior_error, b.kappa_nominal)
+    last_done = -1
+    try:
+        for k in range(K + 1):
+            l = lengths[k]
+            if b.mode == "sampled":
+                quat_cur, p_true_pos = quat, pos
+                p_red = kin.reduced_from_pose(quat, pos)
             else:
-                s_ekf, P_ekf = ekf.update(s_ekf, P_ekf, y_pos)
-            th = s_ekf[:, 6].copy()  # the law uses the filter's kappa
-        # ---- end EKF ----
-        p_hat = estimate(p_red, y)
-        if zeta is None:
-            zeta = ctl.W(p_hat, th)  # e(0) = 0
-        u = (
-            np.zeros(b.n)
-            if b.controller == "none"
-            else ctl.linearising_control(p_hat, th, b.params)
-        )
-        zeta_rec = zeta if adaptive else np.full((b.n, 3), np.nan)
-        kappa = np.broadcast_to(env.kappa(quat_cur, p_true_pos, active), (b.n,)).copy()
-        extra, new_events = env.observe(k, quat_cur, p_true_pos, active)
+                # RK4 integrates the angles unwrapped; report them on (-pi, pi].
+                q[:, 3:] = wrap_angle(q[:, 3:])
+                quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
+                p_red = q[:, [0, 4, 5]]
+            # Measurement: the tip as it was latency_steps ago (held at the entry point
+            # before the first delayed frame), from imaging or with Gaussian noise.
+            history.append(p_true_pos.copy())
+            seen = history[max(0, len(history) - 1 - b.latency_steps)]
+            if len(history) > b.latency_steps + 1:
+                history.pop(0)
+            # Step k's measurement is draw k + 1 of each run's counter-based stream;
+            # coordinates 0, 1, 2 are the x, y, z noise (the kernel uses the same x).
+            nz = noise.at3(k + 1) if b.mode == "sampled" else np.zeros((b.n, 3))
+            imaged = env.measure(seen, active)
+            y_pos = seen + nz if imaged is None else imaged
+            # A frame in which the tip is not found keeps the previous measurement.
+            y_pos = np.where(np.isfinite(y_pos), y_pos, y_last)
+            y_last = y_pos
+            y = y_pos[:, 0]
+            if k == 0 and obs is not None:
+                w_hat[:, 0] = y  # the observer starts at the first measurement, w2 = w3 = 0
+            # ---- EKF: initialise from the first frame, else update with it ----------
+            if ekf is not None:
+                if k == 0:
+                    s_ekf, P_ekf = ekf.initial(
+                        y_pos, b.q0[:, 3:6] + b.ekf_prior_error, b.kappa_nominal
+                    )
+                else:
+                    s_new, P_new = ekf.update(s_ekf, P_ekf, y_pos)
+                    s_ekf, P_ekf = _keep(active, s_new, s_ekf), _keep(active, P_new, P_ekf)
+                th = s_ekf[:, 6].copy()  # the law uses the filter's kappa
+            # ---- end EKF ----
+            p_hat = estimate(p_red, y)
+            if zeta is None:
+                zeta = ctl.W(p_hat, th)  # e(0) = 0
+            u = (
+                np.zeros(b.n)
+                if b.controller == "none"
+                else ctl.linearising_control(p_hat, th, b.params)
+            )
+            zeta_rec = zeta if adaptive else np.full((b.n, 3), np.nan)
+            kappa = np.broadcast_to(env.kappa(quat_cur, p_true_pos, active), (b.n,)).copy()
+            extra, new_events = env.observe(k, quat_cur, p_true_pos, active)
 
-        coords = np.column_stack([p_true_pos, kin.euler_from_quat(quat_cur)[0], p_red[:, 1:]])
-        row = {
-            "step": np.full(b.n, k, float),
-            "l": np.full(b.n, l),
-            "x": coords[:, 0],
-            "y": coords[:, 1],
-            "z": coords[:, 2],
-            "alpha": coords[:, 3],
-            "beta": coords[:, 4],
-            "gamma": coords[:, 5],
-            "u": u,
-            "kappa": kappa,
-            "kappa_hat": th,
-            "x_hat": p_hat[:, 0],
-            "beta_hat": p_hat[:, 1],
-            "gamma_hat": p_hat[:, 2],
-            "w_hat_1": w_hat[:, 0],
-            "w_hat_2": w_hat[:, 1],
-            "w_hat_3": w_hat[:, 2],
-            "zeta_1": zeta_rec[:, 0],
-            "zeta_2": zeta_rec[:, 1],
-            "zeta_3": zeta_rec[:, 2],
-            **extra,
-        }
-        rec_active = active[record]
-        for name in names:
-            cols[name][rec_active, k] = np.asarray(row[name], float)[record][rec_active]
-        dl_next = lengths[k + 1] - l if k < K else 0.0
-        summ.update(l, p_red, u, dl_next, active)
+            coords = np.column_stack([p_true_pos, kin.euler_from_quat(quat_cur)[0], p_red[:, 1:]])
+            row = {
+                "step": np.full(b.n, k, float),
+                "l": np.full(b.n, l),
+                "x": coords[:, 0],
+                "y": coords[:, 1],
+                "z": coords[:, 2],
+                "alpha": coords[:, 3],
+                "beta": coords[:, 4],
+                "gamma": coords[:, 5],
+                "u": u,
+                "kappa": kappa,
+                "kappa_hat": th,
+                "x_hat": p_hat[:, 0],
+                "beta_hat": p_hat[:, 1],
+                "gamma_hat": p_hat[:, 2],
+                "w_hat_1": w_hat[:, 0],
+                "w_hat_2": w_hat[:, 1],
+                "w_hat_3": w_hat[:, 2],
+                "zeta_1": zeta_rec[:, 0],
+                "zeta_2": zeta_rec[:, 1],
+                "zeta_3": zeta_rec[:, 2],
+                **extra,
+            }
+            rec_active = active[record]
+            for name in names:
+                cols[name][rec_active, k] = np.asarray(row[name], float)[record][rec_active]
+            dl_next = lengths[k + 1] - l if k < K else 0.0
+            summ.update(l, p_red, u, dl_next, active)
 
-        finite = np.isfinite(coords).all(1) & np.isfinite(u) & np.isfinite(th)
-        for i in np.flatnonzero(active & ~finite):
-            summ.finite[i] = False
-            reason[i] = "non_finite"
-        for i, text in new_events:
-            if active[i]:
-                events[i].append((k, float(l), text))
-                if reason[i] == "completed":
-                    reason[i] = text
-        stopping = active & ((~finite) | np.array([r != "completed" for r in reason]))
-        stop_index[stopping] = k
-        active &= ~stopping
-        if on_rows is not None and (k + 1 - flushed >= chunk or k == K or not active[record[0]]):
-            if flushed <= k:
-                on_rows(flushed, k + 1, {n_: v[0, flushed : k + 1] for n_, v in cols.items()})
-            flushed = k + 1
-        if k == K or not active.any():
-            break
+            finite = np.isfinite(coords).all(1) & np.isfinite(u) & np.isfinite(th)
+            for i in np.flatnonzero(active & ~finite):
+                summ.finite[i] = False
+                reason[i] = "non_finite"
+            for i, text in new_events:
+                if active[i]:
+                    events[i].append((k, float(l), text))
+                    if reason[i] == "completed":
+                        reason[i] = text
+            stopping = active & ((~finite) | np.array([r != "completed" for r in reason]))
+            stop_index[stopping] = k
+            active &= ~stopping
+            last_done = k  # row k is complete: recorded and summarised
+            if on_rows is not None and (
+                k + 1 - flushed >= chunk or k == K or not active[record[0]]
+            ):
+                if flushed <= k:
+                    on_rows(flushed, k + 1, {n_: v[0, flushed : k + 1] for n_, v in cols.items()})
+                flushed = k + 1
+            if k == K or not active.any():
+                break
 
-        # ---- advance everything over [l, l + dl] with u held ----------------
-        h = dl_next
-        if b.mode == "sampled":
-            quat_new, pos_new = kin.step(quat, pos, kappa, u, h)
-            quat = np.where(active[:, None], quat_new, quat)
-            pos = np.where(active[:, None], pos_new, pos)
-            if obs is not None:
-                phi0 = ctl.phi(p_hat, u, th)
-                Ad, by, bphi = disc_last if k == K - 1 else disc_full
-                w_hat = np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
-            if ekf is not None:  # ---- EKF predict over h with the u just applied ----
-                s_ekf, P_ekf = ekf.predict(s_ekf, P_ekf, u, h)
-            if adaptive:
-                dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
-                zeta = zeta + h * dzeta
-                th = np.clip(th + h * dth, b.adaptive.kappa_min, b.adaptive.kappa_max)
-        else:
-            q, w_hat, th, zeta = _rk4(b, q, w_hat, th, zeta, kappa, h, adaptive)
+            # ---- advance everything over [l, l + dl] with u held ----------------
+            # Runs that have stopped keep their state, so a run's numbers never depend
+            # on the batch it is in.
+            h = dl_next
+            if b.mode == "sampled":
+                quat_new, pos_new = kin.step(quat, pos, kappa, u, h)
+                quat, pos = _keep(active, quat_new, quat), _keep(active, pos_new, pos)
+                if obs is not None:
+                    phi0 = ctl.phi(p_hat, u, th)
+                    Ad, by, bphi = disc_last if k == K - 1 else disc_full
+                    w_new = (
+                        np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
+                    )
+                    w_hat = _keep(active, w_new, w_hat)
+                if ekf is not None:  # ---- EKF predict over h with the u just applied ----
+                    s_new, P_new = ekf.predict(s_ekf, P_ekf, u, h)
+                    s_ekf, P_ekf = _keep(active, s_new, s_ekf), _keep(active, P_new, P_ekf)
+                if adaptive:
+                    dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
+                    zeta = _keep(active, _zoh_diagonal(zeta, dzeta, b.adaptive.lam, h), zeta)
+                    th_new = np.clip(th + h * dth, b.adaptive.kappa_min, b.adaptive.kappa_max)
+                    th = _keep(active, th_new, th)
+            else:
+                new = _rk4(b, q, w_hat, th, zeta, kappa, h, adaptive)
+                q, w_hat, th, zeta = (
+                    _keep(active, n_, o_) for n_, o_ in zip(new, (q, w_hat, th, zeta), strict=True)
+                )
+    except KeyboardInterrupt:  # keep the finished rows and say why the runs stopped
+        for i in np.flatnonzero(active):
+            reason[i] = "interrupted"
+        stop_index[active] = max(last_done, 0)
     summary = {
-        "settle_length": summ.settle_length(b.dl),
+        "settle_length": summ.settle_length(lengths, b.settle_hold),
         "max_abs": summ.max_abs,
         "final_abs": np.abs(summ.final),
         "final_kappa_hat": th.copy(),
@@ -615,8 +662,8 @@ def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, thread
 
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
         segment = kk.run_segment_parallel
-    for k0 in range(0, K + 1, seg):
-        k1 = min(K + 1, k0 + seg)
+
+    def run_segment(k0, k1):
         # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy column when noise-free
         block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
         segment(
@@ -629,18 +676,30 @@ def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, thread
             R, pos, q, w_hat, th, zeta, zeta_set, active, stop_index, non_finite,
             max_abs, final, last_bad_l, final_l, saturated, rec_slot, rec,
         )  # fmt: skip
-        if on_rows is not None and record.size:
-            end = min(k1, int(stop_index[record[0]]) + 1)
-            if end > flushed:
-                on_rows(flushed, end, {nm: rec[j, 0, flushed:end] for j, nm in enumerate(COLUMNS)})
-                flushed = end
-        if not active.any():
-            break
+
+    done = 0  # rows of finished segments: what an interrupt keeps
+    interrupted = False
+    try:
+        for k0 in range(0, K + 1, seg):
+            k1 = min(K + 1, k0 + seg)
+            run_segment(k0, k1)
+            done = k1
+            if on_rows is not None and record.size:
+                end = min(k1, int(stop_index[record[0]]) + 1)
+                if end > flushed:
+                    rows = {nm: rec[j, 0, flushed:end] for j, nm in enumerate(COLUMNS)}
+                    on_rows(flushed, end, rows)
+                    flushed = end
+            if not active.any():
+                break
+    except KeyboardInterrupt:  # keep the finished rows; the caller writes them
+        interrupted = True
+        stop_index[active] = max(done - 1, 0)
 
     summ = _Summary.__new__(_Summary)  # reuse settle_length's rule
     summ.last_bad_l, summ.final_l = last_bad_l, final_l
     summary = {
-        "settle_length": summ.settle_length(b.dl),
+        "settle_length": summ.settle_length(lengths, b.settle_hold),
         "max_abs": max_abs,
         "final_abs": np.abs(final),
         "final_kappa_hat": th,
@@ -649,5 +708,7 @@ def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, thread
         "final_l": final_l,
     }
     reason = ["non_finite" if f else "completed" for f in non_finite]
+    if interrupted:
+        reason = ["interrupted" if a else r for r, a in zip(reason, active, strict=True)]
     cols = {nm: rec[j] for j, nm in enumerate(COLUMNS)}
     return RunResult(cols, record, stop_index, reason, summary, [[] for _ in range(n)])

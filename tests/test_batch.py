@@ -223,3 +223,60 @@ def test_kernel_threads_give_the_same_numbers():
     one, two = sim.simulate(b, engine="kernel"), sim.simulate(b, engine="kernel", threads=2)
     for i in range(len(scens)):
         _assert_same(one, i, two, i, rtol=0, atol=0)
+
+
+class _StopRunZeroAt(sim.Environment):
+    """Homogeneous tissue that raises an event for run 0 at one step (numpy engine)."""
+
+    def __init__(self, kappa, step):
+        super().__init__(kappa)
+        self.step = step
+
+    def observe(self, step, quat, p, active):
+        return {}, ([(0, "test_stop")] if step == self.step else [])
+
+
+def test_a_stopped_run_keeps_its_state_whatever_batch_it_is_in():
+    scens = _varied("paper_adaptive", "sampled", 3, 0.1, True)
+    alone = sim.simulate(
+        sim.Batch.from_scenarios(scens[:1]),
+        _StopRunZeroAt(np.array([scens[0]["needle"]["kappa"]]), 300),
+    )
+    b = sim.Batch.from_scenarios(scens)
+    batch = sim.simulate(b, _StopRunZeroAt(b.kappa, 300))
+    assert alone.stopped_reason[0] == batch.stopped_reason[0] == "test_stop"
+    assert alone.stop_index[0] == batch.stop_index[0] == 300
+    _assert_same(alone, 0, batch, 0, rtol=0, atol=0)  # summaries included: bit-identical
+    # The frozen estimate is the one in the stop row.
+    assert alone.summary["final_kappa_hat"][0] == alone.run_columns(0)["kappa_hat"][-1]
+
+
+def test_settle_and_saturated_lengths_match_an_independent_count():
+    s = _scen(measurement__mode="sampled", controller__u_max=40.0, insertion__length=0.4)
+    r = sim.simulate(sim.Batch.from_scenarios([s]))
+    c = r.run_columns(0)
+    # Saturated length: the steps taken with |u| = u_max, each as long as the next step.
+    steps = np.diff(c["l"])
+    sat = np.abs(c["u"][:-1]) >= 40.0 * (1 - 1e-9)
+    assert sat.any()
+    assert r.summary["saturated_length"][0] == pytest.approx(steps[sat].sum(), rel=1e-12)
+    # Settle length: the row after the last one outside the tolerance, if the tolerance
+    # then holds for at least summary.settle_hold to the end.
+    bad = (np.abs(c["x"]) > s["summary"]["settle_x_tol"]) | (
+        np.maximum(np.abs(c["beta"]), np.abs(c["gamma"])) > s["summary"]["settle_angle_tol"]
+    )
+    last_bad = np.flatnonzero(bad).max()
+    expected = c["l"][last_bad + 1] if last_bad + 1 < len(c["l"]) else np.nan
+    if c["l"][-1] - expected < s["summary"]["settle_hold"]:
+        expected = np.nan
+    np.testing.assert_equal(r.summary["settle_length"][0], expected)
+    assert np.isfinite(expected)
+    # A hold longer than what is left after that point makes the same run "never settled".
+    s2 = _scen(
+        measurement__mode="sampled",
+        controller__u_max=40.0,
+        insertion__length=0.4,
+        summary__settle_hold=float(c["l"][-1] - expected + 1e-3),
+    )
+    r2 = sim.simulate(sim.Batch.from_scenarios([s2]))
+    assert np.isnan(r2.summary["settle_length"][0])

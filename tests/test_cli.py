@@ -98,7 +98,7 @@ def test_bad_override_exits_nonzero_with_one_line_and_no_traceback(tmp_path):
 def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
     over = ["measurement.mode=sampled", "measurement.noise=4e-4", "insertion.length=0.05"]
     for out in ("a", "b"):
-        args = ["run", "paper_adaptive", "--out", str(tmp_path / out)]
+        args = ["run", "paper_adaptive", "--no-recording", "--out", str(tmp_path / out)]
         for o in over:
             args += ["--set", o]
         assert cli.main(args) == 0
@@ -128,6 +128,7 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
         [
             "run",
             "paper_adaptive",
+            "--no-recording",
             "--out",
             str(tmp_path / "c"),
             "--set",
@@ -151,6 +152,7 @@ def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_resu
     args = [
         "run",
         "obstacles_offplane",
+        "--no-recording",
         "--out",
         str(tmp_path),
         "--set",
@@ -178,7 +180,15 @@ def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_resu
 def test_layered_scene_switches_curvature_at_the_boundary(tmp_path):
     assert (
         cli.main(
-            ["run", "layered_kallem_cowan", "--out", str(tmp_path), "--set", "insertion.length=0.2"]
+            [
+                "run",
+                "layered_kallem_cowan",
+                "--no-recording",
+                "--out",
+                str(tmp_path),
+                "--set",
+                "insertion.length=0.2",
+            ]
         )
         == 0
     )
@@ -208,3 +218,95 @@ def test_a_scenario_naming_a_broken_or_missing_model_gives_one_line(tmp_path):
         assert len(lines) == 1, r.stderr
         assert "obstacles_offplane.toml: scene.model:" in lines[0] and Path(model).name in lines[0]
         assert "Traceback" not in r.stderr
+
+
+def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    # 300,000 control steps in a scene (the numpy engine): minutes, so it is surely still
+    # running when the signal comes. Wait for the recording file, which appears just
+    # before the loop starts, rather than for a fixed time.
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "needlesim.cli",
+            "run",
+            "scene_paper_homogeneous",
+            "--headless",
+            "--set",
+            "measurement.rate=1000",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "run.rrd").exists() and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
+    summary = json.loads((out / "summary.json").read_text())
+    cols = results.read_trajectory(out / "trajectory.csv")
+    assert summary["stopped_reason"] == "interrupted"
+    assert 1 < len(cols["l"]) < 300_001
+    assert summary["final_l"] == cols["l"][-1]
+    assert np.isfinite(cols["x"]).all()
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (
+            ["--set", "measurement.mode=continuous", "--set", "measurement.step=1e-12"],
+            "measurement.step: 4e+11 control steps",
+        ),
+        (
+            ["--set", "measurement.mode=sampled", "--set", "measurement.rate=1e-9"],
+            "measurement.rate: the control step",
+        ),
+        (
+            [
+                "--set",
+                "measurement.type=state",
+                "--set",
+                "observer.type=none",
+                "--set",
+                "measurement.mode=sampled",
+                "--set",
+                "imaging.latency=0.1",
+            ],
+            "imaging.latency",
+        ),
+        (["--set", "insertion.length=0"], "insertion.length: got 0"),
+    ],
+)
+def test_out_of_range_runs_are_refused_with_one_line(tmp_path, capsys, args, expected):
+    assert cli.main(["run", "paper_adaptive", "--no-recording", "--out", str(tmp_path), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0] and "allowed" in err[0], err
+
+
+def test_unreadable_scenarios_and_a_bad_out_folder_are_one_line_errors(tmp_path, capsys):
+    empty, binary, afile = tmp_path / "empty.toml", tmp_path / "bin.toml", tmp_path / "afile"
+    empty.write_text("")
+    binary.write_bytes(b"\xff\xfe\x00")
+    afile.write_text("x")
+    cases = [
+        ([str(empty)], "is empty"),
+        ([str(binary)], "not UTF-8"),
+        ([str(tmp_path)], "is a folder"),
+        (["paper_adaptive", "--out", str(afile)], "--out: exists and is not a folder"),
+    ]
+    for argv, expected in cases:
+        assert cli.main(["run", *argv, "--no-recording"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], (argv, err)

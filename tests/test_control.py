@@ -194,3 +194,97 @@ def test_linearising_law_guard_and_bound():
     v = -(params.gains[0] @ w)
     expected = (v + 36 * np.sin(0.1)) / (6 * np.cos(0.1) * np.cos(0.2))
     assert u[0] == pytest.approx(np.clip(expected, -50, 50), rel=1e-14)
+
+
+def test_projection_stops_an_outward_rate_at_the_bounds_and_zeta_uses_it():
+    ap = ctl.AdaptiveParams.build(
+        [1e4] * 2, [[-50.0] * 3] * 2, [[1.0] * 3] * 2, [3.0] * 2, [5.0] * 2
+    )
+    # A state whose g1' P e is nonzero: e = W(p, th) - zeta with zeta = 0.
+    p = np.array([[1e-3, 0.1, 0.4], [1e-3, 0.1, 0.4]])
+    u = np.array([2.0, 2.0])
+    free, _ = ctl.adaptation_rates(p, np.array([4.0, 4.0]), np.zeros((2, 3)), u, ap)
+    assert free[0] != 0.0
+    sign = np.sign(free[0])
+    # Put run 0 on the bound the rate points to, run 1 on the other one.
+    th = np.array([5.0, 3.0]) if sign > 0 else np.array([3.0, 5.0])
+    dth, dzeta = ctl.adaptation_rates(p, th, np.zeros((2, 3)), u, ap)
+    assert dth[0] == 0.0  # outward: stopped
+    assert dth[1] != 0.0 and np.sign(dth[1]) == sign  # inward: free
+    # zeta' = g0 + g1 th + g2 th' - Lambda e uses the projected th'.
+    g0, g1, g2 = ctl.adaptive_terms(p, th, u)
+    e = ctl.W(p, th)
+    expected = g0 + g1 * th[:, None] + g2 * dth[:, None] - e * ap.lam
+    np.testing.assert_allclose(dzeta, expected, rtol=1e-14, atol=0)
+
+
+def test_guard_replaces_the_singular_denominator_by_c_min_exactly():
+    params = ctl.ControlParams(
+        np.array([[1e3, 1e2, 10.0]]), np.array([1e30]), np.array([1.2]), np.array([1.3])
+    )
+    for gamma in (np.pi / 2, -np.pi / 2, np.pi / 2 + 1e-7):
+        p = np.array([[1e-3, 0.2, gamma]])
+        th = 6.0
+        u = ctl.linearising_control(p, np.array([th]), params)[0]
+        w = ctl.W(p, th)[0]
+        v = -(params.gains[0] @ w)
+        c = np.cos(0.2) * np.cos(gamma)
+        c_guarded = np.copysign(params.c_min[0], c if c != 0 else 1.0)
+        # u_max = 1e30 cannot clip, so only the guard keeps u finite and it is exact.
+        assert u == pytest.approx((v + th * th * np.sin(0.2)) / (th * c_guarded), rel=1e-12)
+
+
+def test_sampled_adaptation_is_stable_for_any_step_and_keeps_v_nonincreasing():
+    # A stiff auxiliary system (Lambda = -3e4 1/m) at a 1.3e-4 m step: h |lambda| = 4,
+    # where an explicit Euler step diverges. The exact ZOH update stays finite.
+    s = _scenario(
+        controller__type="adaptive",
+        controller__kappa_nominal=4.0,
+        controller__lambda_poles=[-3e4] * 3,
+        measurement__mode="sampled",
+        measurement__rate=7.5,
+        insertion__speed=1e-3,
+        insertion__length=0.1,
+    )
+    c = _run(s)
+    assert np.isfinite(c["kappa_hat"]).all() and np.isfinite(c["zeta_3"]).all()
+
+    # In state feedback V = e'Pe + (kappa - th)^2 / Gamma has V' = -e'Qe in continuous
+    # time. The sampled loop holds u and the rates over a step, so V may rise per step by
+    # a local error O(h^2): check that the largest rise shrinks ~16x when h shrinks 4x
+    # (at least 8x), so the rises are discretisation error and not a wrong sign.
+    def max_rise(rate):
+        s = _scenario(
+            controller__type="adaptive",
+            controller__kappa_nominal=4.0,
+            controller__adaptation_gain=1e4,
+            measurement__mode="sampled",
+            measurement__rate=rate,
+            insertion__length=0.15,
+            initial__beta=0.1,
+            initial__gamma=0.4,
+        )
+        c = _run(s)
+        ap = ctl.AdaptiveParams.build(
+            [1e4], [s["controller"]["lambda_poles"]], [s["controller"]["q"]], [1.0], [30.0]
+        )
+        p = np.column_stack([c["x"], c["beta"], c["gamma"]])
+        th = c["kappa_hat"]
+        zeta = np.column_stack([c["zeta_1"], c["zeta_2"], c["zeta_3"]])
+        w = np.column_stack([p[:, 0], np.sin(p[:, 1]), th * np.cos(p[:, 1]) * np.sin(p[:, 2])])
+        V = ctl.lyapunov_value(
+            w - zeta,
+            6.0 - th,
+            ctl.AdaptiveParams.build(
+                [1e4] * len(th),
+                [s["controller"]["lambda_poles"]] * len(th),
+                [s["controller"]["q"]] * len(th),
+                [1.0] * len(th),
+                [30.0] * len(th),
+            ),
+        )
+        assert abs(th[-1] - th[0]) > 1e-3 and V[-1] < V[0] and ap.P.shape == (1, 3, 3)
+        return np.diff(V).max()
+
+    coarse, fine = max_rise(10.0), max_rise(40.0)
+    assert coarse > 0 and coarse / max(fine, 1e-300) > 8.0, (coarse, fine)
