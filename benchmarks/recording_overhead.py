@@ -115,6 +115,12 @@ def best(f, repeat: int) -> float:
     return min(f() for _ in range(repeat))
 
 
+def _timed(fn, *a) -> float:
+    t = time.perf_counter()
+    fn(*a)
+    return time.perf_counter() - t
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
@@ -151,26 +157,29 @@ def main(argv: list[str] | None = None) -> int:
         f"overhead {t_rows / t_produce:6.1%}"
     )
     print(f"  send_columns is {t_rows / t_cols:.1f}x faster than rr.log; file {size / 1e6:.2f} MB")
-    ok = t_cols / t_produce < 0.30
-    print(f"  target overhead < 30 %: {'met' if ok else 'NOT met'} (send_columns, whole run)")
-    if _sim is not None:
-        produce_core()  # warm up
-        runs = [produce_core() for _ in range(args.repeat)]
-        t_core = min(r[0] for r in runs)
-        core_cols = runs[0][1]
-        with tempfile.TemporaryDirectory() as tmp:
-            tmp = Path(tmp)
-            tc = best(lambda: record(core_cols, tmp / "d", batched=True, chunk=None), args.repeat)
-            tk = best(
-                lambda: record(core_cols, tmp / "e", batched=True, chunk=args.chunk), args.repeat
+    # What a user pays: `needlesim run` (load, simulate, write CSV and JSON) with the
+    # recording on (--headless: OUT/run.rrd) against off (--no-recording).
+    from needlesim import cli
+
+    sink_parser = argparse.ArgumentParser()
+    cli.recording_args(sink_parser)
+    sinks = sink_parser.parse_args(["--headless"])
+    print("needlesim run, recording on (run.rrd) against off; best of", args.repeat)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for name in ("paper_adaptive", "scene_paper_homogeneous"):
+            cli.run_scenario(name, [], tmp / "warm", sinks)  # imports, numba cache
+            off = best(
+                lambda n=name: _timed(cli.run_scenario, n, [], tmp / "off", None), args.repeat
             )
-        n_core = len(core_cols["step"])
-        print(f"core closed loop (paper_adaptive, {n_core} steps): {t_core * 1e3:.1f} ms")
-        print(f"  record, send_columns (whole)  {tc * 1e3:8.1f} ms   overhead {tc / t_core:6.1%}")
-        print(
-            f"  record, send_columns (K={args.chunk:<4d}) {tk * 1e3:7.1f} ms   "
-            f"overhead {tk / t_core:6.1%}"
-        )
+            on = best(
+                lambda n=name: _timed(cli.run_scenario, n, [], tmp / "on", sinks), args.repeat
+            )
+            verdict = "meets" if on / off - 1 < 0.30 else "misses"
+            print(
+                f"  {name:26s} off {off * 1e3:8.1f} ms   on {on * 1e3:8.1f} ms   "
+                f"overhead {on / off - 1:7.1%}  ({verdict} the 30 % aim)"
+            )
     return 0
 
 

@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 # Offscreen rendering on the CPU (Mesa EGL) unless the user chose another backend;
 # this must happen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
 
 from . import imaging, results, scenario, scene_loop, sim  # noqa: E402
 from .errors import NeedlesimError
@@ -40,11 +43,12 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
         if env is not None:
             rec.log_scene(env.scene.model, env.scene.data)
 
-        def on_rows(start, stop, cols):  # live, in chunks of rows
-            rec.log_chunk(cols)
+        on_rows = _Throttled(rec.log_chunk)
 
     try:
         result = sim.simulate(batch, env, on_rows=on_rows)
+        if on_rows is not None:
+            on_rows.flush()
         summary = results.write_run(out, result, scen)
         frames = env.frames if env is not None else []
         for step, name, img, uv in frames:
@@ -58,6 +62,31 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
             for w in rec.close():
                 warn(w)
     return scen, result, summary
+
+
+class _Throttled:
+    """Forward rows to the recorder at most every ``period`` s of wall time.
+
+    A live viewer needs a few updates a second, not one per chunk of rows; every
+    send costs a fixed few ms, which would dominate a run of a few ms (the kernel).
+    """
+
+    def __init__(self, log_chunk, period: float = 0.25):
+        self.log_chunk, self.period = log_chunk, period
+        self.pending: list[dict] = []
+        self.last = time.monotonic()
+
+    def __call__(self, start, stop, cols) -> None:
+        self.pending.append({k: np.array(v) for k, v in cols.items()})
+        if time.monotonic() - self.last >= self.period:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            rows = {k: np.concatenate([p[k] for p in self.pending]) for k in self.pending[0]}
+            self.pending = []
+            self.log_chunk(rows)
+        self.last = time.monotonic()
 
 
 def _warn(message: str) -> None:
