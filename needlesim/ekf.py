@@ -21,11 +21,13 @@ Prediction
                 pose of s, read back to Euler angles (angles therefore wrapped onto
                 (-pi, pi], beta onto [-pi/2, pi/2]); kappa held.
     covariance: P <- F P F' + Qd, F = I + A dl + (A dl)^2 / 2 with A = df/ds the
-                analytic Jacobian (:func:`jacobian`), Qd = diag(0, 0, 0, qa^2, qa^2,
-                qa^2, qk^2) dl (continuous white noise of intensity qa^2 on each angle
-                rate and qk^2 on kappa', integrated over dl to first order). At the
-                loop's step (dl ~ 1e-4 m, |A| ~ kappa ~ 10 1/m) |A dl| ~ 1e-3, so the
-                truncation of exp(A dl) after the quadratic term is ~1e-10.
+                analytic Jacobian (:func:`jacobian`) at the start of the step, i.e.
+                exp(A dl) with A frozen over the step: first-order accurate in dl as a
+                transition matrix (the true one also has dA/ds f terms at second
+                order; the quadratic term buys no accuracy and is harmless).
+                Qd = diag(0, 0, 0, qa^2, qa^2, qa^2, qk^2) dl (continuous white noise
+                of intensity qa^2 on each angle rate and qk^2 on kappa', integrated
+                over dl to first order).
 Update: standard EKF gain, Joseph form P <- (I - KH) P (I - KH)' + K R K' (stays
     symmetric positive semi-definite under rounding); angles wrapped afterwards.
     kappa is then projected onto [kappa_min, kappa_max] (the controller divides by

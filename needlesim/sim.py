@@ -18,11 +18,15 @@ Two modes (``measurement.mode``):
 
 sampled
     A sampled-data loop at the measurement rate: control step dl = speed / rate.
-    At each step the tip is measured, the estimate formed, u computed and held;
-    the plant advances by the exact SE(3) exponential over dl; the observer's linear
-    part advances by its exact zero-order-hold discretisation (measurement and
-    phi0 held); the adaptation (th, zeta) advances by one explicit Euler step with
-    th clipped to its projection bounds.
+    At step k the tip is measured (y_k) and u_k is computed from the estimate and
+    held over [l_k, l_k + dl]. The high-gain observer is a one-step predictor: its
+    estimate at l_k was formed from y_0 .. y_{k-1}, and y_k enters the update to
+    l_{k+1} (the EKF instead corrects with y_k before u_k is computed). The plant
+    advances by the exact SE(3) exponential; the observer's linear part by its exact
+    zero-order-hold discretisation (y and phi0 held); the auxiliary state zeta by the
+    exact ZOH of its stable linear part zeta' = r + Lambda zeta (r held), which stays
+    stable for any dl |Lambda|; th by one explicit Euler step (its rate has no stiff
+    term), clipped to its projection bounds.
 continuous
     The continuous closed loop of the paper, integrated by classical fixed-step RK4
     with step ``measurement.step`` on the state (x, y, z, alpha, beta, gamma,
