@@ -33,7 +33,19 @@ from needlesim.recording import (
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
-SCREENSHOT = Path("/work/shared/tools/rerun-screenshot")
+# The shared tool sits beside the checkout (CI lays a copy of shared/ beside its clone).
+_REPO = Path(__file__).resolve().parent.parent
+SCREENSHOT = next(
+    (
+        p
+        for p in (
+            _REPO.parent / "shared/tools/rerun-screenshot",
+            Path("/work/shared/tools/rerun-screenshot"),
+        )
+        if p.is_file()
+    ),
+    _REPO.parent / "shared/tools/rerun-screenshot",
+)
 
 # float32 storage: Rerun keeps translations, quaternions, half sizes and line strips as
 # float32. For values below 1 m the float32 spacing is below 6e-8 m, so 1e-7 m (absolute)
@@ -533,7 +545,7 @@ def test_viewer_scripts_save(tmp_path):
 
 def test_viewer_renders_the_recording(tmp_path):
     if shutil.which("xvfb-run") is None and os.environ.get("CI", "").lower() != "true":
-        pytest.skip("xvfb-run is not installed (run /work/shared/tools/rerun-screenshot once)")
+        pytest.skip(f"xvfb-run is not installed (run {SCREENSHOT} once)")
     assert SCREENSHOT.is_file(), f"{SCREENSHOT} is missing"
     model, data = scene()
     rrd = tmp_path / "run.rrd"
