@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import NeedlesimError
 from .scenario import Scenario
 from .sim import RunResult
 
@@ -59,11 +60,29 @@ def write_trajectory(path: Path, columns: dict[str, np.ndarray]) -> None:
             np.savetxt(fh, data, delimiter=",", fmt=fmt)
 
 
-def read_trajectory(path: Path) -> dict[str, np.ndarray]:
-    """Read a trajectory.csv back into {column: array}."""
+def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read a trajectory.csv back into {column: float array}.
+
+    ``required``: columns that must be in the header. A missing file, a missing column
+    or a cell that is not a number is a one-line :class:`NeedlesimError`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise NeedlesimError("no such file; allowed: a results folder's trajectory.csv",
+                             file=str(path))
     with open(path) as fh:
-        names = fh.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        names = [h.strip() for h in fh.readline().strip().split(",")]
+    missing = [k for k in required if k not in names]
+    if missing:
+        raise NeedlesimError(f"missing columns {missing}; allowed: a header with "
+                             f"{', '.join(required)}", file=str(path), field="header")
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise NeedlesimError(f"not a table of numbers ({exc}); allowed: one number per "
+                             "column", file=str(path), field="rows") from None
+    if data.size == 0:
+        data = np.zeros((0, len(names)))
     return {n: data[:, j] for j, n in enumerate(names)}
 
 

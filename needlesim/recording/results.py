@@ -7,13 +7,13 @@ the column names of :data:`needlesim.recording.REQUIRED_COLUMNS` (and optionally
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
 from needlesim.errors import NeedlesimError
+from needlesim.results import read_trajectory
 
 from .recorder import REQUIRED_COLUMNS
 
@@ -22,32 +22,8 @@ SUMMARY = "summary.json"
 
 
 def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a trajectory.csv as float arrays (``step`` and ``layer`` as int64)."""
-    path = Path(path)
-    if not path.is_file():
-        raise NeedlesimError(
-            "no such file; allowed: a results folder's trajectory.csv", file=str(path)
-        )
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        header = [h.strip() for h in next(reader, [])]
-        rows = [r for r in reader if r]
-    missing = [k for k in REQUIRED_COLUMNS if k not in header]
-    if missing:
-        raise NeedlesimError(
-            f"missing columns {missing}; allowed: a header with {', '.join(REQUIRED_COLUMNS)}",
-            file=str(path),
-            field="header",
-        )
-    try:
-        data = np.array(rows, dtype=float).reshape(len(rows), len(header))
-    except ValueError as exc:
-        raise NeedlesimError(
-            f"not a table of numbers ({exc}); allowed: one number per column",
-            file=str(path),
-            field="rows",
-        ) from exc
-    cols = {name: data[:, i] for i, name in enumerate(header)}
+    """Columns of a trajectory.csv (``step`` and ``layer`` as int64), validated."""
+    cols = read_trajectory(path, required=tuple(REQUIRED_COLUMNS))
     for k in ("step", "layer"):
         if k in cols:
             cols[k] = cols[k].astype(np.int64)
