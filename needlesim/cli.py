@@ -46,7 +46,7 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
         on_rows = _Throttled(rec.log_chunk)
 
     try:
-        result = sim.simulate(batch, env, on_rows=on_rows)
+        result = sim.simulate(batch, env, on_rows=on_rows, interrupt="stop")
         if on_rows is not None:
             on_rows.flush()
         summary = results.write_run(out, result, scen)

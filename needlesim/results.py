@@ -68,19 +68,26 @@ def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarra
     """
     path = Path(path)
     if not path.is_file():
-        raise NeedlesimError("no such file; allowed: a results folder's trajectory.csv",
-                             file=str(path))
+        raise NeedlesimError(
+            "no such file; allowed: a results folder's trajectory.csv", file=str(path)
+        )
     with open(path) as fh:
         names = [h.strip() for h in fh.readline().strip().split(",")]
     missing = [k for k in required if k not in names]
     if missing:
-        raise NeedlesimError(f"missing columns {missing}; allowed: a header with "
-                             f"{', '.join(required)}", file=str(path), field="header")
+        raise NeedlesimError(
+            f"missing columns {missing}; allowed: a header with {', '.join(required)}",
+            file=str(path),
+            field="header",
+        )
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as exc:
-        raise NeedlesimError(f"not a table of numbers ({exc}); allowed: one number per "
-                             "column", file=str(path), field="rows") from None
+        raise NeedlesimError(
+            f"not a table of numbers ({exc}); allowed: one number per column",
+            file=str(path),
+            field="rows",
+        ) from None
     if data.size == 0:
         data = np.zeros((0, len(names)))
     return {n: data[:, j] for j, n in enumerate(names)}

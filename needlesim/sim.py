@@ -294,6 +294,7 @@ def simulate(
     chunk: int = 256,
     engine: str = "auto",
     threads: int = 1,
+    interrupt: str = "raise",
 ) -> RunResult:
     """Run the closed loop for every run of the batch.
 
@@ -311,7 +312,12 @@ def simulate(
         (tests/test_batch.py).
     threads : kernel only: spread the runs over this many threads (numba prange);
         the numbers do not depend on it. Keep 1 inside worker processes.
+    interrupt : what Ctrl-C (KeyboardInterrupt) does: "raise" (default) lets it
+        propagate; "stop" ends the runs there with stopped_reason "interrupted" and
+        returns the rows computed so far (what ``needlesim run`` writes to disk).
     """
+    if interrupt not in ("raise", "stop"):
+        raise ValueError(f"interrupt must be 'raise' or 'stop', not {interrupt!r}")
     if engine not in ("auto", "numpy", "kernel"):
         raise ValueError(f"engine must be 'auto', 'numpy' or 'kernel', not {engine!r}")
     # The kernel covers homogeneous tissue with the paper's observers; the EKF, image
@@ -321,8 +327,10 @@ def simulate(
         raise ValueError("the compiled kernel handles homogeneous tissue without EKF or latency")
     if engine != "numpy" and plain:
         kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
-        return _simulate_kernel(b, np.asarray(kappa, float), record, on_rows, chunk, threads)
-    return _simulate_numpy(b, env, record, on_rows, chunk)
+        return _simulate_kernel(
+            b, np.asarray(kappa, float), record, on_rows, chunk, threads, interrupt
+        )
+    return _simulate_numpy(b, env, record, on_rows, chunk, interrupt)
 
 
 def _keep(active: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:
@@ -363,7 +371,7 @@ def _last_step_is_short(b: Batch, lengths: np.ndarray) -> bool:
     return b.steps >= 1 and abs((lengths[-1] - lengths[-2]) - b.dl) > 1e-9 * b.dl
 
 
-def _simulate_numpy(b, env, record, on_rows, chunk) -> RunResult:
+def _simulate_numpy(b, env, record, on_rows, chunk, interrupt="raise") -> RunResult:
     """The numpy engine: arrays over runs, a Python loop over steps."""
     env = env or Environment(b.kappa)
     record = np.arange(b.n) if record is None else np.asarray(record, int)
@@ -549,6 +557,8 @@ def _simulate_numpy(b, env, record, on_rows, chunk) -> RunResult:
                     _keep(active, n_, o_) for n_, o_ in zip(new, (q, w_hat, th, zeta), strict=True)
                 )
     except KeyboardInterrupt:  # keep the finished rows and say why the runs stopped
+        if interrupt == "raise":
+            raise
         for i in np.flatnonzero(active):
             reason[i] = "interrupted"
         stop_index[active] = max(last_done, 0)
@@ -608,7 +618,9 @@ def _rk4(b: Batch, q, w, th, zeta, kappa, h, adaptive):
     return q, w, th, zeta
 
 
-def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, threads=1) -> RunResult:
+def _simulate_kernel(
+    b: Batch, kappa: np.ndarray, record, on_rows, chunk, threads=1, interrupt="raise"
+) -> RunResult:
     """The compiled engine (:mod:`needlesim._kernel`) for homogeneous tissue.
 
     Steps run in segments: between segments ``on_rows`` streams recorded run 0's new
@@ -697,6 +709,8 @@ def _simulate_kernel(b: Batch, kappa: np.ndarray, record, on_rows, chunk, thread
             if not active.any():
                 break
     except KeyboardInterrupt:  # keep the finished rows; the caller writes them
+        if interrupt == "raise":
+            raise
         interrupted = True
         stop_index[active] = max(done - 1, 0)
 

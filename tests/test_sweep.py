@@ -213,11 +213,12 @@ def test_interrupt_and_resume(tmp_path):
 
 
 def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
-    # A real SIGINT to a CLI process that is mid-sweep (80 chunks of 5 runs of 0.3 m,
-    # so that it is still running when the signal lands).
-    args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",
-            "--set", "insertion.length=0.3", "--vary", "needle.kappa=uniform(4,8)",
-            "--runs", "400", "--chunk-size", "5", "--out", str(tmp_path / "s")]  # fmt: skip
+    # A real SIGINT to a CLI process that is mid-sweep: 200 chunks of 5 continuous runs
+    # of 0.4 m (~20 ms of kernel time each, seconds in all), so that it is still
+    # computing chunks, not plotting, when the signal lands.
+    args = ["sweep", "paper_adaptive", "--set", "measurement.mode=continuous",
+            "--set", "insertion.length=0.4", "--vary", "needle.kappa=uniform(4,8)",
+            "--runs", "1000", "--chunk-size", "5", "--out", str(tmp_path / "s")]  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "needlesim.cli", *args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
@@ -231,7 +232,7 @@ def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
     if proc.returncode == 0:  # the sweep finished before the signal landed
         pytest.skip("sweep finished before SIGINT")
     assert proc.returncode == 130 and "resume" in err
-    assert 2 <= len(kept) < 80 and not list(chunks.glob("*.tmp*"))
+    assert 2 <= len(kept) < 200 and not list(chunks.glob("*.tmp*"))
     assert cli.main(args) == 0
     ref = tmp_path / "ref"
     assert cli.main([*args[:-1], str(ref)]) == 0
