@@ -259,6 +259,7 @@ def _run_one(
             elif av > m:
                 max_abs[i, j] = av
             final[i, j] = v
+        final[i, 3] = th  # the estimate of the last finished row (final_kappa_hat)
         final_l[i] = l
         if (
             abs(x) > settle_x_tol[i]

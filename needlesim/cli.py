@@ -27,6 +27,7 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
     """
     warn = warn or (lambda _message: None)
     scen = scenario.load(scenario.resolve(path), overrides)
+    prepare_out(Path(out))  # after the scenario is known good, before any work
     batch = sim.Batch.from_scenarios([scen])
     env = scene_loop.environment_for(scen, batch.n, batch.steps)
     rec = on_rows = None
@@ -47,8 +48,6 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
 
     try:
         result = sim.simulate(batch, env, on_rows=on_rows, interrupt="stop")
-        if on_rows is not None:
-            on_rows.flush()
         summary = results.write_run(out, result, scen)
         frames = env.frames if env is not None else []
         for step, name, img, uv in frames:
@@ -57,10 +56,13 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
             rec.log_events(result.events[0])
             if frames:
                 rec.log_frames(frames)
-    finally:  # what was streamed so far stays in the file, even after Ctrl-C
+    finally:  # what was computed stays in the file, whatever stopped the run
         if rec is not None:
-            for w in rec.close():
-                warn(w)
+            try:
+                on_rows.flush()
+            finally:
+                for w in rec.close():
+                    warn(w)
     return scen, result, summary
 
 
@@ -84,8 +86,8 @@ class _Throttled:
     def flush(self) -> None:
         if self.pending:
             rows = {k: np.concatenate([p[k] for p in self.pending]) for k in self.pending[0]}
-            self.pending = []
             self.log_chunk(rows)
+            self.pending = []  # only once sent: a failed send can be flushed again
         self.last = time.monotonic()
 
 
@@ -120,7 +122,7 @@ def prepare_out(out: Path) -> Path:
 
 
 def cmd_run(args) -> int:
-    out = prepare_out(Path(args.out) if args.out else _default_out(args.scenario))
+    out = Path(args.out) if args.out else _default_out(args.scenario)
     sinks = None if args.no_recording else args
     _, _, summary = run_scenario(args.scenario, args.set or [], out, sinks, _warn)
     print(

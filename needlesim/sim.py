@@ -41,6 +41,8 @@ The engine returns data (:class:`RunResult`); writing files is :mod:`needlesim.r
 from __future__ import annotations
 
 import math
+import signal
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -325,12 +327,43 @@ def simulate(
     plain = (env is None or type(env) is Environment) and b.ekf is None and b.latency_steps == 0
     if engine == "kernel" and not plain:
         raise ValueError("the compiled kernel handles homogeneous tissue without EKF or latency")
-    if engine != "numpy" and plain:
-        kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
-        return _simulate_kernel(
-            b, np.asarray(kappa, float), record, on_rows, chunk, threads, interrupt
-        )
-    return _simulate_numpy(b, env, record, on_rows, chunk, interrupt)
+    with _StopFlag(interrupt == "stop") as stop_flag:
+        if engine != "numpy" and plain:
+            kappa = b.kappa if env is None else np.broadcast_to(env._kappa, (b.n,))
+            return _simulate_kernel(
+                b, np.asarray(kappa, float), record, on_rows, chunk, threads, stop_flag
+            )
+        return _simulate_numpy(b, env, record, on_rows, chunk, stop_flag)
+
+
+class _StopFlag:
+    """In "stop" mode, make Ctrl-C set a flag that the loops check between steps.
+
+    A KeyboardInterrupt can land anywhere (between recording a row and summarising
+    it, or inside compiled code, where it waits until the code returns); a flag read
+    at one consistent point per step (per segment in the kernel) cannot tear a row.
+    A second Ctrl-C raises at once. Only the main thread can own signal handlers;
+    elsewhere (and in "raise" mode) nothing changes.
+    """
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.raised = False
+        self._old = None
+
+    def _handler(self, signum, frame):
+        if self.raised:
+            raise KeyboardInterrupt
+        self.raised = True
+
+    def __enter__(self) -> _StopFlag:
+        if self.enabled:
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            signal.signal(signal.SIGINT, self._old)
 
 
 def _keep(active: np.ndarray, new: np.ndarray, old: np.ndarray) -> np.ndarray:
@@ -371,7 +404,7 @@ def _last_step_is_short(b: Batch, lengths: np.ndarray) -> bool:
     return b.steps >= 1 and abs((lengths[-1] - lengths[-2]) - b.dl) > 1e-9 * b.dl
 
 
-def _simulate_numpy(b, env, record, on_rows, chunk, interrupt="raise") -> RunResult:
+def _simulate_numpy(b, env, record, on_rows, chunk, stop_flag) -> RunResult:
     """The numpy engine: arrays over runs, a Python loop over steps."""
     env = env or Environment(b.kappa)
     record = np.arange(b.n) if record is None else np.asarray(record, int)
@@ -425,143 +458,139 @@ def _simulate_numpy(b, env, record, on_rows, chunk, interrupt="raise") -> RunRes
             return np.column_stack([y, p_true[:, 1:]])
         return ctl.W_inverse(w_hat, th, b.params)
 
-    last_done = -1
-    try:
-        for k in range(K + 1):
-            l = lengths[k]
-            if b.mode == "sampled":
-                quat_cur, p_true_pos = quat, pos
-                p_red = kin.reduced_from_pose(quat, pos)
+    for k in range(K + 1):
+        l = lengths[k]
+        if b.mode == "sampled":
+            quat_cur, p_true_pos = quat, pos
+            p_red = kin.reduced_from_pose(quat, pos)
+        else:
+            # RK4 integrates the angles unwrapped; report them on (-pi, pi].
+            q[:, 3:] = wrap_angle(q[:, 3:])
+            quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
+            p_red = q[:, [0, 4, 5]]
+        # Measurement: the tip as it was latency_steps ago (held at the entry point
+        # before the first delayed frame), from imaging or with Gaussian noise.
+        history.append(p_true_pos.copy())
+        seen = history[max(0, len(history) - 1 - b.latency_steps)]
+        if len(history) > b.latency_steps + 1:
+            history.pop(0)
+        # Step k's measurement is draw k + 1 of each run's counter-based stream;
+        # coordinates 0, 1, 2 are the x, y, z noise (the kernel uses the same x).
+        nz = noise.at3(k + 1) if b.mode == "sampled" else np.zeros((b.n, 3))
+        imaged = env.measure(seen, active)
+        y_pos = seen + nz if imaged is None else imaged
+        # A frame in which the tip is not found keeps the previous measurement.
+        y_pos = np.where(np.isfinite(y_pos), y_pos, y_last)
+        y_last = y_pos
+        y = y_pos[:, 0]
+        if k == 0 and obs is not None:
+            w_hat[:, 0] = y  # the observer starts at the first measurement, w2 = w3 = 0
+        # ---- EKF: initialise from the first frame, else update with it ----------
+        if ekf is not None:
+            if k == 0:
+                s_ekf, P_ekf = ekf.initial(y_pos, b.q0[:, 3:6] + b.ekf_prior_error, b.kappa_nominal)
             else:
-                # RK4 integrates the angles unwrapped; report them on (-pi, pi].
-                q[:, 3:] = wrap_angle(q[:, 3:])
-                quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
-                p_red = q[:, [0, 4, 5]]
-            # Measurement: the tip as it was latency_steps ago (held at the entry point
-            # before the first delayed frame), from imaging or with Gaussian noise.
-            history.append(p_true_pos.copy())
-            seen = history[max(0, len(history) - 1 - b.latency_steps)]
-            if len(history) > b.latency_steps + 1:
-                history.pop(0)
-            # Step k's measurement is draw k + 1 of each run's counter-based stream;
-            # coordinates 0, 1, 2 are the x, y, z noise (the kernel uses the same x).
-            nz = noise.at3(k + 1) if b.mode == "sampled" else np.zeros((b.n, 3))
-            imaged = env.measure(seen, active)
-            y_pos = seen + nz if imaged is None else imaged
-            # A frame in which the tip is not found keeps the previous measurement.
-            y_pos = np.where(np.isfinite(y_pos), y_pos, y_last)
-            y_last = y_pos
-            y = y_pos[:, 0]
-            if k == 0 and obs is not None:
-                w_hat[:, 0] = y  # the observer starts at the first measurement, w2 = w3 = 0
-            # ---- EKF: initialise from the first frame, else update with it ----------
-            if ekf is not None:
-                if k == 0:
-                    s_ekf, P_ekf = ekf.initial(
-                        y_pos, b.q0[:, 3:6] + b.ekf_prior_error, b.kappa_nominal
-                    )
-                else:
-                    s_new, P_new = ekf.update(s_ekf, P_ekf, y_pos)
-                    s_ekf, P_ekf = _keep(active, s_new, s_ekf), _keep(active, P_new, P_ekf)
-                th = s_ekf[:, 6].copy()  # the law uses the filter's kappa
-            # ---- end EKF ----
-            p_hat = estimate(p_red, y)
-            if zeta is None:
-                zeta = ctl.W(p_hat, th)  # e(0) = 0
-            u = (
-                np.zeros(b.n)
-                if b.controller == "none"
-                else ctl.linearising_control(p_hat, th, b.params)
+                s_new, P_new = ekf.update(s_ekf, P_ekf, y_pos)
+                s_ekf, P_ekf = _keep(active, s_new, s_ekf), _keep(active, P_new, P_ekf)
+            th = s_ekf[:, 6].copy()  # the law uses the filter's kappa
+        # ---- end EKF ----
+        p_hat = estimate(p_red, y)
+        if zeta is None:
+            zeta = ctl.W(p_hat, th)  # e(0) = 0
+        u = (
+            np.zeros(b.n)
+            if b.controller == "none"
+            else ctl.linearising_control(p_hat, th, b.params)
+        )
+        zeta_rec = zeta if adaptive else np.full((b.n, 3), np.nan)
+        kappa = np.broadcast_to(env.kappa(quat_cur, p_true_pos, active), (b.n,)).copy()
+        extra, new_events = env.observe(k, quat_cur, p_true_pos, active)
+
+        coords = np.column_stack([p_true_pos, kin.euler_from_quat(quat_cur)[0], p_red[:, 1:]])
+        row = {
+            "step": np.full(b.n, k, float),
+            "l": np.full(b.n, l),
+            "x": coords[:, 0],
+            "y": coords[:, 1],
+            "z": coords[:, 2],
+            "alpha": coords[:, 3],
+            "beta": coords[:, 4],
+            "gamma": coords[:, 5],
+            "u": u,
+            "kappa": kappa,
+            "kappa_hat": th,
+            "x_hat": p_hat[:, 0],
+            "beta_hat": p_hat[:, 1],
+            "gamma_hat": p_hat[:, 2],
+            "w_hat_1": w_hat[:, 0],
+            "w_hat_2": w_hat[:, 1],
+            "w_hat_3": w_hat[:, 2],
+            "zeta_1": zeta_rec[:, 0],
+            "zeta_2": zeta_rec[:, 1],
+            "zeta_3": zeta_rec[:, 2],
+            **extra,
+        }
+        rec_active = active[record]
+        for name in names:
+            cols[name][rec_active, k] = np.asarray(row[name], float)[record][rec_active]
+        dl_next = lengths[k + 1] - l if k < K else 0.0
+        summ.update(l, p_red, u, dl_next, active)
+
+        finite = np.isfinite(coords).all(1) & np.isfinite(u) & np.isfinite(th)
+        for i in np.flatnonzero(active & ~finite):
+            summ.finite[i] = False
+            reason[i] = "non_finite"
+        for i, text in new_events:
+            if active[i]:
+                events[i].append((k, float(l), text))
+                if reason[i] == "completed":
+                    reason[i] = text
+        stopping = active & ((~finite) | np.array([r != "completed" for r in reason]))
+        stop_index[stopping] = k
+        active &= ~stopping
+        # Row k is complete (recorded and summarised) and nothing has advanced yet:
+        # the one place a Ctrl-C in "stop" mode ends the runs, consistently.
+        if stop_flag.raised:
+            for i in np.flatnonzero(active):
+                reason[i] = "interrupted"
+            stop_index[active] = k
+            active[:] = False
+        if (
+            on_rows is not None
+            and record.size
+            and (k + 1 - flushed >= chunk or k == K or not active[record[0]])
+        ):
+            if flushed <= k:
+                on_rows(flushed, k + 1, {n_: v[0, flushed : k + 1] for n_, v in cols.items()})
+            flushed = k + 1
+        if k == K or not active.any():
+            break
+
+        # ---- advance everything over [l, l + dl] with u held ----------------
+        # Runs that have stopped keep their state, so a run's numbers never depend
+        # on the batch it is in.
+        h = dl_next
+        if b.mode == "sampled":
+            quat_new, pos_new = kin.step(quat, pos, kappa, u, h)
+            quat, pos = _keep(active, quat_new, quat), _keep(active, pos_new, pos)
+            if obs is not None:
+                phi0 = ctl.phi(p_hat, u, th)
+                Ad, by, bphi = disc_last if k == K - 1 else disc_full
+                w_new = np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
+                w_hat = _keep(active, w_new, w_hat)
+            if ekf is not None:  # ---- EKF predict over h with the u just applied ----
+                s_new, P_new = ekf.predict(s_ekf, P_ekf, u, h)
+                s_ekf, P_ekf = _keep(active, s_new, s_ekf), _keep(active, P_new, P_ekf)
+            if adaptive:
+                dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
+                zeta = _keep(active, _zoh_diagonal(zeta, dzeta, b.adaptive.lam, h), zeta)
+                th_new = np.clip(th + h * dth, b.adaptive.kappa_min, b.adaptive.kappa_max)
+                th = _keep(active, th_new, th)
+        else:
+            new = _rk4(b, q, w_hat, th, zeta, kappa, h, adaptive)
+            q, w_hat, th, zeta = (
+                _keep(active, n_, o_) for n_, o_ in zip(new, (q, w_hat, th, zeta), strict=True)
             )
-            zeta_rec = zeta if adaptive else np.full((b.n, 3), np.nan)
-            kappa = np.broadcast_to(env.kappa(quat_cur, p_true_pos, active), (b.n,)).copy()
-            extra, new_events = env.observe(k, quat_cur, p_true_pos, active)
-
-            coords = np.column_stack([p_true_pos, kin.euler_from_quat(quat_cur)[0], p_red[:, 1:]])
-            row = {
-                "step": np.full(b.n, k, float),
-                "l": np.full(b.n, l),
-                "x": coords[:, 0],
-                "y": coords[:, 1],
-                "z": coords[:, 2],
-                "alpha": coords[:, 3],
-                "beta": coords[:, 4],
-                "gamma": coords[:, 5],
-                "u": u,
-                "kappa": kappa,
-                "kappa_hat": th,
-                "x_hat": p_hat[:, 0],
-                "beta_hat": p_hat[:, 1],
-                "gamma_hat": p_hat[:, 2],
-                "w_hat_1": w_hat[:, 0],
-                "w_hat_2": w_hat[:, 1],
-                "w_hat_3": w_hat[:, 2],
-                "zeta_1": zeta_rec[:, 0],
-                "zeta_2": zeta_rec[:, 1],
-                "zeta_3": zeta_rec[:, 2],
-                **extra,
-            }
-            rec_active = active[record]
-            for name in names:
-                cols[name][rec_active, k] = np.asarray(row[name], float)[record][rec_active]
-            dl_next = lengths[k + 1] - l if k < K else 0.0
-            summ.update(l, p_red, u, dl_next, active)
-
-            finite = np.isfinite(coords).all(1) & np.isfinite(u) & np.isfinite(th)
-            for i in np.flatnonzero(active & ~finite):
-                summ.finite[i] = False
-                reason[i] = "non_finite"
-            for i, text in new_events:
-                if active[i]:
-                    events[i].append((k, float(l), text))
-                    if reason[i] == "completed":
-                        reason[i] = text
-            stopping = active & ((~finite) | np.array([r != "completed" for r in reason]))
-            stop_index[stopping] = k
-            active &= ~stopping
-            last_done = k  # row k is complete: recorded and summarised
-            if on_rows is not None and (
-                k + 1 - flushed >= chunk or k == K or not active[record[0]]
-            ):
-                if flushed <= k:
-                    on_rows(flushed, k + 1, {n_: v[0, flushed : k + 1] for n_, v in cols.items()})
-                flushed = k + 1
-            if k == K or not active.any():
-                break
-
-            # ---- advance everything over [l, l + dl] with u held ----------------
-            # Runs that have stopped keep their state, so a run's numbers never depend
-            # on the batch it is in.
-            h = dl_next
-            if b.mode == "sampled":
-                quat_new, pos_new = kin.step(quat, pos, kappa, u, h)
-                quat, pos = _keep(active, quat_new, quat), _keep(active, pos_new, pos)
-                if obs is not None:
-                    phi0 = ctl.phi(p_hat, u, th)
-                    Ad, by, bphi = disc_last if k == K - 1 else disc_full
-                    w_new = (
-                        np.einsum("nij,nj->ni", Ad, w_hat) + by * y[:, None] + bphi * phi0[:, None]
-                    )
-                    w_hat = _keep(active, w_new, w_hat)
-                if ekf is not None:  # ---- EKF predict over h with the u just applied ----
-                    s_new, P_new = ekf.predict(s_ekf, P_ekf, u, h)
-                    s_ekf, P_ekf = _keep(active, s_new, s_ekf), _keep(active, P_new, P_ekf)
-                if adaptive:
-                    dth, dzeta = ctl.adaptation_rates(p_hat, th, zeta, u, b.adaptive)
-                    zeta = _keep(active, _zoh_diagonal(zeta, dzeta, b.adaptive.lam, h), zeta)
-                    th_new = np.clip(th + h * dth, b.adaptive.kappa_min, b.adaptive.kappa_max)
-                    th = _keep(active, th_new, th)
-            else:
-                new = _rk4(b, q, w_hat, th, zeta, kappa, h, adaptive)
-                q, w_hat, th, zeta = (
-                    _keep(active, n_, o_) for n_, o_ in zip(new, (q, w_hat, th, zeta), strict=True)
-                )
-    except KeyboardInterrupt:  # keep the finished rows and say why the runs stopped
-        if interrupt == "raise":
-            raise
-        for i in np.flatnonzero(active):
-            reason[i] = "interrupted"
-        stop_index[active] = max(last_done, 0)
     summary = {
         "settle_length": summ.settle_length(lengths, b.settle_hold),
         "max_abs": summ.max_abs,
@@ -619,7 +648,7 @@ def _rk4(b: Batch, q, w, th, zeta, kappa, h, adaptive):
 
 
 def _simulate_kernel(
-    b: Batch, kappa: np.ndarray, record, on_rows, chunk, threads=1, interrupt="raise"
+    b: Batch, kappa: np.ndarray, record, on_rows, chunk, threads, stop_flag
 ) -> RunResult:
     """The compiled engine (:mod:`needlesim._kernel`) for homogeneous tissue.
 
@@ -659,10 +688,11 @@ def _simulate_kernel(
     if obs is not None:
         w_hat[:] = 0.0
         # The observer starts at the first measurement (step 0's, draw 1), w2 = w3 = 0.
-        w_hat[:, 0] = b.q0[:, 0] + noise.at(1)
+        w_hat[:, 0] = b.q0[:, 0] + (noise.at(1) if b.mode == "sampled" else 0.0)
     zeta, zeta_set = np.zeros((n, 3)), np.zeros(n, bool)
     active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
-    max_abs, final = np.zeros((n, 3)), np.full((n, 3), np.nan)
+    # final: (x, beta, gamma, kappa_hat) of each run's last finished row
+    max_abs, final = np.zeros((n, 3)), np.full((n, 4), np.nan)
     last_bad_l, final_l, saturated = np.full(n, -np.inf), np.zeros(n), np.zeros(n)
 
     sampled = b.mode == "sampled"
@@ -671,6 +701,8 @@ def _simulate_kernel(
         seg = max(1, chunk)
     else:  # bound the noise block to ~4M numbers
         seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
+    if stop_flag.enabled:  # answer a Ctrl-C within ~1e6 run-steps (about a second)
+        seg = min(seg, max(16, (1 << 20) // max(n, 1)))
     flushed = 0
     segment = kk.run_segment
     if threads > 1 and n > 1:
@@ -693,40 +725,39 @@ def _simulate_kernel(
             max_abs, final, last_bad_l, final_l, saturated, rec_slot, rec,
         )  # fmt: skip
 
-    done = 0  # rows of finished segments: what an interrupt keeps
     interrupted = False
-    try:
-        for k0 in range(0, K + 1, seg):
-            k1 = min(K + 1, k0 + seg)
-            run_segment(k0, k1)
-            done = k1
-            if on_rows is not None and record.size:
-                end = min(k1, int(stop_index[record[0]]) + 1)
-                if end > flushed:
-                    rows = {nm: rec[j, 0, flushed:end] for j, nm in enumerate(COLUMNS)}
-                    on_rows(flushed, end, rows)
-                    flushed = end
-            if not active.any():
-                break
-    except KeyboardInterrupt:  # keep the finished rows; the caller writes them
-        if interrupt == "raise":
-            raise
-        interrupted = True
-        stop_index[active] = max(done - 1, 0)
+    for k0 in range(0, K + 1, seg):
+        k1 = min(K + 1, k0 + seg)
+        run_segment(k0, k1)  # compiled code: a Ctrl-C only sets stop_flag meanwhile
+        if on_rows is not None and record.size:
+            end = min(k1, int(stop_index[record[0]]) + 1)
+            if end > flushed:
+                rows = {nm: rec[j, 0, flushed:end] for j, nm in enumerate(COLUMNS)}
+                on_rows(flushed, end, rows)
+                flushed = end
+        if stop_flag.raised and k1 <= K:  # rows 0 .. k1-1 are complete for every run
+            interrupted = True
+            stop_index[active] = k1 - 1
+            break
+        if not active.any():
+            break
 
     summ = _Summary.__new__(_Summary)  # reuse settle_length's rule
     summ.last_bad_l, summ.final_l = last_bad_l, final_l
     summary = {
         "settle_length": summ.settle_length(lengths, b.settle_hold),
         "max_abs": max_abs,
-        "final_abs": np.abs(final),
-        "final_kappa_hat": th,
+        "final_abs": np.abs(final[:, :3]),
+        "final_kappa_hat": final[:, 3].copy(),
         "saturated_length": saturated,
-        "nan_free": ~non_finite & np.isfinite(final).all(1),
+        "nan_free": ~non_finite & np.isfinite(final[:, :3]).all(1),
         "final_l": final_l,
     }
     reason = ["non_finite" if f else "completed" for f in non_finite]
     if interrupted:
-        reason = ["interrupted" if a else r for r, a in zip(reason, active, strict=True)]
+        reason = [
+            "interrupted" if a and r == "completed" else r
+            for r, a in zip(reason, active, strict=True)
+        ]
     cols = {nm: rec[j] for j, nm in enumerate(COLUMNS)}
     return RunResult(cols, record, stop_index, reason, summary, [[] for _ in range(n)])

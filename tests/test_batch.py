@@ -280,3 +280,35 @@ def test_settle_and_saturated_lengths_match_an_independent_count():
     )
     r2 = sim.simulate(sim.Batch.from_scenarios([s2]))
     assert np.isnan(r2.summary["settle_length"][0])
+
+
+@pytest.mark.parametrize("engine, step", [("kernel", 1e-7), ("numpy", 1e-5)])
+def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, step):
+    import os
+    import signal
+    import threading
+
+    # Long enough (seconds) that the signal, sent from another thread after 0.5 s,
+    # lands mid-run; record=[] keeps memory small. The kernel only sees it between
+    # segments, the numpy engine between steps.
+    scens = _varied("paper_adaptive", "continuous", 2, 0.3, False)
+    for s in scens:
+        s["measurement"]["step"] = step
+    b = sim.Batch.from_scenarios(scens)
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        r = sim.simulate(b, record=[], engine=engine, interrupt="stop")
+    finally:
+        timer.cancel()
+    assert r.stopped_reason == ["interrupted", "interrupted"], r.stopped_reason
+    k = int(r.stop_index[0])
+    assert 0 < k < b.steps and (r.stop_index == k).all()
+    assert r.summary["final_l"][0] == pytest.approx(k * step, rel=1e-12)
+    # The summary is exactly that of the same runs inserted only that far.
+    for s in scens:
+        s["insertion"]["length"] = float(r.summary["final_l"][0])
+    short = sim.simulate(sim.Batch.from_scenarios(scens), record=[], engine=engine)
+    assert short.stop_index[0] == k
+    for key in ("max_abs", "final_abs", "final_kappa_hat", "saturated_length", "final_l"):
+        np.testing.assert_array_equal(r.summary[key], short.summary[key], err_msg=key)

@@ -226,8 +226,8 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
 
     out = tmp_path / "run"
     # 300,000 control steps in a scene (the numpy engine): minutes, so it is surely still
-    # running when the signal comes. Wait for the recording file, which appears just
-    # before the loop starts, rather than for a fixed time.
+    # running when the signal comes. Wait until rows are being streamed into the
+    # recording (it grows past its static part), i.e. the loop is running.
     p = subprocess.Popen(
         [
             sys.executable,
@@ -247,9 +247,15 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
         text=True,
     )
     deadline = time.monotonic() + 120
-    while not (out / "run.rrd").exists() and time.monotonic() < deadline and p.poll() is None:
+    rrd, first = out / "run.rrd", None
+    while time.monotonic() < deadline and p.poll() is None:
+        size = rrd.stat().st_size if rrd.exists() else None
+        if first is None:
+            first = size
+        elif size is not None and size > first:
+            break
         time.sleep(0.1)
-    time.sleep(1.0)
+    time.sleep(1.5)  # rows go out every 0.25 s once the loop runs; let a few pass
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
@@ -259,6 +265,8 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
     assert summary["stopped_reason"] == "interrupted"
     assert 1 < len(cols["l"]) < 300_001
     assert summary["final_l"] == cols["l"][-1]
+    assert summary["final_kappa_hat"] == cols["kappa_hat"][-1]  # the summary is of the last row
+    assert summary["max_abs"]["x"] == np.abs(cols["x"]).max()
     assert np.isfinite(cols["x"]).all()
 
 
