@@ -118,6 +118,24 @@ def test_observer_zoh_discretisation_is_exact_for_held_inputs():
     np.testing.assert_allclose(w1, w, rtol=1e-9, atol=1e-12)
 
 
+def _lyapunov_along(c, s, kappa_true=6.0):
+    """V = e'Pe + (kappa - th)^2 / Gamma along a run, e = W(p, th) - zeta."""
+    n = len(c["kappa_hat"])
+    cc = s["controller"]
+    ap = ctl.AdaptiveParams.build(
+        [cc["adaptation_gain"]] * n,
+        [cc["lambda_poles"]] * n,
+        [cc["q"]] * n,
+        [cc["kappa_min"]] * n,
+        [cc["kappa_max"]] * n,
+    )
+    p = np.column_stack([c["x"], c["beta"], c["gamma"]])
+    th = c["kappa_hat"]
+    zeta = np.column_stack([c["zeta_1"], c["zeta_2"], c["zeta_3"]])
+    e = ctl.W(p, th) - zeta
+    return ctl.lyapunov_value(e, kappa_true - th, ap), th
+
+
 def test_adaptive_state_feedback_lyapunov_function_never_increases():
     s = _scenario(
         controller__type="adaptive",
@@ -128,16 +146,7 @@ def test_adaptive_state_feedback_lyapunov_function_never_increases():
         initial__gamma=0.4,
     )
     c = _run(s)
-    ap = ctl.AdaptiveParams.build(
-        [1e4], [s["controller"]["lambda_poles"]], [s["controller"]["q"]], [1.0], [30.0]
-    )
-    p = np.column_stack([c["x"], c["beta"], c["gamma"]])
-    th = c["kappa_hat"]
-    zeta = np.column_stack([c["zeta_1"], c["zeta_2"], c["zeta_3"]])
-    e = np.column_stack([p[:, 0], np.sin(p[:, 1]), th * np.cos(p[:, 1]) * np.sin(p[:, 2])]) - zeta
-    V = np.array(
-        [ctl.lyapunov_value(e[i : i + 1], np.array([6.0 - th[i]]), ap)[0] for i in range(len(th))]
-    )
+    V, th = _lyapunov_along(c, s)
     assert V[0] > 0.0 and abs(th[-1] - th[0]) > 1e-3  # adaptation did something
     # RK4 local error ~ h^5 |d5 V| is far below 1e-12 per step; allow that much growth.
     assert np.diff(V).max() <= 1e-12 * max(1.0, V[0]), np.diff(V).max()
@@ -265,25 +274,8 @@ def test_sampled_adaptation_is_stable_for_any_step_and_keeps_v_nonincreasing():
             initial__gamma=0.4,
         )
         c = _run(s)
-        ap = ctl.AdaptiveParams.build(
-            [1e4], [s["controller"]["lambda_poles"]], [s["controller"]["q"]], [1.0], [30.0]
-        )
-        p = np.column_stack([c["x"], c["beta"], c["gamma"]])
-        th = c["kappa_hat"]
-        zeta = np.column_stack([c["zeta_1"], c["zeta_2"], c["zeta_3"]])
-        w = np.column_stack([p[:, 0], np.sin(p[:, 1]), th * np.cos(p[:, 1]) * np.sin(p[:, 2])])
-        V = ctl.lyapunov_value(
-            w - zeta,
-            6.0 - th,
-            ctl.AdaptiveParams.build(
-                [1e4] * len(th),
-                [s["controller"]["lambda_poles"]] * len(th),
-                [s["controller"]["q"]] * len(th),
-                [1.0] * len(th),
-                [30.0] * len(th),
-            ),
-        )
-        assert abs(th[-1] - th[0]) > 1e-3 and V[-1] < V[0] and ap.P.shape == (1, 3, 3)
+        V, th = _lyapunov_along(c, s)
+        assert abs(th[-1] - th[0]) > 1e-3 and V[-1] < V[0]
         return np.diff(V).max()
 
     coarse, fine = max_rise(10.0), max_rise(40.0)

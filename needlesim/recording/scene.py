@@ -104,44 +104,38 @@ def scene_archetypes(model, data=None, *, plane_half_size: float = 0.1):
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
     out, skipped = [], []
-    for i in range(model.ngeom):
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or f"geom_{i}"
-        category = classify_geom(name, int(model.geom_group[i]))
-        if category is None:
-            continue
-        color = _color(model.geom_rgba[i], int(model.geom_matid[i]), model.mat_rgba, category)
-        gtype = int(model.geom_type[i])
-        arch = _primitive(
-            gtype,
-            model.geom_size[i],
-            data.geom_xpos[i],
-            data.geom_xmat[i],
-            color,
-            category,
-            plane_half_size,
-        )
-        if arch is None:
-            skipped.append(f"{name} ({mujoco.mjtGeom(gtype).name})")
-            continue
-        out.append((category, name, arch))
-    for i in range(model.nsite):
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_SITE, i) or ""
-        category = classify_geom(name, int(model.site_group[i]))
-        if not name or category in (None, "other"):
-            continue  # unnamed or unknown sites are markers, not scene objects
-        color = _color(model.site_rgba[i], int(model.site_matid[i]), model.mat_rgba, category)
-        gtype = int(model.site_type[i])
-        arch = _primitive(
-            gtype,
-            model.site_size[i],
-            data.site_xpos[i],
-            data.site_xmat[i],
-            color,
-            category,
-            plane_half_size,
-        )
-        if arch is None:
-            skipped.append(f"{name} ({mujoco.mjtGeom(gtype).name})")
-            continue
-        out.append((category, name, arch))
+    # Geoms and sites carry the same fields under their own prefixes.
+    for obj, n, prefix in (
+        (mujoco.mjtObj.mjOBJ_GEOM, model.ngeom, "geom"),
+        (mujoco.mjtObj.mjOBJ_SITE, model.nsite, "site"),
+    ):
+        for i in range(n):
+            name = mujoco.mj_id2name(model, obj, i) or ""
+            category = classify_geom(name or f"geom_{i}", int(getattr(model, f"{prefix}_group")[i]))
+            if prefix == "geom":
+                name = name or f"geom_{i}"
+                if category is None:
+                    continue
+            elif not name or category in (None, "other"):
+                continue  # unnamed or unknown sites are markers, not scene objects
+            color = _color(
+                getattr(model, f"{prefix}_rgba")[i],
+                int(getattr(model, f"{prefix}_matid")[i]),
+                model.mat_rgba,
+                category,
+            )
+            gtype = int(getattr(model, f"{prefix}_type")[i])
+            arch = _primitive(
+                gtype,
+                getattr(model, f"{prefix}_size")[i],
+                getattr(data, f"{prefix}_xpos")[i],
+                getattr(data, f"{prefix}_xmat")[i],
+                color,
+                category,
+                plane_half_size,
+            )
+            if arch is None:
+                skipped.append(f"{name} ({mujoco.mjtGeom(gtype).name})")
+                continue
+            out.append((category, name, arch))
     return out, skipped
