@@ -48,6 +48,8 @@ def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=No
 
     try:
         result = sim.simulate(batch, env, on_rows=on_rows, interrupt="stop")
+        if on_rows is not None:
+            on_rows.flush()  # every row before the frames and events that refer to them
         summary = results.write_run(out, result, scen)
         frames = env.frames if env is not None else []
         for step, name, img, uv in frames:
