@@ -89,8 +89,9 @@ def _adapt(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
         dth = 0.0
     if th >= kmax and dth > 0.0:
         dth = 0.0
-    dz0 = g00 + 0.0 * th + 0.0 * dth - e0 * lam[0]
-    dz1 = g01 + g11 * th + 0.0 * dth - e1 * lam[1]
+    # g0 + g1 th + g2 th' - Lambda e, with g1[0] = g2[0] = g2[1] = 0
+    dz0 = g00 - e0 * lam[0]
+    dz1 = g01 + g11 * th - e1 * lam[1]
     dz2 = g02 + g12 * th + g22 * dth - e2 * lam[2]
     return dth, dz0, dz1, dz2
 

@@ -25,8 +25,9 @@ Modes:
   Monte Carlo). With noise off the two modes agree within 1 px (tests/test_imaging.py).
 
 Both add the same i.i.d. Gaussian pixel noise (std ``pixel_noise_px``) to u and v before
-triangulating. Frame rate and latency are scheduled by :class:`FrameSchedule`, which the
-core may use or replace.
+triangulating. In ``needlesim run`` frames come at the control rate and the closed loop
+(:mod:`needlesim.sim`) applies the latency itself; :class:`FrameSchedule` is for a loop
+of one's own whose control runs faster than its frames.
 
 A tip outside a camera's image, or not found by segmentation, gives NaN pixels for that
 camera and a NaN 3D measurement: the caller treats it as a missed frame.
@@ -273,14 +274,6 @@ def _draw_cross(img: np.ndarray, uv: np.ndarray, color, half: int = 8, gap: int 
         for di, dj in ((k, 0), (-k, 0), (0, k), (0, -k)):
             if 0 <= i + di < h and 0 <= j + dj < w:
                 img[i + di, j + dj] = color
-
-
-def save_frames(imager: Imager, points, folder: str | Path) -> list[Path]:
-    """Save frames (see :meth:`Imager.save_frame`) for a few tip positions (N, 3)."""
-    out = []
-    for k, p in enumerate(np.asarray(points, dtype=float).reshape(-1, 3)):
-        out.extend(imager.save_frame(folder, p, k))
-    return out
 
 
 class FrameSchedule:

@@ -27,64 +27,18 @@ import numpy as np
 _SMALL_ANGLE = 1e-4
 
 
-def _coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return a = sin(t)/t, b = (1-cos t)/t^2, c = (t - sin t)/t^3, safe near t = 0."""
+def _coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return b = (1-cos t)/t^2 and c = (t - sin t)/t^3, safe near t = 0.
+
+    They are the coefficients of V = I + b K + c K^2, which maps the body velocity to the
+    translation of exp(hat(xi) dl); the rotation itself is applied as a quaternion.
+    """
     t2 = theta * theta
     small = theta < _SMALL_ANGLE
     ts = np.where(small, 1.0, theta)  # avoid 0/0 in the closed forms
-    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
     b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(ts)) / (ts * ts))
     c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - np.sin(ts)) / ts**3)
-    return a, b, c
-
-
-def step_exp(kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-form SE(3) exponential of the needle twist over a length ``dl``.
-
-    Parameters
-    ----------
-    kappa : array_like, shape (N,) or scalar
-        Curvature, 1/m.
-    u : array_like, shape (N,) or scalar
-        Spin rate per unit insertion length, rad/m.
-    dl : array_like or float
-        Insertion step, m.
-
-    Returns
-    -------
-    dR : ndarray (N, 3, 3)
-        Rotation increment (tip frame).
-    dp : ndarray (N, 3)
-        Translation increment (tip frame).
-    """
-    kappa, u, dl = np.broadcast_arrays(
-        np.atleast_1d(np.asarray(kappa, float)),
-        np.atleast_1d(np.asarray(u, float)),
-        np.atleast_1d(np.asarray(dl, float)),
-    )
-    n = kappa.shape[0]
-    # Rotation vector phi = dl * (kappa, 0, u) in the tip frame.
-    wx = kappa * dl
-    wz = u * dl
-    theta = np.hypot(wx, wz)
-    a, b, c = _coefficients(theta)
-    # K = hat(phi) = [[0, -wz, 0], [wz, 0, -wx], [0, wx, 0]]; K^2 written out.
-    dR = np.empty((n, 3, 3))
-    dR[:, 0, 0] = 1.0 - b * wz * wz
-    dR[:, 0, 1] = -a * wz
-    dR[:, 0, 2] = b * wx * wz
-    dR[:, 1, 0] = a * wz
-    dR[:, 1, 1] = 1.0 - b * (wx * wx + wz * wz)
-    dR[:, 1, 2] = -a * wx
-    dR[:, 2, 0] = b * wx * wz
-    dR[:, 2, 1] = a * wx
-    dR[:, 2, 2] = 1.0 - b * wx * wx
-    # Translation = V(phi) * (0, 0, dl), V = I + b K + c K^2.
-    dp = np.empty((n, 3))
-    dp[:, 0] = c * wx * wz * dl
-    dp[:, 1] = -b * wx * dl
-    dp[:, 2] = (1.0 - c * wx * wx) * dl
-    return dR, dp
+    return b, c
 
 
 def _quat_from_rotvec_xz(wx: np.ndarray, wz: np.ndarray) -> np.ndarray:
@@ -147,8 +101,9 @@ def step(quat: np.ndarray, p: np.ndarray, kappa, u, dl) -> tuple[np.ndarray, np.
     if kappa.shape[0] != quat.shape[0]:
         kappa, u, dl = (np.broadcast_to(v, (quat.shape[0],)) for v in (kappa, u, dl))
     wx, wz = kappa * dl, u * dl
-    a, b, c = _coefficients(np.hypot(wx, wz))
-    # Body-frame translation V(phi) (0, 0, dl), V = I + b K + c K^2 (see step_exp).
+    b, c = _coefficients(np.hypot(wx, wz))
+    # Body-frame translation V(phi) (0, 0, dl), V = I + b K + c K^2, with the rotation
+    # vector phi = dl (kappa, 0, u) and K = hat(phi); its third column written out.
     dp = np.column_stack([c * wx * wz * dl, -b * wx * dl, (1.0 - c * wx * wx) * dl])
     p_new = p + np.einsum("nij,nj->ni", rotation_from_quat(quat), dp)
     q_new = quat_multiply(quat, _quat_from_rotvec_xz(wx, wz))

@@ -246,6 +246,25 @@ class RunResult:
         return {k: v[j, :end] for k, v in self.columns.items()}
 
 
+def _settle_length(
+    last_bad_l: np.ndarray, final_l: np.ndarray, lengths: np.ndarray, hold: np.ndarray
+) -> np.ndarray:
+    """First row length after which the settle test holds to the end; NaN if never.
+
+    ``last_bad_l``: per run, the last l at which the test failed (-inf if never);
+    ``final_l``: the l of each run's last row. "Settled" also needs the test to have
+    held over at least ``hold`` (m) at the end of the run, so a run that only dips
+    inside the tolerance on its last rows does not count. The settle point is the row
+    after the last failing one (the grid's own lengths, so a shorter final step is
+    handled). Both engines use this one rule.
+    """
+    never_bad = np.isinf(last_bad_l)
+    idx = np.searchsorted(lengths, np.where(never_bad, -1.0, last_bad_l), side="right")
+    out = np.where(never_bad, 0.0, lengths[np.minimum(idx, lengths.size - 1)])
+    ok = (last_bad_l < final_l) & (final_l - out >= hold - 1e-12)
+    return np.where(ok, out, np.nan)
+
+
 class _Summary:
     """Streaming per-run summaries: no trajectory needs to be kept."""
 
@@ -258,7 +277,6 @@ class _Summary:
         self.final_l = np.zeros(n)
         self.saturated = np.zeros(n)
         self.finite = np.ones(n, bool)
-        self.min_clearance = np.full(n, np.inf)
 
     def update(self, l, p, u, dl_next, active):
         b = self.b
@@ -272,20 +290,6 @@ class _Summary:
         self.last_bad_l = np.where(a & bad, l, self.last_bad_l)
         sat = np.abs(u) >= b.params.u_max * (1.0 - _SAT_REL)
         self.saturated += np.where(a & sat, dl_next, 0.0)
-
-    def settle_length(self, lengths: np.ndarray, hold: np.ndarray) -> np.ndarray:
-        """First row length after which the settle test holds to the end; NaN if never.
-
-        "Settled" also needs the test to have held over at least ``hold`` (m) at the end
-        of the run, so a run that only dips inside the tolerance on its last rows does
-        not count. The settle point is the row after the last failing one (the grid's
-        own lengths, so a shorter final step is handled).
-        """
-        never_bad = np.isinf(self.last_bad_l)
-        idx = np.searchsorted(lengths, np.where(never_bad, -1.0, self.last_bad_l), side="right")
-        out = np.where(never_bad, 0.0, lengths[np.minimum(idx, lengths.size - 1)])
-        ok = (self.last_bad_l < self.final_l) & (self.final_l - out >= hold - 1e-12)
-        return np.where(ok, out, np.nan)
 
 
 def simulate(
@@ -462,12 +466,13 @@ def _simulate_numpy(b, env, record, on_rows, chunk, stop_flag) -> RunResult:
         l = lengths[k]
         if b.mode == "sampled":
             quat_cur, p_true_pos = quat, pos
-            p_red = kin.reduced_from_pose(quat, pos)
+            angles = np.column_stack(kin.euler_from_quat(quat))
         else:
             # RK4 integrates the angles unwrapped; report them on (-pi, pi].
             q[:, 3:] = wrap_angle(q[:, 3:])
             quat_cur, p_true_pos = kin.quat_from_euler(q[:, 3], q[:, 4], q[:, 5]), q[:, :3]
-            p_red = q[:, [0, 4, 5]]
+            angles = q[:, 3:6]
+        p_red = np.column_stack([p_true_pos[:, 0], angles[:, 1:]])  # (x, beta, gamma)
         # Measurement: the tip as it was latency_steps ago (held at the entry point
         # before the first delayed frame), from imaging or with Gaussian noise.
         history.append(p_true_pos.copy())
@@ -506,7 +511,7 @@ def _simulate_numpy(b, env, record, on_rows, chunk, stop_flag) -> RunResult:
         kappa = np.broadcast_to(env.kappa(quat_cur, p_true_pos, active), (b.n,)).copy()
         extra, new_events = env.observe(k, quat_cur, p_true_pos, active)
 
-        coords = np.column_stack([p_true_pos, kin.euler_from_quat(quat_cur)[0], p_red[:, 1:]])
+        coords = np.column_stack([p_true_pos, angles])
         row = {
             "step": np.full(b.n, k, float),
             "l": np.full(b.n, l),
@@ -592,7 +597,7 @@ def _simulate_numpy(b, env, record, on_rows, chunk, stop_flag) -> RunResult:
                 _keep(active, n_, o_) for n_, o_ in zip(new, (q, w_hat, th, zeta), strict=True)
             )
     summary = {
-        "settle_length": summ.settle_length(lengths, b.settle_hold),
+        "settle_length": _settle_length(summ.last_bad_l, summ.final_l, lengths, b.settle_hold),
         "max_abs": summ.max_abs,
         "final_abs": np.abs(summ.final),
         "final_kappa_hat": th.copy(),
@@ -742,10 +747,8 @@ def _simulate_kernel(
         if not active.any():
             break
 
-    summ = _Summary.__new__(_Summary)  # reuse settle_length's rule
-    summ.last_bad_l, summ.final_l = last_bad_l, final_l
     summary = {
-        "settle_length": summ.settle_length(lengths, b.settle_hold),
+        "settle_length": _settle_length(last_bad_l, final_l, lengths, b.settle_hold),
         "max_abs": max_abs,
         "final_abs": np.abs(final[:, :3]),
         "final_kappa_hat": final[:, 3].copy(),

@@ -280,3 +280,32 @@ def test_sampled_adaptation_is_stable_for_any_step_and_keeps_v_nonincreasing():
 
     coarse, fine = max_rise(10.0), max_rise(40.0)
     assert coarse > 0 and coarse / max(fine, 1e-300) > 8.0, (coarse, fine)
+
+
+def test_latency_delays_the_measurement_by_whole_control_steps():
+    # 0.4 s at 1 mm/s is 0.4 mm of insertion: 3 control steps of 0.1333 mm at 7.5 Hz.
+    s = _scenario(
+        observer__type="high_gain",
+        measurement__type="x",
+        measurement__mode="sampled",
+        measurement__rate=7.5,
+        imaging__latency=0.4,
+        insertion__length=0.02,
+        initial__beta=0.1,
+        initial__gamma=0.4,
+    )
+    b = sim.Batch.from_scenarios([s])
+    assert b.latency_steps == 3
+    c = sim.simulate(b).run_columns(0)
+    # Recover the measurement y_k that entered the observer's exact ZOH update from the
+    # recorded states: w[k+1] = Ad w[k] + by y_k + bphi phi0_k.
+    Ad, by, bphi = b.observer.discretise(b.dl)
+    w = np.column_stack([c["w_hat_1"], c["w_hat_2"], c["w_hat_3"]])
+    p_hat = np.column_stack([c["x_hat"], c["beta_hat"], c["gamma_hat"]])
+    phi0 = ctl.phi(p_hat, c["u"], c["kappa_hat"])
+    y = (w[1:, 0] - w[:-1] @ Ad[0, 0] - bphi[0, 0] * phi0[:-1]) / by[0, 0]
+    # y_k is the tip's x three steps earlier, and the entry point before that. The
+    # inversion divides by by[0] ~ 0.1, so rounding of the 1e-3 m states grows to ~1e-13.
+    expected = np.concatenate([np.full(3, c["x"][0]), c["x"][:-4]])
+    np.testing.assert_allclose(y[:-1], expected[: len(y) - 1], rtol=0, atol=1e-12)
+    assert np.abs(np.diff(c["x"][:5])).max() > 1e-6  # the delay is visible: x moves

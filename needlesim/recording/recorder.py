@@ -10,14 +10,11 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from needlesim.kinematics import quat_from_euler
+
 from .blueprint import _join, make_blueprint
 from .scene import scene_archetypes
 from .sinks import close_stream, open_stream
-
-try:  # The core's converter, once it is on main; the local copy below is identical.
-    from needlesim.kinematics import rotation_from_euler as _rotation_from_euler_core
-except ImportError:  # pragma: no cover - depends on the state of main
-    _rotation_from_euler_core = None
 
 REQUIRED_COLUMNS = (
     "step", "l", "x", "y", "z", "alpha", "beta", "gamma",
@@ -42,29 +39,8 @@ _PATH_ESTIMATE_COLOR = (255, 160, 40)
 _PLANNED_COLOR = (80, 200, 255)
 
 
-def _rotation_from_euler(alpha, beta, gamma) -> np.ndarray:
-    """R = Rx(alpha) Ry(beta) Rz(gamma), batched (N, 3, 3). Private; the core has one too."""
-    if _rotation_from_euler_core is not None:
-        return _rotation_from_euler_core(alpha, beta, gamma)
-    a, b, g = (np.atleast_1d(np.asarray(v, float)) for v in (alpha, beta, gamma))
-    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
-    R = np.empty((a.shape[0], 3, 3))
-    R[:, 0] = np.stack([cb * cg, -cb * sg, sb], axis=-1)
-    R[:, 1] = np.stack([ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb], axis=-1)
-    R[:, 2] = np.stack([sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb], axis=-1)
-    return R
-
-
 def _lighter(rgb: tuple[int, int, int], amount: float = 0.5) -> tuple[int, int, int]:
     return tuple(int(round(c + (255 - c) * amount)) for c in rgb)
-
-
-def _quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (N, 3, 3) -> unit quaternions (N, 4) in Rerun's (x, y, z, w) order."""
-    from scipy.spatial.transform import Rotation
-
-    # scipy's as_quat() is scalar-last (x, y, z, w), which is Rerun's order already.
-    return Rotation.from_matrix(R).as_quat()
 
 
 def _as_columns(columns: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -337,8 +313,8 @@ class Recorder:
             c = {k: v[ok] for k, v in c.items()}
             steps, ls = steps[ok], ls[ok]
         p = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
-        R = _rotation_from_euler(c["alpha"], c["beta"], c["gamma"])
-        q = _quat_xyzw_from_matrix(R)
+        # The core's quaternion is MuJoCo's (w, x, y, z); Rerun's is (x, y, z, w).
+        q = quat_from_euler(c["alpha"], c["beta"], c["gamma"])[:, [1, 2, 3, 0]]
 
         def tip_rows():
             for pi, qi in zip(p, q, strict=True):
