@@ -1,8 +1,43 @@
 """needlesim: MuJoCo-based 3D simulation of image-guided bevel-tip needle steering.
 
-SI units throughout: lengths in m, angles in rad, curvature in 1/m. Where the
-closed loop is parametrised by insertion length l (as in Kallem and Cowan),
-rates are per metre of insertion (e.g. the spin input u in rad/m).
+SI units throughout: lengths in m, angles in rad, curvature in 1/m. The closed loop
+is parametrised by insertion length l, so rates are per metre of insertion (the spin
+input u in rad/m).
+
+The Python API::
+
+    import needlesim
+    s = needlesim.load("paper_adaptive", controller={"adaptation_gain": 500.0})
+    r = needlesim.simulate(s)              # a Result
+    r.summary.settle_length, r["x"], r.units["x"]
+    r.save("out/run")                      # trajectory.csv, summary.json
+    table = needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=100)
 """
 
-__version__ = "0.1.0"
+import os as _os
+
+# Offscreen rendering on the CPU (Mesa EGL) unless the user chose another backend; it
+# must be set before mujoco is first imported, so a scene runs with no variable set.
+_os.environ.setdefault("MUJOCO_GL", "egl")
+
+from .api import list_scenarios, load, sweep  # noqa: E402
+from .errors import NeedlesimError, ScenarioError  # noqa: E402
+from .loop.result import Event, Result, Summary  # noqa: E402
+from .scenario import Scenario  # noqa: E402
+from .simulation import simulate  # noqa: E402
+
+__version__ = "0.2.0"
+
+__all__ = [
+    "Event",
+    "NeedlesimError",
+    "Result",
+    "Scenario",
+    "ScenarioError",
+    "Summary",
+    "list_scenarios",
+    "load",
+    "simulate",
+    "sweep",
+    "__version__",
+]

@@ -38,10 +38,16 @@ Finally |u| <= u_max, the spin-rate limit over the insertion speed (rad/m).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numba import njit
+
+from . import core
+
+_jit = njit(cache=True, error_model="numpy")
 
 
 def gains_from_poles(poles) -> np.ndarray:
@@ -131,38 +137,115 @@ class AdaptiveParams:
 
 
 # --------------------------------------------------------------------------- maps
+# numpy wrappers over N needles of the scalar equations in needlesim.core.
+
+
+@_jit
+def _w_all(trig, th):
+    out = np.empty((trig.shape[0], 3))
+    for i in range(trig.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = core.w_map(
+            trig[i, 0], trig[i, 1], trig[i, 2], trig[i, 3], th[i]
+        )
+    return out
+
+
+@_jit
+def _inverse_all(w, th, sb_max, sg_max):
+    out = np.empty((w.shape[0], 5))
+    for i in range(w.shape[0]):
+        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4]) = core.inverse_map(
+            w[i, 0], w[i, 1], w[i, 2], th[i], sb_max[i], sg_max[i])  # fmt: skip
+    return out
+
+
+@_jit
+def _law_all(trig, th, gains, c_min, u_max):
+    out = np.empty(trig.shape[0])
+    for i in range(trig.shape[0]):
+        t = trig[i]
+        out[i] = core.law(t[0], t[1], t[2], t[3], t[4], th[i], gains[i, 0], gains[i, 1],
+                          gains[i, 2], c_min[i], u_max[i])  # fmt: skip
+    return out
+
+
+@_jit
+def _phi_all(trig, u, th):
+    out = np.empty(trig.shape[0])
+    for i in range(trig.shape[0]):
+        out[i] = core.phi0(trig[i, 1], trig[i, 2], trig[i, 4], th[i], u[i])
+    return out
+
+
+def _n(n, v) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (n,)))
+
+
+def trig(p: np.ndarray) -> np.ndarray:
+    """(x, beta, gamma) (N, 3) -> the trigonometric form (x, sin b, cos b, sin g, cos g)."""
+    p = np.atleast_2d(np.asarray(p, float))
+    b, g = p[:, 1], p[:, 2]
+    return np.column_stack([p[:, 0], np.sin(b), np.cos(b), np.sin(g), np.cos(g)])
+
+
+@_jit
+def _angles_all(t):
+    out = np.empty((t.shape[0], 3))
+    for i in range(t.shape[0]):
+        out[i, 0] = t[i, 0]
+        out[i, 1] = math.atan2(t[i, 1], t[i, 2])
+        out[i, 2] = math.atan2(t[i, 3], t[i, 4])
+    return out
+
+
+def angles(t: np.ndarray) -> np.ndarray:
+    """The trigonometric form (N, 5) -> (x, beta, gamma) (N, 3), by atan2 (libm's, as
+    the compiled kernel records them)."""
+    return _angles_all(np.ascontiguousarray(t, dtype=float))
 
 
 def W(p: np.ndarray, th) -> np.ndarray:
     """Linearising coordinates w = (x, sin b, th cos b sin g), shape (N, 3)."""
-    x, b, g = p[:, 0], p[:, 1], p[:, 2]
-    return np.column_stack([x, np.sin(b), th * np.cos(b) * np.sin(g)])
+    return W_trig(trig(p), th)
+
+
+def W_trig(t: np.ndarray, th) -> np.ndarray:
+    """W at trigonometric-form states t (N, 5) (:func:`needlesim.core.w_map`)."""
+    t = np.ascontiguousarray(t, dtype=float)
+    return _w_all(t, _n(t.shape[0], th))
+
+
+def inverse_map(w: np.ndarray, th, sb_max, sg_max) -> np.ndarray:
+    """Saturated principal-branch inverse of W in trigonometric form, (N, 5)
+    (:func:`needlesim.core.inverse_map`)."""
+    w = np.ascontiguousarray(np.atleast_2d(w), dtype=float)
+    n = w.shape[0]
+    return _inverse_all(w, _n(n, th), _n(n, sb_max), _n(n, sg_max))
 
 
 def W_inverse(w: np.ndarray, th, params: ControlParams) -> np.ndarray:
-    """Saturated principal-branch inverse p = W^-1(w, th) (see the module doc)."""
-    sb_max = np.sin(params.beta_max)
-    b = np.arcsin(np.clip(w[:, 1], -sb_max, sb_max))
-    sg_max = np.sin(params.gamma_max)
-    sg = np.clip(w[:, 2] / (th * np.cos(b)), -sg_max, sg_max)
-    return np.column_stack([w[:, 0], b, np.arcsin(sg)])
+    """Saturated principal-branch inverse p = W^-1(w, th) as angles (see the module doc)."""
+    return angles(inverse_map(w, th, np.sin(params.beta_max), np.sin(params.gamma_max)))
+
+
+def law(t: np.ndarray, th, gains, c_min, u_max) -> np.ndarray:
+    """The linearising law at trigonometric-form estimates t (N, 5); (N,) rad/m."""
+    t = np.ascontiguousarray(t, dtype=float)
+    n = t.shape[0]
+    g = np.ascontiguousarray(np.broadcast_to(np.asarray(gains, float), (n, 3)))
+    return _law_all(t, _n(n, th), g, _n(n, c_min), _n(n, u_max))
 
 
 def linearising_control(p: np.ndarray, th, params: ControlParams) -> np.ndarray:
     """Kallem-Cowan feedback-linearising law with curvature value ``th``; (N,) rad/m."""
-    b, g = p[:, 1], p[:, 2]
-    w = W(p, th)
-    v = -np.einsum("ni,ni->n", w, params.gains)
-    c = np.cos(b) * np.cos(g)
-    c = np.where(c >= 0.0, 1.0, -1.0) * np.maximum(np.abs(c), params.c_min)
-    u = (v + th * th * np.sin(b)) / (th * c)
-    return np.clip(u, -params.u_max, params.u_max)
+    return law(trig(p), th, params.gains, params.c_min, params.u_max)
 
 
 def phi(p: np.ndarray, u, th) -> np.ndarray:
     """w3' = -th^2 sin b + th cos b cos g u, the observer's nominal model phi0."""
-    b, g = p[:, 1], p[:, 2]
-    return -th * th * np.sin(b) + th * np.cos(b) * np.cos(g) * u
+    t = trig(p)
+    n = t.shape[0]
+    return _phi_all(t, _n(n, u), _n(n, th))
 
 
 # ----------------------------------------------------------------- observer
@@ -198,16 +281,10 @@ class HighGainObserver:
         return np.roots(np.concatenate([[1.0], self.a[i]])) / self.eps[i]
 
     def rates(self, w_hat: np.ndarray, y: np.ndarray, phi0: np.ndarray) -> np.ndarray:
-        """d w_hat / dl for N needles."""
-        H = self.H
-        innov = y - w_hat[:, 0]
-        return np.column_stack(
-            [
-                w_hat[:, 1] + H[:, 0] * innov,
-                w_hat[:, 2] + H[:, 1] * innov,
-                phi0 + H[:, 2] * innov,
-            ]
-        )
+        """d w_hat / dl for N needles (:func:`needlesim.core.hgo_rates`)."""
+        w_hat = np.ascontiguousarray(w_hat, dtype=float)
+        n = w_hat.shape[0]
+        return _hgo_rates_all(w_hat, _n(n, y), _n(n, phi0), np.ascontiguousarray(self.H))
 
     def discretise(self, dl: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact zero-order-hold discretisation over ``dl`` with y and phi0 held.
@@ -225,36 +302,76 @@ class HighGainObserver:
         return E[:, :3, :3], E[:, :3, 3], E[:, :3, 4]
 
 
+@_jit
+def _hgo_rates_all(w, y, phi0, H):
+    out = np.empty((w.shape[0], 3))
+    for i in range(w.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = core.hgo_rates(
+            w[i, 0], w[i, 1], w[i, 2], y[i], phi0[i], H[i, 0], H[i, 1], H[i, 2]
+        )
+    return out
+
+
+def discretise_unique(obs: HighGainObserver, h: float):
+    """obs.discretise(h), one matrix exponential per distinct (a, eps) of the batch.
+
+    scipy's expm of these stiff 5x5 matrices costs ~20 ms each, and a sweep's runs
+    mostly share their observer; the rows are copied, so the numbers are unchanged.
+    """
+    keys = np.column_stack([obs.a, obs.eps])
+    uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+    sub = HighGainObserver(np.ascontiguousarray(uniq[:, :3]), uniq[:, 3].copy())
+    return tuple(np.ascontiguousarray(m[inverse.reshape(-1)]) for m in sub.discretise(h))
+
+
 # ----------------------------------------------------------------- adaptation
 
 
-def adaptive_terms(p: np.ndarray, th: np.ndarray, u: np.ndarray):
-    """g0, g1, g2 of model.md section 3 at (p, th, u); each (N, 3)."""
-    x, b, g = p[:, 0], p[:, 1], p[:, 2]
-    sb, cb, sg, cg = np.sin(b), np.cos(b), np.sin(g), np.cos(g)
-    zeros = np.zeros_like(x)
-    g0 = np.column_stack([sb, zeros, th * cb * cg * u])
-    g1 = np.column_stack([zeros, cb * sg, -th * sb])
-    g2 = np.column_stack([zeros, zeros, cb * sg])
-    return g0, g1, g2
+@_jit
+def _adapt_all(t, th, zeta, u, gam, lam, P, kmin, kmax):
+    dth, dz = np.empty(t.shape[0]), np.empty((t.shape[0], 3))
+    for i in range(t.shape[0]):
+        dth[i], dz[i, 0], dz[i, 1], dz[i, 2] = core.adapt(
+            t[i, 0], t[i, 1], t[i, 2], t[i, 3], t[i, 4], th[i], zeta[i, 0], zeta[i, 1],
+            zeta[i, 2], u[i], gam[i], lam[i], P[i], kmin[i], kmax[i],
+        )  # fmt: skip
+    return dth, dz
+
+
+@_jit
+def _adaptive_step_all(t, th, zeta, u, gam, lam, P, kmin, kmax, h, active):
+    th_new = th.copy()
+    for i in range(t.shape[0]):
+        if active[i]:
+            th_new[i] = core.adaptive_step(t[i, 0], t[i, 1], t[i, 2], t[i, 3], t[i, 4], th[i],
+                                           zeta[i], u[i], gam[i], lam[i], P[i], kmin[i],
+                                           kmax[i], h)  # fmt: skip
+    return th_new
 
 
 def adaptation_rates(
     p: np.ndarray, th: np.ndarray, zeta: np.ndarray, u: np.ndarray, ap: AdaptiveParams
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(th', zeta') per unit length, with th' projected onto [kappa_min, kappa_max].
+    """(th', zeta') per unit length, with th' projected onto [kappa_min, kappa_max]
+    (:func:`needlesim.core.adapt`).
 
     Projection: where th sits on a bound and th' points outwards, th' = 0. In the
     sampled loop the update is also clipped to the bounds after each step; clipping
     onto a convex set that holds the true kappa cannot increase |kappa - th|.
     """
-    g0, g1, g2 = adaptive_terms(p, th, u)
-    e = W(p, th) - zeta
-    dth = ap.gamma * np.einsum("ni,nij,nj->n", g1, ap.P, e)
-    dth = np.where((th <= ap.kappa_min) & (dth < 0.0), 0.0, dth)
-    dth = np.where((th >= ap.kappa_max) & (dth > 0.0), 0.0, dth)
-    dzeta = g0 + g1 * th[:, None] + g2 * dth[:, None] - e * ap.lam
-    return dth, dzeta
+    t = trig(p)
+    n = t.shape[0]
+    return _adapt_all(t, _n(n, th), np.ascontiguousarray(zeta, dtype=float), _n(n, u),
+                      _n(n, ap.gamma), ap.lam, ap.P, _n(n, ap.kappa_min), _n(n, ap.kappa_max))  # fmt: skip
+
+
+def adaptive_step(t, th, zeta, u, ap: AdaptiveParams, h: float, active) -> np.ndarray:
+    """One sampled step of the adaptive states of N needles: zeta (N, 3) in place (exact
+    ZOH), returns the new th (Euler step, clipped). Stopped runs are left unchanged."""
+    n = t.shape[0]
+    return _adaptive_step_all(np.ascontiguousarray(t), _n(n, th), zeta, _n(n, u), _n(n, ap.gamma),
+                              ap.lam, ap.P, _n(n, ap.kappa_min), _n(n, ap.kappa_max), float(h),
+                              active)  # fmt: skip
 
 
 def lyapunov_value(e: np.ndarray, th_error: np.ndarray, ap: AdaptiveParams) -> np.ndarray:

@@ -188,23 +188,13 @@ class Imager:
         r.update_scene(self.scene.data, camera=camera, scene_option=scene_option)
         return r.render()
 
-    def _place_tip(self, p_true) -> None:
-        # Render mode images whatever MuJoCo holds: move the tip there, keep its orientation.
-        d = self.scene.data
-        mocap = self.scene.model.body_mocapid[
-            mujoco.mj_name2id(self.scene.model, mujoco.mjtObj.mjOBJ_BODY, "needle_tip")
-        ]
-        if not np.array_equal(d.mocap_pos[mocap], p_true):
-            d.mocap_pos[mocap] = p_true
-            mujoco.mj_kinematics(self.scene.model, d)
-
     # --------------------------------------------------------------- measuring
     def pixels_true(self, p_true) -> dict[str, np.ndarray]:
         """Noise-free pixel of the tip in each camera: projected (analytic) or detected."""
         p_true = np.asarray(p_true, dtype=float).reshape(3)
         if self.mode == "analytic":
             return {c.name: c.project(p_true) for c in self.cameras}
-        self._place_tip(p_true)
+        self.scene.move_tip(p_true)
         return {c.name: detect_tip(self.render(c.name, self._measure_opt)) for c in self.cameras}
 
     def measure(self, p_true) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -235,7 +225,7 @@ class Imager:
         pixel (u, v) or NaN)], the detection being the render-mode one.
         """
         p_true = np.asarray(p_true, dtype=float).reshape(3)
-        self._place_tip(p_true)
+        self.scene.move_tip(p_true)
         out = []
         for c in self.cameras:
             uv = detect_tip(self.render(c.name, self._measure_opt))

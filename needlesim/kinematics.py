@@ -20,36 +20,60 @@ sequence that reproduces the paper's rows.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-# Below this rotation angle (rad) the Rodrigues coefficients are evaluated by
-# their Taylor series: at theta = 1e-4 the truncation error of the series below is
-# below 1e-17 while the closed forms would lose ~8 digits to cancellation.
-_SMALL_ANGLE = 1e-4
+from . import core
 
-
-def _coefficients(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return b = (1-cos t)/t^2 and c = (t - sin t)/t^3, safe near t = 0.
-
-    They are the coefficients of V = I + b K + c K^2, which maps the body velocity to the
-    translation of exp(hat(xi) dl); the rotation itself is applied as a quaternion.
-    """
-    t2 = theta * theta
-    small = theta < _SMALL_ANGLE
-    ts = np.where(small, 1.0, theta)  # avoid 0/0 in the closed forms
-    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(ts)) / (ts * ts))
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - np.sin(ts)) / ts**3)
-    return b, c
+_jit = njit(cache=True, error_model="numpy")
 
 
-def _quat_from_rotvec_xz(wx: np.ndarray, wz: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of the rotation vector (wx, 0, wz)."""
-    theta = np.hypot(wx, wz)
-    half = 0.5 * theta
-    small = theta < _SMALL_ANGLE
-    ts = np.where(small, 1.0, theta)
-    # sin(theta/2)/theta, by its Taylor series near 0 (error < 1e-18 below 1e-4 rad).
-    s = np.where(small, 0.5 - theta * theta / 48.0, np.sin(half) / ts)
-    return np.column_stack([np.cos(half), s * wx, np.zeros_like(wx), s * wz])
+@_jit
+def _step_all(quat, p, kappa, u, dl):
+    q_new, p_new = np.empty_like(quat), np.empty_like(p)
+    for i in range(quat.shape[0]):
+        (q_new[i, 0], q_new[i, 1], q_new[i, 2], q_new[i, 3],
+         p_new[i, 0], p_new[i, 1], p_new[i, 2]) = core.se3_step(
+            quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], p[i, 0], p[i, 1], p[i, 2],
+            kappa[i], u[i], dl[i])  # fmt: skip
+    return q_new, p_new
+
+
+@_jit
+def _euler_all(quat):
+    out = np.empty((quat.shape[0], 3))
+    for i in range(quat.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = core.euler_from_quat(
+            quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        )
+    return out
+
+
+@_jit
+def _euler_rates_all(q, kappa, u):
+    out = np.empty_like(q)
+    for i in range(q.shape[0]):
+        (out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5]) = core.euler_rates(
+            q[i, 3], q[i, 4], q[i, 5], kappa[i], u[i])  # fmt: skip
+    return out
+
+
+@_jit
+def _wrap_all(a):
+    out = np.empty_like(a)
+    for j in range(a.size):
+        out.flat[j] = core.wrap(a.flat[j])
+    return out
+
+
+def wrap(a) -> np.ndarray:
+    """Angles on (-pi, pi], any shape (:func:`needlesim.core.wrap`)."""
+    a = np.asarray(a, float)
+    return _wrap_all(np.ascontiguousarray(a.reshape(-1))).reshape(a.shape)
+
+
+def _per_run(n: int, *values) -> list[np.ndarray]:
+    """Scalars or (N,) arrays as contiguous float (N,) arrays."""
+    return [np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (n,))) for v in values]
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -86,29 +110,16 @@ def rotation_from_quat(q: np.ndarray) -> np.ndarray:
 def step(quat: np.ndarray, p: np.ndarray, kappa, u, dl) -> tuple[np.ndarray, np.ndarray]:
     """Advance N tip poses by an insertion ``dl`` (m) at curvature ``kappa`` and spin ``u``.
 
-    The orientation is carried as a unit quaternion (N, 4), (w, x, y, z) as MuJoCo's
-    mocap_quat, and p (N, 3) in the world frame; returns new arrays. The step is
-    the exact SE(3) exponential. The quaternion is renormalised after the product:
-    that removes only rounding (the exponential itself is exact), and it is why R
-    built from it stays orthonormal to ~1e-15 over any number of steps, where a
-    product of 3x3 matrices drifted by 6e-12 in 1e6 steps when we measured it.
+    The orientation is a unit quaternion (N, 4), (w, x, y, z) as MuJoCo's mocap_quat,
+    and p (N, 3) is in the world frame; returns new arrays. The step is the exact SE(3)
+    exponential (:func:`needlesim.core.se3_step`); the quaternion is renormalised after
+    the product, which removes only rounding, so R built from it stays orthonormal to
+    ~1e-15 over any number of steps (a product of 3x3 matrices drifted by 6e-12 in 1e6
+    steps when we measured it).
     """
-    kappa, u, dl = np.broadcast_arrays(
-        np.atleast_1d(np.asarray(kappa, float)),
-        np.atleast_1d(np.asarray(u, float)),
-        np.atleast_1d(np.asarray(dl, float)),
-    )
-    if kappa.shape[0] != quat.shape[0]:
-        kappa, u, dl = (np.broadcast_to(v, (quat.shape[0],)) for v in (kappa, u, dl))
-    wx, wz = kappa * dl, u * dl
-    b, c = _coefficients(np.hypot(wx, wz))
-    # Body-frame translation V(phi) (0, 0, dl), V = I + b K + c K^2, with the rotation
-    # vector phi = dl (kappa, 0, u) and K = hat(phi); its third column written out.
-    dp = np.column_stack([c * wx * wz * dl, -b * wx * dl, (1.0 - c * wx * wx) * dl])
-    p_new = p + np.einsum("nij,nj->ni", rotation_from_quat(quat), dp)
-    q_new = quat_multiply(quat, _quat_from_rotvec_xz(wx, wz))
-    q_new /= np.linalg.norm(q_new, axis=1, keepdims=True)
-    return q_new, p_new
+    quat = np.ascontiguousarray(np.atleast_2d(quat), dtype=float)
+    p = np.ascontiguousarray(np.atleast_2d(p), dtype=float)
+    return _step_all(quat, p, *_per_run(quat.shape[0], kappa, u, dl))
 
 
 def quat_from_euler(alpha, beta, gamma) -> np.ndarray:
@@ -124,12 +135,9 @@ def quat_from_euler(alpha, beta, gamma) -> np.ndarray:
 
 
 def euler_from_quat(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(alpha, beta, gamma) of a unit quaternion, the entries of R written out (no matrix)."""
-    w, x, y, z = np.atleast_2d(q).T
-    beta = np.arcsin(np.clip(2 * (x * z + w * y), -1.0, 1.0))
-    gamma = np.arctan2(-2 * (x * y - w * z), 1 - 2 * (y * y + z * z))
-    alpha = np.arctan2(-2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-    return alpha, beta, gamma
+    """(alpha, beta, gamma) of unit quaternions (N, 4) (:func:`needlesim.core.euler_from_quat`)."""
+    e = _euler_all(np.ascontiguousarray(np.atleast_2d(q), dtype=float))
+    return e[:, 0], e[:, 1], e[:, 2]
 
 
 def rotation_from_euler(alpha, beta, gamma) -> np.ndarray:
@@ -185,25 +193,23 @@ def reduced_from_pose(quat: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def euler_rates(q, kappa, u1, u2) -> np.ndarray:
-    """Right-hand side of the Euler-angle rows of model.md section 1 (time derivative).
+    """Right-hand side of the Euler-angle rows of the 6-DOF model (time derivative).
 
     ``q`` is (N, 6) (x, y, z, alpha, beta, gamma); u1 insertion speed (m/s), u2 spin
-    rate (rad/s). Used for validation against the SE(3) motion; singular at cos(beta)=0.
+    rate (rad/s): the rows per unit length (:func:`needlesim.core.euler_rates`) times u1.
+    Singular at cos(beta) = 0.
     """
-    q = np.atleast_2d(np.asarray(q, float))
-    _, _, _, a, b, g = q.T
-    out = np.empty_like(q)
-    out[:, 0] = np.sin(b) * u1
-    out[:, 1] = -np.cos(b) * np.sin(a) * u1
-    out[:, 2] = np.cos(a) * np.cos(b) * u1
-    out[:, 3] = kappa * np.cos(g) / np.cos(b) * u1
-    out[:, 4] = kappa * np.sin(g) * u1
-    out[:, 5] = -kappa * np.cos(g) * np.tan(b) * u1 + u2
-    return out
+    q = np.ascontiguousarray(np.atleast_2d(np.asarray(q, float)))
+    n = q.shape[0]
+    u1, u2 = _per_run(n, u1, u2)
+    kappa, u = _per_run(n, kappa, u2 / u1)
+    return _euler_rates_all(q, kappa, u) * u1[:, None]
 
 
 def reduced_rhs(p, kappa, u) -> np.ndarray:
-    """Reduced model p' = dp/dl of Kallem and Cowan (model.md section 2), batched (N, 3)."""
+    """Reduced model p' = dp/dl of Kallem and Cowan, batched (N, 3): the x, beta and
+    gamma rows of :func:`euler_rates` at u1 = 1 (they do not depend on alpha)."""
     p = np.atleast_2d(np.asarray(p, float))
-    _, b, g = p.T
-    return np.column_stack([np.sin(b), kappa * np.sin(g), -kappa * np.cos(g) * np.tan(b) + u])
+    q = np.zeros((p.shape[0], 6))
+    q[:, 0], q[:, 4], q[:, 5] = p[:, 0], p[:, 1], p[:, 2]
+    return euler_rates(q, kappa, 1.0, u)[:, [0, 4, 5]]

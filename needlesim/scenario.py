@@ -9,11 +9,16 @@ dotted field and what is allowed (:class:`needlesim.errors.ScenarioError`).
 from __future__ import annotations
 
 import copy
+import json
 import math
+import numbers
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from .errors import ScenarioError
 
@@ -302,24 +307,140 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 
 
-class Scenario(dict):
-    """A validated scenario: nested dict section -> key -> value, plus its source path."""
+class Section(Mapping):
+    """One read-only table of a scenario: ``s.controller.poles`` or ``s["controller"]["poles"]``."""
 
-    path: str = "<scenario>"
+    __slots__ = ("_d",)
+
+    def __init__(self, d: dict):
+        object.__setattr__(self, "_d", d)
+
+    def __getitem__(self, key):
+        return self._d[key]
+
+    def __getattr__(self, key):
+        try:
+            return self._d[key]
+        except KeyError:
+            raise AttributeError(key) from None
+
+    def __setattr__(self, key, value):
+        raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
+
+    def __iter__(self):
+        return iter(self._d)
+
+    def __len__(self):
+        return len(self._d)
+
+    def __repr__(self):
+        return f"Section({self._d!r})"
+
+
+def _freeze(v):
+    return tuple(v) if isinstance(v, list) else v
+
+
+class Scenario(Mapping):
+    """A validated, frozen scenario: section -> key -> value, plus the file it came from.
+
+    Read it as ``s.controller.poles``, ``s["controller"]["poles"]`` or
+    ``s.get_field("controller.poles")``; list fields are tuples. Change it with
+    :meth:`replace`, which validates again. Build one with :func:`needlesim.load`.
+    """
+
+    __slots__ = ("_data", "_sections", "path")
+
+    def __init__(self, data: dict, path: str = "<scenario>"):
+        frozen = {
+            k: ({kk: _freeze(vv) for kk, vv in v.items()} if isinstance(v, dict) else v)
+            for k, v in data.items()
+        }
+        object.__setattr__(self, "_data", frozen)
+        object.__setattr__(
+            self, "_sections", {k: Section(v) for k, v in frozen.items() if isinstance(v, dict)}
+        )
+        object.__setattr__(self, "path", str(path))
+
+    def __getitem__(self, key):
+        if key in self._sections:
+            return self._sections[key]
+        return self._data[key]
+
+    def __getattr__(self, key):
+        try:
+            return self[key]
+        except KeyError:
+            raise AttributeError(key) from None
+
+    def __setattr__(self, key, value):
+        raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self):
+        return len(self._data)
+
+    def __eq__(self, other):
+        return isinstance(other, Scenario) and self.to_dict() == other.to_dict()
+
+    def __hash__(self):
+        return hash(json.dumps(self.to_dict(), sort_keys=True))
+
+    def __repr__(self):
+        return f"Scenario({self._data.get('name')!r}, path={self.path!r})"
 
     def get_field(self, dotted: str):
-        section, key = _split(dotted)
+        section, key = split_field(dotted)
         return self[key] if section == "" else self[section][key]
 
     def to_dict(self) -> dict:
-        return copy.deepcopy(dict(self))
+        """Plain nested dict (lists, not tuples): what summary.json records."""
+
+        def thaw(v):
+            return list(v) if isinstance(v, tuple) else copy.deepcopy(v)
+
+        return {
+            k: ({kk: thaw(vv) for kk, vv in v.items()} if isinstance(v, dict) else thaw(v))
+            for k, v in self._data.items()
+        }
+
+    def replace(self, overrides: dict | None = None, **sections) -> Scenario:
+        """A new scenario with fields changed, validated like a file.
+
+        ``s.replace(seed=3, controller={"poles": [-20, -20, -20]})`` or
+        ``s.replace({"controller.poles": [-20, -20, -20]})``: Python values, no strings
+        to parse. Errors are one-line :class:`ScenarioError`s naming the field.
+        """
+        pairs = flatten_overrides({**(overrides or {}), **sections})
+        raw = apply_overrides(self.to_dict(), pairs, file=self.path)
+        return validate(raw, file=self.path)
 
 
-def _split(dotted: str) -> tuple[str, str]:
+def flatten_overrides(overrides: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """{"controller": {"poles": v}, "seed": 3, "observer.eps": e} -> dotted pairs."""
+    pairs = []
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and key in SCHEMA and key != "":
+            pairs.extend((f"{key}.{k}", v) for k, v in value.items())
+        else:
+            pairs.append((key, value))
+    return pairs
+
+
+def split_field(dotted: str) -> tuple[str, str]:
+    """'section.key' -> ('section', 'key'); a top-level field -> ('', key)."""
     if "." in dotted:
         section, key = dotted.split(".", 1)
         return section, key
     return "", dotted
+
+
+def field_spec(dotted: str) -> Field:
+    """The declared :class:`Field` of a dotted name (KeyError if there is none)."""
+    section, key = split_field(dotted)
+    return SCHEMA[section][key]
 
 
 def _check_value(file: str, dotted: str, field: Field, value):
@@ -332,7 +453,7 @@ def _check_value(file: str, dotted: str, field: Field, value):
     if value is None and field.allow_none:
         return None
     if field.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, int | float):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
             bad()
         value = float(value)
         if not math.isfinite(value):
@@ -340,8 +461,9 @@ def _check_value(file: str, dotted: str, field: Field, value):
         _check_range(value, field, bad)
         return value
     if field.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             bad()
+        value = int(value)
         _check_range(value, field, bad)
         return value
     if field.kind == "bool":
@@ -355,11 +477,13 @@ def _check_value(file: str, dotted: str, field: Field, value):
             bad()
         return value
     if field.kind in ("list3", "list"):
-        if not isinstance(value, list) or (field.kind == "list3" and len(value) != 3):
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if not isinstance(value, list | tuple) or (field.kind == "list3" and len(value) != 3):
             bad()
         out = []
         for v in value:
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
                 bad()
             _check_range(float(v), field, bad)
             out.append(float(v))
@@ -482,6 +606,13 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field=where,
         )
+    if s["scene"]["model"] and m["mode"] != "sampled":
+        raise ScenarioError(
+            "a scene is queried at every control step; allowed: measurement.mode 'sampled' "
+            "(the continuous mode replicates the paper in homogeneous tissue)",
+            file=file,
+            field="measurement.mode",
+        )
     if im["latency"] > 0 and (m["type"] == "state" or o["type"] == "ekf"):
         raise ScenarioError(
             "latency delays a position measurement; allowed: 0 with measurement.type "
@@ -495,7 +626,7 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
     """Validate a raw nested mapping against :data:`SCHEMA`; fill defaults."""
     if not isinstance(raw, dict):
         raise ScenarioError("expected a table", file=file)
-    out = Scenario()
+    out: dict = {}
     for key in raw:
         if key in SCHEMA and key != "":
             if not isinstance(raw[key], dict):
@@ -521,8 +652,7 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
             value = src[key] if key in src else copy.deepcopy(field.default)
             dst[key] = _check_value(file, dotted, field, value)
     _cross_checks(out, file)
-    out.path = file
-    return out
+    return Scenario(out, file)
 
 
 def parse_override(text: str, file: str = "--set") -> tuple[str, Any]:
@@ -542,7 +672,7 @@ def apply_overrides(raw: dict, overrides: list[tuple[str, Any]], file: str) -> d
     """Return a copy of ``raw`` with dotted overrides applied (validated later)."""
     raw = copy.deepcopy(raw)
     for dotted, value in overrides:
-        section, key = _split(dotted)
+        section, key = split_field(dotted)
         if section not in SCHEMA or (section == "" and key in SCHEMA):
             allowed = ", ".join(sorted(k for k in SCHEMA if k))
             raise ScenarioError(f"unknown section; allowed: {allowed}", file=file, field=dotted)
@@ -580,19 +710,42 @@ def read_toml(path: str | Path) -> dict:
     return raw
 
 
-def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Load, override and validate a scenario file."""
+def load(
+    path: str | Path, overrides: list[str] | dict[str, Any] | None = None
+) -> Scenario:
+    """Load, override and validate a scenario file.
+
+    ``overrides``: ``{"controller.poles": [-20, -20, -20]}`` (Python values) or, from
+    the command line, ``["controller.poles=[-20,-20,-20]"]`` (values read as TOML).
+    """
     raw = read_toml(path)
-    parsed = [parse_override(o) for o in overrides or []]
+    if isinstance(overrides, Mapping):
+        parsed = flatten_overrides(overrides)
+    else:
+        parsed = [parse_override(o) for o in overrides or []]
     return validate(apply_overrides(raw, parsed, file=str(path)), file=str(path))
 
 
 def bundled_dir() -> Path:
-    """The repository's ``scenarios/`` folder."""
-    return Path(__file__).resolve().parent.parent / "scenarios"
+    """The bundled scenarios: package data in an installed wheel, ``scenarios/`` in a
+    source checkout (an editable install)."""
+    from ._data import data_dir
+
+    return data_dir("scenarios")
 
 
-def resolve(name_or_path: str) -> Path:
+def bundled() -> list[Path]:
+    """Every bundled scenario file, sorted by its name relative to the folder."""
+    root = bundled_dir()
+    return sorted(root.rglob("*.toml"), key=lambda p: p.relative_to(root).as_posix())
+
+
+def bundled_name(path: Path) -> str:
+    """'paper_adaptive', 'planar/open_central': how a bundled file is named."""
+    return path.relative_to(bundled_dir()).with_suffix("").as_posix()
+
+
+def resolve(name_or_path: str | Path) -> Path:
     """A path, or the name of a bundled scenario (with or without .toml)."""
     p = Path(name_or_path)
     if p.is_file():

@@ -20,15 +20,17 @@ Model conventions read by this module (see models/README.md):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from needlesim._data import data_dir
 from needlesim.errors import ModelError
 
-#: The repository's ``models/`` folder (present in a source checkout / editable install).
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+#: The bundled ``models/`` folder (package data, or the source checkout's).
+MODELS_DIR = data_dir("models")
 
 TIP_BODY = "needle_tip"
 TIP_SITE = "tip_site"
@@ -48,6 +50,24 @@ DISTMAX = 10.0
 LAYER_EPS = 1e-9
 #: Where unused shaft segments are parked (m): above the skin, outside every camera view.
 SHAFT_PARK = np.array([0.0, 0.0, -1.0])
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What the scene says about one tip position (see :meth:`Scene.probe`).
+
+    layer : index into ``layer_names``, -1 outside all tissue.
+    kappa : curvature of that layer, 1/m (NaN outside tissue).
+    clearances : (n_obstacles,) signed distance to each obstacle surface, m.
+    target_error : distance to the target, m (None without a target).
+    events : "left_tissue", "hit_obstacle:<name>", "target_reached", in this order.
+    """
+
+    layer: int
+    kappa: float
+    clearances: np.ndarray
+    target_error: float | None
+    events: list[str]
 
 
 def resolve_model_path(name: str | Path, scenario_file: str | Path | None = None) -> Path:
@@ -217,19 +237,23 @@ class Scene:
         return cls(model, data, file=file)
 
     # ------------------------------------------------------------------ needle
-    def set_tip_pose(self, R: np.ndarray, p: np.ndarray) -> None:
-        """Place the needle tip: R (3, 3) rotation, p (3,) position (m), world frame.
+    def set_tip_pose(self, quat: np.ndarray, p: np.ndarray) -> None:
+        """Place the needle tip: unit quaternion (w, x, y, z) (MuJoCo's order, as the
+        kinematics carries it) and position p (3,), m, world frame.
 
-        Writes the mocap body (MuJoCo quaternion order w, x, y, z) and runs mj_kinematics,
-        the cheapest call that updates geom and site poses (no dynamics, no time step).
+        The scene is the one owner of the tip's mocap body. Runs mj_kinematics, the
+        cheapest call that updates geom and site poses (no dynamics, no time step).
         """
-        R = np.asarray(R, dtype=float).reshape(3, 3)
-        p = np.asarray(p, dtype=float).reshape(3)
-        quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, R.ravel())  # (w, x, y, z)
-        self.data.mocap_pos[self._tip_mocap] = p
-        self.data.mocap_quat[self._tip_mocap] = quat
+        self.data.mocap_quat[self._tip_mocap] = np.asarray(quat, dtype=float).reshape(4)
+        self.data.mocap_pos[self._tip_mocap] = np.asarray(p, dtype=float).reshape(3)
         mujoco.mj_kinematics(self.model, self.data)
+
+    def move_tip(self, p: np.ndarray) -> None:
+        """Move the tip to p (3,) keeping its orientation (render-mode imaging)."""
+        p = np.asarray(p, dtype=float).reshape(3)
+        if not np.array_equal(self.data.mocap_pos[self._tip_mocap], p):
+            self.data.mocap_pos[self._tip_mocap] = p
+            mujoco.mj_kinematics(self.model, self.data)
 
     def set_shaft(self, path: np.ndarray) -> None:
         """Lay the visible shaft along the inserted path, path (K, 3), entry first, tip last.
@@ -300,6 +324,9 @@ class Scene:
         signed distance <= LAYER_EPS). Overlaps: the last declared layer wins.
         """
         self._place_probe(p)
+        return self._layer_of_probe()
+
+    def _layer_of_probe(self) -> int:
         for i in range(self._layer_geoms.size - 1, -1, -1):
             if self._distance(self._layer_geoms[i]) <= LAYER_EPS:
                 return i
@@ -330,18 +357,23 @@ class Scene:
             return None
         return float(np.linalg.norm(np.asarray(p, dtype=float).reshape(3) - self.target_pos))
 
+    def probe(self, p) -> Probe:
+        """Every geometric fact the loop needs at tip position p, from one pass of
+        distance queries: layer, clearances, target error and the events they raise."""
+        self._place_probe(p)
+        layer = self._layer_of_probe()
+        clear = np.array([self._distance(g) for g in self._obstacle_geoms], dtype=float)
+        err = self.target_error(p)
+        events = ["left_tissue"] if layer < 0 else []
+        events += [f"hit_obstacle:{n}" for n, c in zip(self.obstacle_names, clear, strict=True)
+                   if c <= 0.0]  # fmt: skip
+        if err is not None and err <= self.target_tolerance:
+            events.append("target_reached")
+        kappa = float(self.layer_kappa[layer]) if layer >= 0 else float("nan")
+        return Probe(layer, kappa, clear, err, events)
+
     def events(self, p) -> list[str]:
         """Events at tip position p, in this order: ``left_tissue``, ``hit_obstacle:<name>``
         (tip point on or inside the obstacle), ``target_reached`` (within the tolerance).
         """
-        out = []
-        if self.layer_at(p) < 0:
-            out.append("left_tissue")
-        if self.obstacle_names:
-            for name, c in zip(self.obstacle_names, self.clearances(p), strict=True):
-                if c <= 0.0:
-                    out.append(f"hit_obstacle:{name}")
-        err = self.target_error(p)
-        if err is not None and err <= self.target_tolerance:
-            out.append("target_reached")
-        return out
+        return self.probe(p).events

@@ -1,103 +1,91 @@
-"""The closed loop inside a MuJoCo scene: the :class:`needlesim.sim.Environment` of a scene.
+"""The closed loop inside a MuJoCo scene: the environment of a scene scenario.
 
-Each step writes the kinematic model's tip pose to the needle's mocap body, takes
-the true curvature from the tissue layer that holds the tip (a MuJoCo distance
-query), records the clearance to every obstacle (``mj_geomDistance``) and raises
-the events that stop a run: the tip leaves the tissue, touches an obstacle, or
-reaches the target within its tolerance. With imaging on, the measurement is the
-tip triangulated from the two imaging cameras (analytic projection or rendered
-and segmented images).
+Each step writes the tip pose (the kinematics' own quaternion) to the needle's mocap
+body, and one pass of MuJoCo distance queries (:meth:`needlesim.scene.Scene.probe`)
+gives the true curvature (the tissue layer holding the tip), the clearance to every
+obstacle and the events that stop a run: the tip leaves the tissue, touches an
+obstacle, or reaches the target within its tolerance. With imaging on, the
+measurement is the tip triangulated from the two imaging cameras (analytic
+projection, or rendered and segmented images). A scene runs one run at a time.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import kinematics as kin
 from .errors import ModelError
 from .imaging import Imager
+from .loop.environment import Query
 from .scene import Scene, resolve_model_path
-from .sim import Environment
 
 
-class SceneEnvironment(Environment):
-    """A MuJoCo scene around N needles (the scene's MjData is shared; runs are queried in turn).
+class SceneEnvironment:
+    """A MuJoCo scene around one needle.
 
     Parameters
     ----------
     scene : the loaded scene.
-    imager : an :class:`Imager` when the measurement comes from imaging, else None.
-    frame_steps : control steps at which to keep the imaging cameras' frames (run 0).
+    imager : an :class:`Imager` when the scenario images, else None.
+    imaging_measures : the measurement comes from imaging (imaging.mode != "none").
+    frame_steps : control steps at which to keep the imaging cameras' frames.
     """
 
+    compiled = False
     extra_columns = ("layer", "min_clearance")
 
-    def __init__(
-        self,
-        scene: Scene,
-        n: int,
-        imager: Imager | None = None,
-        imaging_measures: bool = False,
-        frame_steps: set[int] | frozenset[int] = frozenset(),
-    ):
+    def __init__(self, scene: Scene, imager: Imager | None = None,
+                 imaging_measures: bool = False, frame_steps=frozenset()):  # fmt: skip
         self.scene = scene
-        self.n = n
-        self.imager = imager
-        self.imaging_measures = imaging_measures and imager is not None
+        self._imager = imager
+        self.imager = self._measure if (imaging_measures and imager is not None) else None
         self.frame_steps = set(frame_steps)
         self.frames: list[tuple[int, str, np.ndarray, np.ndarray]] = []
-        self.path: list[np.ndarray] = []  # run 0's inserted path, for the visible shaft
-        self._kappa = np.full(n, np.nan)
-        self._layer = np.full(n, -1)
-        self.min_clearance = np.full(n, np.inf)
-        self.target_error = np.full(n, np.nan)
+        self._path: list[np.ndarray] = []
+        self.min_clearance = np.full(1, np.inf)
+        self.target_error = np.full(1, np.nan)
 
-    def kappa(self, quat, p, active):
-        for i in np.flatnonzero(active):
-            self._layer[i] = self.scene.layer_at(p[i])
-            self._kappa[i] = (
-                self.scene.layer_kappa[self._layer[i]] if self._layer[i] >= 0 else np.nan
-            )
-        # Outside the tissue kappa is NaN for one row only: observe() raises
-        # 'left_tissue' on the same step and the run stops before kappa is used.
-        return self._kappa
+    @property
+    def path(self) -> np.ndarray:
+        """(M, 3) the inserted tip path so far, m."""
+        return np.array(self._path).reshape(-1, 3)
 
-    def observe(self, step, quat, p, active):
-        R = kin.rotation_from_quat(quat)
-        clearance = np.full(self.n, np.nan)
-        events = []
-        for i in np.flatnonzero(active):
-            if i == 0:
-                self.scene.set_tip_pose(R[0], p[0])
-                self.path.append(p[0].copy())
-            c = self.scene.clearances(p[i])
-            clearance[i] = c.min() if c.size else np.inf
-            self.min_clearance[i] = min(self.min_clearance[i], clearance[i])
-            err = self.scene.target_error(p[i])
-            if err is not None:
-                self.target_error[i] = err
-            events.extend((i, e) for e in self.scene.events(p[i]))
-        if step in self.frame_steps and self.imager is not None and active[0]:
-            self.scene.set_shaft(np.array(self.path))
-            self.frames.extend((step, *f) for f in self.imager.frame(p[0]))
-        layer = np.where(active, self._layer, -1).astype(float)
-        return {"layer": layer, "min_clearance": clearance}, events
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self._imager.cameras] if self._imager is not None else []
 
-    def measure(self, p_delayed: np.ndarray, active: np.ndarray) -> np.ndarray | None:
-        """Measured tip positions (N, 3) from imaging, or None without imaging."""
-        if not self.imaging_measures:
-            return None
-        out = np.full((self.n, 3), np.nan)
-        for i in np.flatnonzero(active):
-            out[i] = self.imager.measure(p_delayed[i])[0]
-        return out
+    def query(self, k, quat, pos, active) -> Query:
+        if not active[0]:
+            return Query(np.full(1, np.nan), {"layer": np.full(1, -1.0),
+                                               "min_clearance": np.full(1, np.nan)}, [])  # fmt: skip
+        p = pos[0]
+        self.scene.set_tip_pose(quat[0], p)
+        self._path.append(p.copy())
+        pr = self.scene.probe(p)
+        clearance = pr.clearances.min() if pr.clearances.size else np.inf
+        self.min_clearance[0] = min(self.min_clearance[0], clearance)
+        if pr.target_error is not None:
+            self.target_error[0] = pr.target_error
+        if k in self.frame_steps and self._imager is not None:
+            self.scene.set_shaft(self.path)
+            self.frames.extend((k, *f) for f in self._imager.frame(p))
+        # Outside the tissue kappa is NaN for one row only: the event 'left_tissue'
+        # stops the run on the same step, before kappa is used.
+        cols = {"layer": np.array([float(pr.layer)]), "min_clearance": np.array([clearance])}
+        return Query(np.array([pr.kappa]), cols, [(0, e) for e in pr.events])
+
+    def _measure(self, p_delayed: np.ndarray, active) -> np.ndarray:
+        return self._imager.measure(p_delayed[0])[0][None, :]
 
     def summary(self) -> dict[str, np.ndarray]:
-        return {"min_clearance": self.min_clearance, "target_error": self.target_error}
+        return {"min_clearance": self.min_clearance.copy(), "target_error": self.target_error.copy()}
+
+    def close(self) -> None:
+        if self._imager is not None:
+            self._imager.close()
 
 
-def environment_for(scenario, n: int, steps: int) -> SceneEnvironment | None:
-    """Build the scene environment a scenario names (None if it names no scene)."""
+def environment_for(scenario, steps: int) -> SceneEnvironment | None:
+    """The scene environment a scenario names (None if it names no scene)."""
     name = scenario["scene"]["model"]
     if not name:
         return None
@@ -119,4 +107,4 @@ def environment_for(scenario, n: int, steps: int) -> SceneEnvironment | None:
         )
     k = im["save_frames"]
     frame_steps = set(np.linspace(0, steps, k).round().astype(int).tolist()) if k else set()
-    return SceneEnvironment(scene, n, imager, im["mode"] != "none", frame_steps)
+    return SceneEnvironment(scene, imager, im["mode"] != "none", frame_steps)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from needlesim.errors import NeedlesimError
-from needlesim.results import read_trajectory
+from needlesim.loop.result import read_trajectory
 
 from .recorder import REQUIRED_COLUMNS
 

@@ -51,17 +51,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kinematics as kin
+from .. import kinematics as kin
+from ..kinematics import wrap
 
 #: Lower bound on |cos(beta)| in the Jacobian (see the module doc).
 COS_BETA_MIN = 1e-3
 
 _H = np.hstack([np.eye(3), np.zeros((3, 4))])
-
-
-def wrap(a):
-    """Angle(s) on (-pi, pi]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
 def rates(s: np.ndarray, u) -> np.ndarray:
@@ -213,3 +209,61 @@ class EKF:
         P_new = IKH @ P @ np.swapaxes(IKH, 1, 2) + K @ Rm @ np.swapaxes(K, 1, 2)
         P_new = 0.5 * (P_new + np.swapaxes(P_new, 1, 2))
         return s_new, P_new
+
+
+class EKFEstimator:
+    """The EKF behind the estimator interface (observer.type = "ekf").
+
+    It corrects with step k's measurement before the controller acts (so ``update``
+    is the Kalman update and ``predict`` the propagation with the applied u), and it
+    gives the controller its curvature estimate.
+    """
+
+    kernel_code = None  # numpy code: the per-step driver runs it
+
+    def __init__(self, ekf: EKF, prior_angles: np.ndarray, kappa0: np.ndarray):
+        self.ekf = ekf
+        self.prior_angles = prior_angles
+        self.kappa0 = kappa0
+        self.s = self.P = None
+
+    @classmethod
+    def from_batch(cls, batch):
+        ekf = EKF.build(
+            batch.n,
+            *(batch.col(f"observer.ekf_{k}") for k in ("position_std", "kappa_walk", "angle_walk",
+                                                        "angle_std", "kappa_rel_std")),
+            batch.col("controller.kappa_min"),
+            batch.col("controller.kappa_max"),
+        )  # fmt: skip
+        prior = batch.q0[:, 3:6] + batch.col("observer.ekf_prior_error")
+        return cls(ekf, prior, batch.kappa_nominal)
+
+    def initial(self, m) -> None:
+        self.s, self.P = self.ekf.initial(m.position, self.prior_angles, self.kappa0)
+
+    def update(self, m, active) -> None:
+        s, P = self.ekf.update(self.s, self.P, m.position)
+        self._keep(active, s, P)
+
+    def _keep(self, active, s, P) -> None:
+        self.s = np.where(active[:, None], s, self.s)
+        self.P = np.where(active[:, None, None], P, self.P)
+
+    def estimate(self, th) -> np.ndarray:
+        from ..control import trig
+
+        return trig(self.s[:, [0, 4, 5]])
+
+    def kappa_hat(self) -> np.ndarray:
+        return self.s[:, 6].copy()
+
+    def predict(self, u, h, active) -> None:
+        s, P = self.ekf.predict(self.s, self.P, u, h)
+        self._keep(active, s, P)
+
+    def record(self) -> np.ndarray:
+        return np.full((self.s.shape[0], 3), np.nan)
+
+    def kappa_std(self) -> np.ndarray:
+        return np.sqrt(self.P[:, 6, 6])

@@ -1,0 +1,71 @@
+"""The public entry points beside :func:`needlesim.simulate`: load, list, sweep."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from . import scenario as scn
+from .errors import ScenarioError
+
+
+def list_scenarios() -> dict[str, str]:
+    """The bundled scenarios: {name: description}. An empty list is an error (a broken
+    installation), never a silent empty answer."""
+    paths = scn.bundled()
+    if not paths:
+        raise ScenarioError(
+            "no bundled scenario found; allowed: an installation with its package data "
+            "(pip install needlesim, or an editable install of a checkout)",
+            file=str(scn.bundled_dir()),
+        )
+    out = {}
+    for p in paths:
+        try:
+            out[scn.bundled_name(p)] = scn.load(p)["description"]
+        except ScenarioError as exc:
+            out[scn.bundled_name(p)] = f"INVALID: {exc}"
+    return out
+
+
+def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
+         **sections: Any) -> scn.Scenario:  # fmt: skip
+    """A validated, frozen scenario from a bundled name or a TOML path.
+
+    Overrides are Python values: ``load("paper_adaptive", seed=3,
+    controller={"poles": [-20, -20, -20]})`` or ``load(..., {"controller.poles": [...]})``.
+    Mistakes are one-line :class:`needlesim.ScenarioError`s naming the file and field.
+    """
+    path = scn.resolve(name_or_path)
+    if not path.is_file() and not path.is_dir():
+        names = ", ".join(scn.bundled_name(p) for p in scn.bundled())
+        raise ScenarioError(
+            f"no such scenario file or bundled name; allowed: a .toml path or one of {names}",
+            file=str(name_or_path),
+        )
+    return scn.load(path, {**(overrides or {}), **sections})
+
+
+def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None, *,
+          workers: int = 1, out: str | Path | None = None, chunk_size: int = 200,
+          scheduler: str | None = None):  # fmt: skip
+    """Monte Carlo over sampled fields of ``base`` (a Scenario, name or path); returns
+    the per-run table {column: array} (see :mod:`needlesim.sweep`).
+
+    ``vary``: {"needle.kappa": "uniform(4, 8)", ...} or ["needle.kappa=uniform(4, 8)"].
+    Row i equals :func:`needlesim.simulate` of run i. With ``out`` the chunk files and
+    reports are written there (and a rerun resumes); without, a temporary folder.
+    """
+    import tempfile
+
+    from . import sweep as sw
+
+    texts = [f"{k}={v}" for k, v in vary.items()] if isinstance(vary, Mapping) else list(vary)
+    spec = sw.SweepSpec.build(base, [], texts, runs, chunk_size, ())
+    if out is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            res = sw.run_sweep(spec, Path(tmp), workers, scheduler)
+            return sw.read_table(Path(tmp) / "runs.csv") if res.complete else None
+    res = sw.run_sweep(spec, Path(out), workers, scheduler)
+    return sw.read_table(Path(out) / "runs.csv")

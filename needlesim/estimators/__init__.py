@@ -1,0 +1,45 @@
+"""Estimators: the belief about the tip state (and, for some, the curvature).
+
+Every estimator implements the same small interface, called by the loop in this
+order at each control step k (arrays over the N runs of a batch):
+
+``initial(m)``
+    at k = 0, from the first measurement ``m`` (:class:`needlesim.sensors.Measurement`);
+``update(m, active)``
+    at k >= 1, fuse the step's measurement;
+``estimate(th)``
+    the estimate in trigonometric form (N, 5): (x, sin b, cos b, sin g, cos g), given
+    the curvature value th the controller uses (the high-gain observer's inverse map
+    needs it);
+``kappa_hat()``
+    the estimator's own curvature estimate (N,), or None if it has none;
+``predict(u, h, active)``
+    advance over [l_k, l_k + h] with the spin input u held.
+
+``record()`` gives the internal states for the trajectory (w_hat, NaN elsewhere),
+``kappa_std()`` the estimator's own curvature standard deviation (NaN if none), and
+``kernel_code`` the compiled kernel's code for it (None: the per-step driver runs it).
+A new estimator (a UKF, a particle filter) is one new module with a class like these
+and one line in :data:`REGISTRY`.
+"""
+
+from __future__ import annotations
+
+from .ekf import EKFEstimator
+from .high_gain import HighGainEstimator
+from .none import FullStateEstimator
+
+#: observer.type -> estimator class; each has ``from_batch(batch)``.
+REGISTRY = {
+    "none": FullStateEstimator,
+    "high_gain": HighGainEstimator,
+    "ekf": EKFEstimator,
+}
+
+
+def build(batch):
+    """The estimator a batch's scenarios name (observer.type)."""
+    return REGISTRY[batch.observer].from_batch(batch)
+
+
+__all__ = ["REGISTRY", "build", "EKFEstimator", "HighGainEstimator", "FullStateEstimator"]

@@ -1,0 +1,1 @@
+"""The closed loop: batches, the two drivers, trajectory columns and results."""

@@ -1,0 +1,257 @@
+"""The two drivers of one closed loop, and what they hand back.
+
+Both call the parts in the same fixed order at every control step k:
+
+1. the environment's query at the tip pose (true kappa, extra columns, events);
+2. the sensor's measurement of step k;
+3. the estimator: ``initial`` at k = 0, else ``update``;
+4. the controller's curvature value th, the estimate at th, the spin command u;
+5. the row is recorded and folded into the streaming summary; a non-finite row or
+   an event stops the run there (its rows so far are kept);
+6. the plant (the exact SE(3) step), the estimator and the controller advance over
+   [l_k, l_k+1] with u held. Stopped runs keep their state, so a run's numbers never
+   depend on the batch it is in.
+
+:func:`run_kernel` does this in compiled code (:mod:`needlesim.loop.kernel`) when every
+part has a kernel code and the tissue is homogeneous; :func:`run_steps` is a Python
+loop over steps whose parts may be Python code (a MuJoCo scene, imaging, the EKF). The
+per-run equations are the same compiled functions (:mod:`needlesim.core`) in both.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .. import core
+from ..control import angles
+from ..kinematics import euler_from_quat, step
+from ..noise import NoiseStream
+from ..sensors import Sensor
+from . import kernel as kk
+from .batch import Batch, Params, Stats
+from .columns import COLUMNS, INDEX
+
+RowsCallback = Callable[[int, int, dict[str, np.ndarray]], None]
+
+
+@dataclass
+class Output:
+    """What a driver produced for a batch of N runs.
+
+    rec : (columns, R, K + 1) rows of the R recorded runs (NaN after a run stopped);
+    slot : (N,) each run's index into rec's second axis, -1 if not recorded.
+    """
+
+    rec: np.ndarray
+    slot: np.ndarray
+    extra: dict[str, np.ndarray]
+    stop_index: np.ndarray
+    reasons: list[str]
+    events: list[list[tuple[int, float, str]]]
+    stats: Stats
+    non_finite: np.ndarray
+    kappa_std: np.ndarray
+    env_summary: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class StopFlag:
+    """With ``enabled``, make Ctrl-C set a flag that the drivers read between steps.
+
+    A KeyboardInterrupt can land anywhere (between recording a row and summarising
+    it, or inside compiled code, where it waits until the code returns); a flag read at
+    one consistent point per step (per segment in the kernel) cannot tear a row. A
+    second Ctrl-C raises at once. Only the main thread can own signal handlers;
+    elsewhere (and when not enabled) nothing changes.
+    """
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.raised = False
+        self._old = None
+
+    def _handler(self, signum, frame):
+        if self.raised:
+            raise KeyboardInterrupt
+        self.raised = True
+
+    def __enter__(self) -> StopFlag:
+        if self.enabled:
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def _slots(n: int, record) -> tuple[np.ndarray, np.ndarray]:
+    record = np.arange(n) if record is None else np.asarray(record, int)
+    slot = np.full(n, -1, np.int64)
+    slot[record[::-1]] = np.arange(record.size)[::-1]  # the first slot if listed twice
+    return record, slot
+
+
+def _rows(rec, record, start, stop) -> dict[str, np.ndarray]:
+    return {nm: rec[j, 0, start:stop] for j, nm in enumerate(COLUMNS)}
+
+
+# ------------------------------------------------------------------- the kernel
+
+
+def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCallback | None,
+               chunk: int, threads: int, stop: StopFlag) -> Output:  # fmt: skip
+    """The compiled driver. Steps run in segments: between segments ``on_rows`` streams
+    recorded run 0's new rows and the next block of noise is drawn (so memory stays
+    O(N x segment))."""
+    n, K = b.n, b.steps
+    record, slot = _slots(n, record)
+    rec = np.full((len(COLUMNS), record.size, K + 1), np.nan)
+    S, M = b.initial_state(), b.initial_stats()
+    noise = NoiseStream(b.seeds, b.noise)
+    sampled = b.mode == "sampled"
+    if est_code == kk.EST_HGO:  # starts at the first measurement (draw 1), w2 = w3 = 0
+        S.w_hat[:] = 0.0
+        S.w_hat[:, 0] = b.q0[:, 0] + (noise.at(1) if sampled else 0.0)
+    active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
+    noisy = sampled and noise.any
+    if on_rows is not None:
+        seg = max(1, chunk)
+    else:  # bound the noise block to ~4M numbers
+        seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
+    if stop.enabled:  # answer a Ctrl-C within ~1e6 run-steps (about a second)
+        seg = min(seg, max(16, (1 << 20) // max(n, 1)))
+    segment = kk.run_segment
+    if threads > 1 and n > 1:
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        segment = kk.run_segment_parallel
+    lengths = b.lengths
+    use_last = sampled and b.short_last_step
+    flushed, interrupted = 0, False
+    for k0 in range(0, K + 1, seg):
+        k1 = min(K + 1, k0 + seg)
+        # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
+        block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
+        segment(k0, k1, K, lengths, sampled, est_code, ctrl_code, use_last, block, k0 + 1,
+                b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
+        if on_rows is not None and record.size:
+            end = min(k1, int(stop_index[record[0]]) + 1)
+            if end > flushed:
+                on_rows(flushed, end, _rows(rec, record, flushed, end))
+                flushed = end
+        if stop.raised and k1 <= K:  # rows 0 .. k1-1 are complete for every run
+            interrupted = True
+            stop_index[active] = k1 - 1
+            break
+        if not active.any():
+            break
+    reasons = ["non_finite" if f else "completed" for f in non_finite]
+    if interrupted:
+        reasons = ["interrupted" if a and r == "completed" else r
+                   for r, a in zip(reasons, active, strict=True)]  # fmt: skip
+    return Output(rec, slot, {}, stop_index, reasons, [[] for _ in range(n)], M, non_finite,
+                  np.full(n, np.nan))  # fmt: skip
+
+
+# ------------------------------------------------------------- the per-step driver
+
+
+@njit(cache=True, error_model="numpy")
+def _summarise_all(active, l, x, beta, gamma, th, u, h, P: Params, M: Stats):
+    for i in range(active.shape[0]):
+        if active[i]:
+            core.summarise(i, l, x[i], beta[i], gamma[i], th[i], u[i], h, P.settle_x_tol[i],
+                           P.settle_angle_tol[i], P.u_sat[i], M.max_abs, M.final,
+                           M.last_bad_l, M.final_l, M.saturated)  # fmt: skip
+
+
+def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, chunk: int,
+              stop: StopFlag) -> Output:  # fmt: skip
+    """The per-step driver: a Python loop over steps, the parts' batched methods inside."""
+    n, K = b.n, b.steps
+    record, slot = _slots(n, record)
+    rec = np.full((len(COLUMNS), record.size, K + 1), np.nan)
+    extra = {k: np.full((record.size, K + 1), np.nan) for k in env.extra_columns}
+    S, M = b.initial_state(), b.initial_stats()
+    quat, pos = S.quat, S.pos
+    sensor = Sensor(b, env.imager)
+    active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
+    reasons = ["completed"] * n
+    events: list[list] = [[] for _ in range(n)]
+    lengths = b.lengths
+    flushed = 0
+    row = np.empty((len(COLUMNS), n))
+    for k in range(K + 1):
+        l = lengths[k]
+        ang = np.column_stack(euler_from_quat(quat))
+        q = env.query(k, quat, pos, active)
+        m = sensor.measure(k, pos, ang, active)
+        if k == 0:
+            est.initial(m)
+        else:
+            est.update(m, active)
+        th = np.array(ctrl.kappa_value(est.kappa_hat()), float)
+        t = est.estimate(th)
+        if k == 0:
+            ctrl.initial(t, th)
+        u = ctrl.command(t, th)
+        row[INDEX["step"]], row[INDEX["l"]] = k, l
+        row[INDEX["x"] : INDEX["x"] + 3] = pos.T
+        row[INDEX["alpha"] : INDEX["alpha"] + 3] = ang.T
+        row[INDEX["u"]], row[INDEX["kappa"]], row[INDEX["kappa_hat"]] = u, q.kappa, th
+        row[INDEX["x_hat"] : INDEX["x_hat"] + 3] = angles(t).T
+        row[INDEX["w_hat_1"] : INDEX["w_hat_1"] + 3] = est.record().T
+        row[INDEX["zeta_1"] : INDEX["zeta_1"] + 3] = ctrl.record().T
+        keep = active[record]
+        rec[:, np.flatnonzero(keep), k] = row[:, record[keep]]
+        for name, v in q.columns.items():
+            extra[name][keep, k] = np.asarray(v, float)[record[keep]]
+        h = lengths[k + 1] - l if k < K else 0.0
+        _summarise_all(active, l, pos[:, 0], ang[:, 1], ang[:, 2], th, u, h, b.params, M)
+        finite = np.isfinite(pos).all(1) & np.isfinite(ang).all(1) & np.isfinite(u)
+        finite &= np.isfinite(th)
+        for i in np.flatnonzero(active & ~finite):
+            non_finite[i] = True
+            reasons[i] = "non_finite"
+        for i, text in q.events:
+            if active[i]:
+                events[i].append((k, float(l), text))
+                if reasons[i] == "completed":
+                    reasons[i] = text
+        stopping = active & np.array([r != "completed" for r in reasons])
+        stop_index[stopping] = k
+        active &= ~stopping
+        # Row k is complete (recorded and summarised) and nothing has advanced yet:
+        # the one place a Ctrl-C in "stop" mode ends the runs, consistently.
+        if stop.raised:
+            for i in np.flatnonzero(active):
+                reasons[i] = "interrupted"
+            stop_index[active] = k
+            active[:] = False
+        done = k == K or not active.any()
+        if on_rows is not None and record.size and (
+            k + 1 - flushed >= chunk or done or not active[record[0]]
+        ):
+            if flushed <= k:
+                rows = _rows(rec, record, flushed, k + 1)
+                rows.update({nm: v[0, flushed : k + 1] for nm, v in extra.items()})
+                on_rows(flushed, k + 1, rows)
+            flushed = k + 1
+        if done:
+            break
+        # ---- advance over [l, l + h] with u held --------------------------------
+        quat_new, pos_new = step(quat, pos, q.kappa, u, h)
+        quat = np.where(active[:, None], quat_new, quat)
+        pos = np.where(active[:, None], pos_new, pos)
+        est.predict(u, h, active)
+        ctrl.advance(t, th, u, h, active)
+    return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,
+                  est.kappa_std(), env.summary())  # fmt: skip
+

@@ -1,0 +1,44 @@
+"""Environments: what surrounds the tip. The loop asks one question per step.
+
+``query(k, quat, pos, active) -> Query``: the true curvature at each tip, the extra
+trajectory columns and the events that stop a run, from one pass of geometry. An
+environment may also image the tip (``imager``), keep imaging ``frames`` and the
+inserted ``path``, and add summary fields (``target_error``, ``min_clearance``).
+``compiled`` tells the driver that the kernel can run it (homogeneous tissue: the
+curvature is a per-run constant, nothing else happens).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Query(NamedTuple):
+    kappa: np.ndarray  # (N,) 1/m
+    columns: dict[str, np.ndarray]  # extra columns, (N,) each
+    events: list[tuple[int, str]]  # (run, event)
+
+
+class Homogeneous:
+    """Homogeneous tissue of curvature ``kappa`` (N,), no obstacles, no target."""
+
+    compiled = True
+    extra_columns: tuple[str, ...] = ()
+    imager = None
+
+    def __init__(self, kappa: np.ndarray):
+        self.kappa = np.asarray(kappa, float)
+        self.frames: list = []
+        self.path = None
+
+    def query(self, k, quat, pos, active) -> Query:
+        return Query(self.kappa, {}, [])
+
+    def summary(self) -> dict[str, np.ndarray]:
+        n = self.kappa.shape[0]
+        return {"target_error": np.full(n, np.nan), "min_clearance": np.full(n, np.nan)}
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,197 @@
+"""What a run returns: named columns with units, one Summary, events and frames."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import NeedlesimError
+from .columns import DOCS, INTEGER_COLUMNS, UNITS
+
+STATE_KEYS = ("x", "beta", "gamma")
+SETTLE_RULE = (
+    "first l (m) after which |x| <= summary.settle_x_tol and |beta|, |gamma| <= "
+    "summary.settle_angle_tol hold to the end of the run, over at least "
+    "summary.settle_hold; null if never"
+)
+
+
+def _num(v) -> float | None:
+    """JSON-safe float: NaN and inf become None (they mean 'never' / 'not defined')."""
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened at a control step (it stops the run)."""
+
+    step: int
+    l: float  # m
+    event: str  # "left_tissue", "hit_obstacle:<name>", "target_reached", ...
+
+
+@dataclass(frozen=True)
+class Summary:
+    """One run's summary. The same fields whatever the driver; NaN where undefined.
+
+    settle_length : m, first l after which the settle test holds to the end (NaN: never).
+    max_abs, final_abs : (|x| m, |beta| rad, |gamma| rad), maximum and at the last row.
+    final_kappa_hat : 1/m, the curvature the controller used on the last row.
+    final_kappa_hat_std : 1/m, the EKF's own standard deviation of it (NaN otherwise).
+    saturated_length : m run with |u| = u_max.
+    nan_free : the state stayed finite.
+    stopped_reason : "completed", an event, "non_finite" or "interrupted".
+    final_l : m, insertion length of the last row.
+    target_error : m, distance from the last tip position to the scene's target (NaN
+        without a target).
+    min_clearance : m, smallest tip-to-obstacle distance over the run (inf without
+        obstacles, NaN without a scene).
+    """
+
+    settle_length: float
+    max_abs: tuple[float, float, float]
+    final_abs: tuple[float, float, float]
+    final_kappa_hat: float
+    final_kappa_hat_std: float
+    saturated_length: float
+    nan_free: bool
+    stopped_reason: str
+    final_l: float
+    target_error: float
+    min_clearance: float
+    events: tuple[Event, ...] = ()
+
+    @property
+    def settled(self) -> bool:
+        return not math.isnan(self.settle_length)
+
+    def to_dict(self) -> dict:
+        """summary.json's fields (None for NaN or inf)."""
+        return {
+            "settle_length": _num(self.settle_length),
+            "settle_rule": SETTLE_RULE,
+            "max_abs": dict(zip(STATE_KEYS, map(_num, self.max_abs), strict=True)),
+            "final_abs": dict(zip(STATE_KEYS, map(_num, self.final_abs), strict=True)),
+            "final_kappa_hat": _num(self.final_kappa_hat),
+            "final_kappa_hat_std": _num(self.final_kappa_hat_std),
+            "saturated_length": _num(self.saturated_length),
+            "nan_free": bool(self.nan_free),
+            "stopped_reason": self.stopped_reason,
+            "final_l": _num(self.final_l),
+            "target_error": _num(self.target_error),
+            "min_clearance": _num(self.min_clearance),
+            "events": [asdict(e) for e in self.events],
+        }
+
+
+@dataclass
+class Result:
+    """One run: its scenario, trajectory columns (SI units, see :attr:`units`) and summary.
+
+    ``columns`` is None when the run was simulated without keeping its trajectory
+    (a large sweep keeps only summaries). ``frames`` holds the imaging frames kept
+    (step, camera, image, detected pixel).
+    """
+
+    scenario: object
+    summary: Summary
+    columns: dict[str, np.ndarray] | None = None
+    frames: list = field(default_factory=list)
+    path: np.ndarray | None = None  # (M, 3) inserted tip path of a scene run, m
+
+    @property
+    def units(self) -> dict[str, str]:
+        """Unit of each column ('' for dimensionless or an index)."""
+        return {k: UNITS.get(k, "") for k in (self.columns or {})}
+
+    @property
+    def docs(self) -> dict[str, str]:
+        return {k: DOCS.get(k, "") for k in (self.columns or {})}
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if self.columns is None:
+            raise KeyError(f"{name}: this run kept no trajectory (record=False)")
+        return self.columns[name]
+
+    def to_pandas(self):
+        """The trajectory as a pandas DataFrame (pandas is optional: pip install pandas)."""
+        try:
+            import pandas as pd
+        except ImportError:  # pragma: no cover - depends on the environment
+            raise ImportError("Result.to_pandas needs pandas: pip install pandas") from None
+        self["l"]  # a run without a trajectory raises here
+        df = pd.DataFrame({k: np.asarray(v) for k, v in self.columns.items()})
+        df.attrs["units"] = self.units
+        return df
+
+    def plot(self, path: str | Path | None = None):
+        """The standard figure: x, beta, gamma (estimates dashed), u, and kappa with
+        kappa_hat against l. Returns the matplotlib Figure; saved to ``path`` if given."""
+        from ..plots import run_figure
+
+        return run_figure(self, path)
+
+    def save(self, out_dir: str | Path) -> dict:
+        """Write what ``needlesim run`` writes: trajectory.csv, summary.json and the kept
+        imaging frames (frames/*.png). Returns summary.json's content."""
+        from ..imaging import write_frames
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if self.columns is not None:
+            write_trajectory(out / "trajectory.csv", self.columns)
+        data = self.summary.to_dict()
+        data["scenario"] = self.scenario.to_dict()
+        (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+        for step, name, img, uv in self.frames:
+            write_frames(out / "frames", [(name, img, uv)], step)
+        return data
+
+
+def write_trajectory(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """CSV with a header line and one row per control step; full float precision."""
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], float) for n in names])
+    fmt = ["%d" if n in INTEGER_COLUMNS else "%.17g" for n in names]
+    with open(path, "w") as fh:
+        fh.write(",".join(names) + "\n")
+        if len(data):
+            np.savetxt(fh, data, delimiter=",", fmt=fmt)
+
+
+def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read a trajectory.csv back into {column: float array}.
+
+    ``required``: columns that must be in the header. A missing file, a missing column
+    or a cell that is not a number is a one-line :class:`NeedlesimError`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise NeedlesimError(
+            "no such file; allowed: a results folder's trajectory.csv", file=str(path)
+        )
+    with open(path) as fh:
+        names = [h.strip() for h in fh.readline().strip().split(",")]
+    missing = [k for k in required if k not in names]
+    if missing:
+        raise NeedlesimError(
+            f"missing columns {missing}; allowed: a header with {', '.join(required)}",
+            file=str(path),
+            field="header",
+        )
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise NeedlesimError(
+            f"not a table of numbers ({exc}); allowed: one number per column",
+            file=str(path),
+            field="rows",
+        ) from None
+    if data.size == 0:
+        data = np.zeros((0, len(names)))
+    return {n: data[:, j] for j, n in enumerate(names)}

@@ -1,0 +1,86 @@
+"""Planar planners for bevel-tip needles in the insertion plane x = 0.
+
+Plane coordinates (y, z), heading from +z toward +y; plans are constant-curvature
+segments (length, direction, duty cycle). ``plan(problem, planner, seed, **options)``
+runs one of PLANNERS: ``"rrt"`` (kinodynamic goal-biased RRT over exact arcs),
+``"smr"`` (Stochastic Motion Roadmap, Alterovitz et al. RSS 2007) or ``"ompl"``
+(OMPL's RRT in a Dubins space; needs the optional ``ompl`` package).
+Planners return data; they never print or log.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+
+from needlesim.errors import NeedlesimError
+from needlesim.planning.plan import Plan, Segment, failed_plan, validate_plan
+from needlesim.planning.problem import Circle, PlanarProblem, Rect
+
+
+def _rrt(problem, seed, **options):
+    from needlesim.planning.rrt import plan_rrt
+
+    return plan_rrt(problem, seed=seed, **options)
+
+
+def _smr(problem, seed, **options):
+    from needlesim.planning.smr import plan_smr
+
+    return plan_smr(problem, seed=seed, **options)
+
+
+def _ompl(problem, seed, **options):
+    from needlesim.planning.ompl_planner import plan_ompl
+
+    return plan_ompl(problem, seed=seed, **options)
+
+
+#: name -> planner function(problem, seed, **options) -> Plan
+PLANNERS = {"rrt": _rrt, "smr": _smr, "ompl": _ompl}
+
+
+def _option_names(name: str) -> list[str]:
+    if name == "rrt":
+        from needlesim.planning.rrt import plan_rrt as fn
+    elif name == "smr":
+        from needlesim.planning.smr import plan_smr as fn
+    else:
+        from needlesim.planning.ompl_planner import plan_ompl as fn
+    return [p for p in inspect.signature(fn).parameters if p not in ("problem", "seed")]
+
+
+def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options) -> Plan:
+    """Plan from problem.start to problem.target with the named planner.
+
+    A problem that cannot have a plan (start or target outside the workspace or
+    within the margin of an obstacle) gives a Plan with found False and that reason
+    without running the planner. Unknown planners or options raise NeedlesimError.
+    """
+    if planner not in PLANNERS:
+        raise NeedlesimError(
+            f"got {planner!r}; allowed: {', '.join(PLANNERS)}", field="planner"
+        )
+    allowed = _option_names(planner)
+    for k in options:
+        if k not in allowed:
+            raise NeedlesimError(
+                f"got {k!r}; allowed: {', '.join(allowed)}", field=f"{planner} option"
+            )
+    t0 = time.perf_counter()
+    bad = problem.infeasibility()
+    if bad is not None:
+        return failed_plan(problem, planner, bad[0], bad[1], time.perf_counter() - t0)
+    return PLANNERS[planner](problem, int(seed), **options)
+
+
+__all__ = [
+    "PLANNERS",
+    "Circle",
+    "Plan",
+    "PlanarProblem",
+    "Rect",
+    "Segment",
+    "plan",
+    "validate_plan",
+]

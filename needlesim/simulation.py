@@ -1,0 +1,166 @@
+"""``needlesim.simulate``: scenarios in, :class:`~needlesim.loop.result.Result` out.
+
+The one run path. A list of scenarios is grouped into batches by their structure
+(:func:`needlesim.loop.batch.structure`); each batch gets its parts (environment,
+estimator, controller) from its scenarios and runs on the compiled kernel when every
+part has a compiled form, else on the per-step driver. Run i's numbers do not depend
+on the list it came in: its noise is a counter-based stream keyed by its own seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from . import controllers, estimators
+from .errors import NeedlesimError
+from .loop.batch import Batch, group
+from .loop.columns import COLUMNS
+from .loop.drivers import Output, RowsCallback, StopFlag, run_kernel, run_steps
+from .loop.environment import Homogeneous
+from .loop.result import Event, Result, Summary
+from .scenario import Scenario
+
+ENGINES = ("auto", "kernel", "steps")
+
+
+def environment_for(scenario, steps: int):
+    """The environment a scenario names: its MuJoCo scene, or None (homogeneous)."""
+    from .scene_loop import environment_for as scene_env
+
+    return scene_env(scenario, steps)
+
+
+def simulate(
+    scenarios: Scenario | Sequence[Scenario],
+    *,
+    record: bool | Sequence[int] = True,
+    on_rows: RowsCallback | None = None,
+    chunk: int = 256,
+    engine: str = "auto",
+    threads: int = 1,
+    interrupt: str = "raise",
+    environment=None,
+) -> Result | list[Result]:
+    """Run the closed loop of one scenario, or of each scenario of a list.
+
+    Parameters
+    ----------
+    scenarios : a :class:`Scenario` (returns one :class:`Result`) or a list of them
+        (returns a list, in order).
+    record : keep every trajectory (True), none (False: only summaries, what a large
+        sweep wants) or those of the listed indices.
+    on_rows : called as ``on_rows(start, stop, columns)`` with the first run's new rows,
+        about every ``chunk`` rows (live streaming).
+    engine : "auto" (the compiled kernel where it covers the case, else the per-step
+        driver), "kernel" or "steps" to force one. They give the same numbers.
+    threads : kernel only: spread the runs over this many threads; the numbers do not
+        depend on it. Keep 1 inside worker processes.
+    interrupt : what Ctrl-C does: "raise" (default) lets it propagate; "stop" ends the
+        runs on a finished row with stopped_reason "interrupted" and returns them.
+    environment : a prebuilt environment for a single scenario (e.g. a scene the caller
+        has already logged to a recording); built from the scenario by default.
+    """
+    if interrupt not in ("raise", "stop"):
+        raise ValueError(f"interrupt must be 'raise' or 'stop', not {interrupt!r}")
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+    single = isinstance(scenarios, Scenario)
+    scens = [scenarios] if single else list(scenarios)
+    if not scens:
+        return []
+    if environment is not None and len(scens) != 1:
+        raise ValueError("environment= needs exactly one scenario")
+    if record is True:
+        keep = set(range(len(scens)))
+    elif record is False:
+        keep = set()
+    else:
+        keep = {int(i) for i in record}
+    out: list[Result | None] = [None] * len(scens)
+    with StopFlag(interrupt == "stop") as stop:
+        for members in group(scens):
+            b = Batch.from_scenarios([scens[i] for i in members])
+            rec_idx = [j for j, i in enumerate(members) if i in keep]
+            rows_cb = on_rows if members[0] == 0 else None
+            env = environment or environment_for(b.scenarios[0], b.steps)
+            try:
+                res = _run_batch(b, env, rec_idx, rows_cb, chunk, engine, threads, stop)
+            finally:
+                if env is not None and environment is None:
+                    env.close()
+            for j, i in enumerate(members):
+                out[i] = res[j]
+            if stop.raised:  # later batches are not started
+                break
+    if stop.raised:
+        for i, r in enumerate(out):
+            if r is None:
+                out[i] = _not_run(scens[i])
+    return out[0] if single else out
+
+
+def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) -> list[Result]:
+    env = env if env is not None else Homogeneous(b.params.kappa)
+    est, ctrl = estimators.build(b), controllers.build(b)
+    compiled = (
+        env.compiled
+        and est.kernel_code is not None
+        and ctrl.kernel_code is not None
+        and b.latency_steps == 0
+    )
+    if b.mode == "continuous" and not compiled:
+        raise NeedlesimError(
+            "the continuous mode runs on the compiled kernel only (homogeneous tissue, "
+            "high-gain or no observer, no latency); allowed: measurement.mode 'sampled'",
+            file=b.scenarios[0].path,
+            field="measurement.mode",
+        )
+    if engine == "kernel" and not compiled:
+        raise ValueError("the kernel covers homogeneous tissue without EKF or latency")
+    if engine == "auto" and compiled or engine == "kernel" or b.mode == "continuous":
+        o = run_kernel(b, est.kernel_code, ctrl.kernel_code, rec_idx, on_rows, chunk, threads,
+                       stop)  # fmt: skip
+        o.env_summary = env.summary()
+    else:
+        o = run_steps(b, env, est, ctrl, rec_idx, on_rows, chunk, stop)
+    return _results(b, o, env)
+
+
+def _results(b: Batch, o: Output, env) -> list[Result]:
+    settle = b.settle_length(o.stats)
+    M = o.stats
+    nan_free = ~o.non_finite & np.isfinite(M.final[:, :3]).all(1)
+    results = []
+    for i, s in enumerate(b.scenarios):
+        summary = Summary(
+            settle_length=float(settle[i]),
+            max_abs=tuple(float(v) for v in M.max_abs[i]),
+            final_abs=tuple(float(abs(v)) for v in M.final[i, :3]),
+            final_kappa_hat=float(M.final[i, 3]),
+            final_kappa_hat_std=float(o.kappa_std[i]),
+            saturated_length=float(M.saturated[i]),
+            nan_free=bool(nan_free[i]),
+            stopped_reason=o.reasons[i],
+            final_l=float(M.final_l[i]),
+            target_error=float(o.env_summary.get("target_error", np.full(b.n, np.nan))[i]),
+            min_clearance=float(o.env_summary.get("min_clearance", np.full(b.n, np.nan))[i]),
+            events=tuple(Event(k, l, t) for k, l, t in o.events[i]),
+        )
+        cols = None
+        if o.slot[i] >= 0:
+            end = int(o.stop_index[i]) + 1
+            j = o.slot[i]
+            cols = {nm: o.rec[c, j, :end].copy() for c, nm in enumerate(COLUMNS)}
+            cols.update({nm: v[j, :end].copy() for nm, v in o.extra.items()})
+        path = env.path if (i == 0 and getattr(env, "path", None) is not None) else None
+        results.append(Result(s, summary, cols, list(env.frames) if i == 0 else [], path))
+    return results
+
+
+def _not_run(s: Scenario) -> Result:
+    nan3 = (np.nan, np.nan, np.nan)
+    summary = Summary(np.nan, nan3, nan3, np.nan, np.nan, 0.0, True, "interrupted", 0.0,
+                      np.nan, np.nan)  # fmt: skip
+    return Result(s, summary, None)
