@@ -113,6 +113,8 @@ def plan_rrt(
     length_range: tuple = (0.005, 0.02),
     heading_weight: float | None = None,
     goal_connect: bool = True,
+    max_fails: int = 3,
+    expand_all: bool = True,
     spacing: float | None = None,
 ) -> Plan:
     """Plan with the kinodynamic RRT (module docstring). Returns a Plan named "rrt".
@@ -140,11 +142,17 @@ def plan_rrt(
     ctrl_k = geo.segment_curvature(ctrl_dir, ctrl_duty, kappa)
     A = len(controls)
 
-    cap = 4096
+    cap = max_iterations * (A if expand_all else 1) + 1
+    cap = min(cap, 1 << 20)
     nodes = np.empty((cap, 3))
+    sin_h = np.empty(cap)  # sin and cos of the node headings, for the metric
+    cos_h = np.empty(cap)
     parent = np.full(cap, -1, dtype=int)
     seg = np.zeros((cap, 3))  # (length, direction, duty) of the segment into the node
+    fails = np.zeros(cap, dtype=int)
+    dead = np.zeros(cap)  # +inf for nodes left out of the nearest-node search
     nodes[0] = problem.start
+    sin_h[0], cos_h[0] = math.sin(problem.start[2]), math.cos(problem.start[2])
     n = 1
 
     def branch(i: int) -> list[Segment]:
@@ -167,46 +175,58 @@ def plan_rrt(
         if c is not None:
             return finish([c], 0)
 
-    for it in range(1, max_iterations + 1):
+    it = 0
+    while it < max_iterations and n + A <= cap:
+        it += 1
         if time.perf_counter() - t0 > time_budget:
             break
         q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
-        P = nodes[:n]
-        dy, dz = q[0] - P[:, 0], q[1] - P[:, 1]
-        s, c = np.sin(P[:, 2]), np.cos(P[:, 2])
+        dy, dz = q[0] - nodes[:n, 0], q[1] - nodes[:n, 1]
+        s, c = sin_h[:n], cos_h[:n]
         bearing = np.arctan2(dy * c - dz * s, dy * s + dz * c)
-        metric = np.hypot(dy, dz) + w * np.abs(bearing)
+        metric = np.hypot(dy, dz) + w * np.abs(bearing) + dead[:n]
         i = int(np.argmin(metric))
+        if not math.isfinite(metric[i]):
+            break  # every node is dead
         L = rng.uniform(*length_range)
         pts, ok = checker.arcs(np.repeat(nodes[i][None], A, 0), ctrl_k, np.full(A, L))
         if not ok.any():
+            # A node that cannot be extended is usually pressed against an obstacle or
+            # the workspace edge; after a few failures it is left out of the search.
+            fails[i] += 1
+            if fails[i] >= max_fails:
+                dead[i] = np.inf
             continue
-        ends = pts[:, -1, :]
-        ey, ez = q[0] - ends[:, 0], q[1] - ends[:, 1]
-        es, ec = np.sin(ends[:, 2]), np.cos(ends[:, 2])
-        em = np.hypot(ey, ez) + w * np.abs(np.arctan2(ey * ec - ez * es, ey * es + ez * ec))
-        em[~ok] = np.inf
-        a = int(np.argmin(em))
-        if n == cap:
-            cap *= 2
-            nodes = np.resize(nodes, (cap, 3))
-            parent = np.resize(parent, cap)
-            seg = np.resize(seg, (cap, 3))
-        nodes[n] = ends[a]
-        parent[n] = i
-        seg[n] = (L, ctrl_dir[a], ctrl_duty[a])
-        n += 1
-        # The segment itself may pass through the target region.
-        dist = np.hypot(pts[a, :, 0] - target[0], pts[a, :, 1] - target[1])
-        j = int(np.argmin(dist))
-        if dist[j] <= tol and j > 0:
-            segs = branch(i)
-            segs.append(Segment(L * j / (pts.shape[1] - 1), int(ctrl_dir[a]), float(ctrl_duty[a])))
-            return finish(segs, it)
+        if expand_all:
+            added = np.flatnonzero(ok)
+        else:
+            ends = pts[:, -1, :]
+            ey, ez = q[0] - ends[:, 0], q[1] - ends[:, 1]
+            es, ec = np.sin(ends[:, 2]), np.cos(ends[:, 2])
+            em = np.hypot(ey, ez) + w * np.abs(np.arctan2(ey * ec - ez * es, ey * es + ez * ec))
+            em[~ok] = np.inf
+            added = np.array([int(np.argmin(em))])
+        m = added.size
+        new = slice(n, n + m)
+        nodes[new] = pts[added, -1, :]
+        sin_h[new], cos_h[new] = np.sin(nodes[new, 2]), np.cos(nodes[new, 2])
+        parent[new] = i
+        seg[new, 0], seg[new, 1], seg[new, 2] = L, ctrl_dir[added], ctrl_duty[added]
+        if expand_all:
+            dead[i] = np.inf  # every child of i is in the tree already (for this length)
+        n += m
+        # A new segment may pass through the target region itself.
+        dist = np.hypot(pts[added, :, 0] - target[0], pts[added, :, 1] - target[1])
+        b, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        if dist[b, j] <= tol and j > 0:
+            a = added[b]
+            last = Segment(L * j / (pts.shape[1] - 1), int(ctrl_dir[a]), float(ctrl_duty[a]))
+            return finish(branch(i) + [last], it)
         if goal_connect:
-            cs = connection_segment(nodes[n - 1], target, kappa, checker)
-            if cs is not None:
-                return finish(branch(n - 1) + [cs], it)
+            for node in range(n - m, n):
+                cs = connection_segment(nodes[node], target, kappa, checker)
+                if cs is not None:
+                    return finish(branch(node) + [cs], it)
 
     return failed_plan(
         problem, "rrt", "time_budget",
