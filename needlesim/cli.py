@@ -12,85 +12,8 @@ from pathlib import Path
 # this must happen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
-
-from . import imaging, results, scenario, scene_loop, sim  # noqa: E402
-from .errors import NeedlesimError
-
-
-def run_scenario(path: str, overrides: list[str], out: Path, sinks=None, warn=None):
-    """Load, run and write one scenario. Returns (scenario, result, summary).
-
-    ``sinks``: parsed Rerun flags (see :func:`recording.add_sink_args`) to record the run
-    (``OUT/run.rrd`` by default) and stream it live; None records nothing. ``warn`` is
-    called with each viewer warning (a viewer that cannot be reached never stops a run).
-    """
-    warn = warn or (lambda _message: None)
-    scen = scenario.load(scenario.resolve(path), overrides)
-    prepare_out(Path(out))  # after the scenario is known good, before any work
-    batch = sim.Batch.from_scenarios([scen])
-    env = scene_loop.environment_for(scen, batch.n, batch.steps)
-    rec = on_rows = None
-    if sinks is not None:
-        from . import recording
-
-        imager = env.imager if env is not None else None
-        cams = [c.name for c in imager.cameras] if imager is not None else []
-        rec = recording.Recorder.from_args(
-            sinks, out, camera_names=cams, recording_name=scen["name"]
-        )
-        for w in rec.warnings:
-            warn(w)
-        if env is not None:
-            rec.log_scene(env.scene.model, env.scene.data)
-
-        on_rows = _Throttled(rec.log_chunk)
-
-    try:
-        result = sim.simulate(batch, env, on_rows=on_rows, interrupt="stop")
-        if on_rows is not None:
-            on_rows.flush()  # every row before the frames and events that refer to them
-        summary = results.write_run(out, result, scen)
-        frames = env.frames if env is not None else []
-        for step, name, img, uv in frames:
-            imaging.write_frames(Path(out) / "frames", [(name, img, uv)], step)
-        if rec is not None:
-            rec.log_events(result.events[0])
-            if frames:
-                rec.log_frames(frames)
-    finally:  # what was computed stays in the file, whatever stopped the run
-        if rec is not None:
-            try:
-                on_rows.flush()
-            finally:
-                for w in rec.close():
-                    warn(w)
-    return scen, result, summary
-
-
-class _Throttled:
-    """Forward rows to the recorder at most every ``period`` s of wall time.
-
-    A live viewer needs a few updates a second, not one per chunk of rows; every
-    send costs a fixed few ms, which would dominate a run of a few ms (the kernel).
-    """
-
-    def __init__(self, log_chunk, period: float = 0.25):
-        self.log_chunk, self.period = log_chunk, period
-        self.pending: list[dict] = []
-        self.last = time.monotonic()
-
-    def __call__(self, start, stop, cols) -> None:
-        self.pending.append({k: np.array(v) for k, v in cols.items()})
-        if time.monotonic() - self.last >= self.period:
-            self.flush()
-
-    def flush(self) -> None:
-        if self.pending:
-            rows = {k: np.concatenate([p[k] for p in self.pending]) for k in self.pending[0]}
-            self.log_chunk(rows)
-            self.pending = []  # only once sent: a failed send can be flushed again
-        self.last = time.monotonic()
+from . import __version__, api, runner  # noqa: E402
+from .errors import NeedlesimError  # noqa: E402
 
 
 def _warn(message: str) -> None:
@@ -106,27 +29,11 @@ def _fmt(value, unit: str = "", none: str = "n/a") -> str:
     return none if value is None else f"{value:.4g}{unit}"
 
 
-def prepare_out(out: Path) -> Path:
-    """Create the results folder before any work, so a bad --out fails at once."""
-    if out.exists() and not out.is_dir():
-        raise NeedlesimError(
-            "exists and is not a folder; allowed: a folder path", file=str(out), field="--out"
-        )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise NeedlesimError(
-            f"cannot be created ({exc.strerror}); allowed: a writable folder path",
-            file=str(out),
-            field="--out",
-        ) from None
-    return out
-
-
 def cmd_run(args) -> int:
     out = Path(args.out) if args.out else _default_out(args.scenario)
     sinks = None if args.no_recording else args
-    _, _, summary = run_scenario(args.scenario, args.set or [], out, sinks, _warn)
+    scen = _load(args.scenario, args.set)
+    summary = runner.run(scen, out, sinks=sinks, warn=_warn).summary.to_dict()
     print(
         f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
         f"settled {_fmt(summary['settle_length'], ' m', 'never')}, "
@@ -138,13 +45,19 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _load(name: str, sets: list[str] | None):
+    """A scenario from the command line: --set values are read as TOML."""
+    from . import scenario
+
+    path = scenario.resolve(name)
+    if not path.exists():
+        api.load(name)  # the one-line error that names the bundled scenarios
+    return scenario.load(path, sets or [])
+
+
 def cmd_list(args) -> int:
-    for path in sorted(scenario.bundled_dir().glob("*.toml")):
-        try:
-            s = scenario.load(path)
-            print(f"{path.stem:28s} {s['description']}")
-        except NeedlesimError as exc:
-            print(f"{path.stem:28s} INVALID: {exc}")
+    for name, description in api.list_scenarios().items():
+        print(f"{name:28s} {description}")
     return 0
 
 
@@ -152,11 +65,11 @@ def cmd_list(args) -> int:
 def cmd_paper(args) -> int:
     from . import paper
 
-    out = prepare_out(Path(args.out))
+    out = runner.prepare_out(Path(args.out))
     runs, summaries = {}, {}
     for key, name in paper.CASES.items():
-        scen, result, summary = run_scenario(name, [], out / key, args, _warn)
-        runs[key], summaries[key] = (scen, result), summary
+        result = runner.run(api.load(name), out / key, sinks=args, warn=_warn)
+        runs[key], summaries[key] = result, result.summary.to_dict()
     paths = paper.write_outputs(out, runs, summaries, do_sweep=args.sweep)
     for key, s in summaries.items():
         x_mm = None if s["final_abs"]["x"] is None else s["final_abs"]["x"] * 1e3
@@ -270,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="needlesim", description="Image-guided bevel-tip needle steering in 3D."
     )
+    parser.add_argument("--version", action="version", version=f"needlesim {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p_run = sub.add_parser("run", help="run one scenario headless")

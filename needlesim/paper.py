@@ -9,7 +9,7 @@ Returns data and writes files; never prints (``needlesim paper`` in cli.py does)
                           linearised closed-loop poles of the baseline with the wrong
                           kappa_nominal, in closed form; :func:`numerical_poles` checks
                           them against a central-difference Jacobian of the engine's own
-                          closed-loop rates (``sim._closed_loop_rates``).
+                          closed-loop rates (:func:`needlesim.loop.kernel.closed_loop_rates`).
 - :func:`sweep`           poles x eps (and a Gamma sweep), batched, to DIR/sweep.md.
 
 Units: l in m, x in mm on figures and in tables (SI m in the CSV/JSON), angles in rad,
@@ -18,14 +18,14 @@ curvatures in 1/m.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from . import control as ctl
-from . import scenario as scen_mod
-from . import sim
+from .api import load
+from .loop.kernel import closed_loop_rates
+from .simulation import simulate
 
 CASES = {"baseline": "paper_baseline", "adaptive": "paper_adaptive"}
 
@@ -80,24 +80,25 @@ def baseline_poles_output_feedback(kappa, kn, gains, a, eps) -> np.ndarray:
     return np.linalg.eigvals(baseline_output_feedback_matrix(kappa, kn, gains, a, eps))
 
 
-def closed_loop_jacobian(batch: sim.Batch, h: float = 1e-7) -> np.ndarray:
-    """Central-difference Jacobian at p = 0 (and w_hat = 0) of the engine's closed loop.
+def closed_loop_jacobian(scenario, h: float = 1e-7) -> np.ndarray:
+    """Central-difference Jacobian at p = 0 (and w_hat = 0) of the simulator's own
+    continuous closed loop (:func:`needlesim.loop.kernel.closed_loop_rates`).
 
     State (x, beta, gamma) plus w_hat when there is an observer; th is held at
     kappa_nominal (the baseline). y, z, alpha do not enter the reduced dynamics.
     """
-    obs = batch.observer is not None
+    obs = scenario["observer"]["type"] == "high_gain"
     n = 6 if obs else 3
-    th = batch.kappa_nominal[:1].copy()
+    th = scenario["controller"]["kappa_nominal"]
+    rows = [0, 4, 5] + ([6, 7, 8] if obs else [])
 
-    def f(s):
-        q = np.zeros((1, 6))
-        q[0, [0, 4, 5]] = s[:3]
-        w = s[3:6][None] if obs else np.full((1, 3), np.nan)
-        b1 = _first(batch)
-        dq, dw, _, _ = sim._closed_loop_rates(b1, q, w, th, np.zeros((1, 3)), b1.kappa, False)
-        out = [dq[0, 0], dq[0, 4], dq[0, 5]]
-        return np.array(out + (list(dw[0]) if obs else []))
+    def f(d):
+        state = np.zeros(13)
+        state[[0, 4, 5]] = d[:3]
+        if obs:
+            state[6:9] = d[3:6]
+        state[9] = th
+        return closed_loop_rates(scenario, state)[rows]
 
     J = np.zeros((n, n))
     for j in range(n):
@@ -107,56 +108,31 @@ def closed_loop_jacobian(batch: sim.Batch, h: float = 1e-7) -> np.ndarray:
     return J
 
 
-def numerical_poles(batch: sim.Batch) -> np.ndarray:
-    return np.linalg.eigvals(closed_loop_jacobian(batch))
+def numerical_poles(scenario) -> np.ndarray:
+    return np.linalg.eigvals(closed_loop_jacobian(scenario))
 
 
-def _first(b: sim.Batch) -> sim.Batch:
-    """Run 0 of a batch as a batch of one (the engine functions are batched)."""
-    if b.n == 1:
-        return b
-    import dataclasses
-
-    def take(x):
-        return x[:1] if isinstance(x, np.ndarray) else x
-
-    params = ctl.ControlParams(
-        *(take(getattr(b.params, f)) for f in ("gains", "u_max", "beta_max", "gamma_max"))
-    )
-    obs = (
-        None
-        if b.observer is None
-        else ctl.HighGainObserver(take(b.observer.a), take(b.observer.eps))
-    )
-    fields = {f.name: take(getattr(b, f.name)) for f in dataclasses.fields(b)}
-    fields.update(n=1, params=params, observer=obs)
-    return sim.Batch(**fields)
+def load_case(name: str, overrides: dict | None = None):
+    """A paper case with Python-value overrides ({"observer.eps": 0.002, ...})."""
+    return load(name, overrides or {})
 
 
-def load_case(name: str, overrides: Sequence[str] = ()) -> scen_mod.Scenario:
-    return scen_mod.load(scen_mod.resolve(name), list(overrides))
-
-
-def linear_analysis(overrides: Sequence[str] = ()) -> dict:
+def linear_analysis(overrides: dict | None = None) -> dict:
     """Poles of the baseline (state and output feedback), formula and Jacobian."""
     s = load_case(CASES["baseline"], overrides)
     c, o = s["controller"], s["observer"]
     kappa, kn = s["needle"]["kappa"], c["kappa_nominal"]
     gains = ctl.gains_from_poles(c["poles"])
-    b_out = sim.Batch.from_scenarios([s])
-    s_state = load_case(
-        CASES["baseline"], list(overrides) + ["measurement.type=state", "observer.type=none"]
-    )
-    b_state = sim.Batch.from_scenarios([s_state])
+    s_state = s.replace(measurement={"type": "state"}, observer={"type": "none"})
     return {
         "kappa": kappa,
         "kappa_nominal": kn,
         "design_poles": np.asarray(c["poles"], float),
         "state_formula": _sort(baseline_poles_state_feedback(kappa, kn, gains)),
-        "state_jacobian": _sort(numerical_poles(b_state)),
+        "state_jacobian": _sort(numerical_poles(s_state)),
         "state_true_kappa": _sort(baseline_poles_state_feedback(kappa, kappa, gains)),
         "output_formula": _sort(baseline_poles_output_feedback(kappa, kn, gains, o["a"], o["eps"])),
-        "output_jacobian": _sort(numerical_poles(b_out)),
+        "output_jacobian": _sort(numerical_poles(s)),
         "observer_poles": _sort(np.roots([1.0, *o["a"]]) / o["eps"]),
     }
 
@@ -189,12 +165,9 @@ def max_w3_demand(kappa_model: float, p0, poles, length: float = 1.0) -> float:
 
 
 def _plt():
-    import matplotlib
+    from .plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def states_figure(path: Path, cols: dict, title: str) -> None:
@@ -238,11 +211,10 @@ def kappa_figure(path: Path, cols: dict, kappa: float, kn: float) -> None:
 
 
 def write_figures(out: Path, runs: dict) -> list[Path]:
-    """runs: {"baseline"|"adaptive": (scenario, RunResult)}. Returns the PNG paths."""
+    """runs: {"baseline"|"adaptive": Result}. Returns the PNG paths."""
     out = Path(out)
-    cb = runs["baseline"][1].run_columns(0)
-    sa, ra = runs["adaptive"]
-    ca = ra.run_columns(0)
+    cb = runs["baseline"].columns
+    sa, ca = runs["adaptive"].scenario, runs["adaptive"].columns
     paths = [
         out / "fig2_baseline_states.png",
         out / "fig3_adaptive_states.png",
@@ -376,10 +348,10 @@ def write_outputs(out: Path, runs: dict, summaries: dict, do_sweep: bool = False
     """Figures, paper_table.md, analysis.md (and sweep.md). Returns {what: path}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sa, ra = runs["adaptive"]
+    sa, ca = runs["adaptive"].scenario, runs["adaptive"].columns
     kappa, kn = sa["needle"]["kappa"], sa["controller"]["kappa_nominal"]
     paths = dict(zip(("fig2", "fig3", "fig4"), write_figures(out, runs), strict=True))
-    table = paper_table(summaries, ra.run_columns(0), kappa, kn)
+    table = paper_table(summaries, ca, kappa, kn)
     paths["table"] = out / "paper_table.md"
     paths["table"].write_text(table + "\n")
     paths["analysis"] = out / "analysis.md"
@@ -421,7 +393,7 @@ def analysis_markdown(an: dict) -> str:
             "State-feedback formula: s^3 + k3 s^2 + (r k2 + kappa^2 (1 - 1/r)) s + r k1. "
             "Output-feedback formula: eigenvalues of the 6x6 linearisation "
             "(`paper.baseline_output_feedback_matrix`). Jacobian: central differences of "
-            "`sim._closed_loop_rates` at p = 0.",
+            "`needlesim.loop.kernel.closed_loop_rates` at p = 0.",
         ]
     )
 
@@ -443,24 +415,31 @@ def classify(summary: dict, i: int) -> str:
     return "runaway" if fx >= 0.999 * mx else "not settled"
 
 
-def _batch_summary(name: str, overrides_list: list[list[str]]) -> dict:
-    scens = [load_case(name, o) for o in overrides_list]
-    r = sim.simulate(sim.Batch.from_scenarios(scens), record=[])
-    return r.summary
+def _batch_summary(name: str, overrides_list: list[dict]) -> dict:
+    """Summaries of one case under each overrides dict, as arrays over the list."""
+    results = simulate([load_case(name, o) for o in overrides_list], record=False)
+    sm = [r.summary for r in results]
+    return {
+        "settle_length": np.array([x.settle_length for x in sm]),
+        "nan_free": np.array([x.nan_free for x in sm]),
+        "max_abs": np.array([x.max_abs for x in sm]),
+        "final_abs": np.array([x.final_abs for x in sm]),
+        "final_kappa_hat": np.array([x.final_kappa_hat for x in sm]),
+    }
 
 
 def sweep(poles=SWEEP_POLES, eps=SWEEP_EPS, gammas=SWEEP_GAMMA) -> dict:
     """Batched runs of both paper scenarios over triple poles x eps, and of the
     adaptive one over Gamma in output and in state feedback. Returns the raw data."""
     grid = [(p, e) for p in poles for e in eps]
-    ovr = [[f"controller.poles=[{p},{p},{p}]", f"observer.eps={e}"] for p, e in grid]
+    ovr = [{"controller.poles": [p, p, p], "observer.eps": e} for p, e in grid]
     res = {"grid": grid, "poles": poles, "eps": eps, "gammas": gammas}
     for key, name in CASES.items():
         res[key] = _batch_summary(name, ovr)
-    state = ["measurement.type=state", "observer.type=none"]
-    g_ovr = [[f"controller.adaptation_gain={g}"] for g in gammas]
+    state = {"measurement.type": "state", "observer.type": "none"}
+    g_ovr = [{"controller.adaptation_gain": g} for g in gammas]
     res["gamma_output"] = _batch_summary(CASES["adaptive"], g_ovr)
-    res["gamma_state"] = _batch_summary(CASES["adaptive"], [o + state for o in g_ovr])
+    res["gamma_state"] = _batch_summary(CASES["adaptive"], [o | state for o in g_ovr])
     base = load_case(CASES["baseline"])
     res["demand"] = {
         p: (

@@ -48,7 +48,8 @@ aggregates.json, aggregates.md   statistics (see :func:`aggregate`)
 plots/*.png      histograms and settle length against each varied key
 
 Success of a run: it completed the insertion (no stop), its state stayed finite
-(``nan_free``) and it settled (``settle_length`` defined, see results.summary_dict).
+(``nan_free``) and it settled (``settle_length`` defined, see :class:`needlesim.Summary`); in a scene, reaching
+the target (``target_reached``) counts as completing it.
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import results, sim
+from .loop.result import write_trajectory
+from .simulation import simulate
 from . import scenario as scn
 from .errors import NeedlesimError, ScenarioError
 
@@ -87,14 +89,18 @@ SUMMARY_COLUMNS = (
     "kappa",
     "final_kappa_hat",
     "kappa_hat_error",
+    "final_kappa_hat_std",
     "saturated_length",
     "nan_free",
     "stopped_reason",
     "final_l",
+    "target_error",
+    "min_clearance",
     "success",
 )
 SUCCESS_RULE = (
-    "completed the insertion (stopped_reason = completed), nan_free, and settled "
+    "completed the insertion or reached the scene's target (stopped_reason = completed "
+    "or target_reached), nan_free, and settled "
     "(settle_length defined: |x| <= summary.settle_x_tol and |beta|, |gamma| <= "
     "summary.settle_angle_tol from then to the end)"
 )
@@ -120,7 +126,7 @@ class Vary:
 
 
 def _field(dotted: str) -> scn.Field:
-    section, key = scn._split(dotted)
+    section, key = scn.split_field(dotted)
     return scn.SCHEMA[section][key]
 
 
@@ -163,7 +169,7 @@ def parse_vary(text: str) -> Vary:
     if not m:
         raise _err(key, "not a field name; allowed: section.key or section.key[i]")
     dotted, index = m.group(1), m.group(2)
-    section, name = scn._split(dotted)
+    section, name = scn.split_field(dotted)
     if section not in scn.SCHEMA or (section == "" and name in scn.SCHEMA):
         allowed = ", ".join(sorted(k for k in scn.SCHEMA if k))
         raise _err(key, f"unknown section; allowed: {allowed}")
@@ -221,11 +227,19 @@ class SweepSpec:
     base_raw: dict = field(default_factory=dict, repr=False)
     base: scn.Scenario | None = field(default=None, repr=False)
 
+    source_sha256: str = ""
+
     @classmethod
     def build(cls, scenario_path, overrides, vary_texts, runs=None, chunk_size=200, record=()):
-        path = scn.resolve(str(scenario_path))
-        raw = scn.read_toml(path)
-        raw = scn.apply_overrides(raw, [scn.parse_override(o) for o in overrides], str(path))
+        """``scenario_path``: a file, a bundled name or a :class:`Scenario`."""
+        if isinstance(scenario_path, scn.Scenario):
+            path, raw0 = scenario_path.path, scenario_path.to_dict()
+            sha = hashlib.sha256(json.dumps(raw0, sort_keys=True).encode()).hexdigest()
+        else:
+            path = scn.resolve(str(scenario_path))
+            raw0 = scn.read_toml(path)
+            sha = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        raw = scn.apply_overrides(raw0, [scn.parse_override(o) for o in overrides], str(path))
         base = scn.validate(raw, str(path))
         varies = [parse_vary(t) for t in vary_texts]
         seen = set()
@@ -254,7 +268,7 @@ class SweepSpec:
             raise ScenarioError(
                 f"got run {bad[0]!r}; allowed: run indices 0 .. {runs - 1}", file="--record"
             )
-        return cls(str(path), list(overrides), varies, runs, chunk_size, record, raw, base)
+        return cls(str(path), list(overrides), varies, runs, chunk_size, record, raw, base, sha)
 
     @property
     def seed(self) -> int:
@@ -262,11 +276,10 @@ class SweepSpec:
 
     def identity(self) -> dict:
         """What a resume must match: arguments and the scenario file's content."""
-        digest = hashlib.sha256(Path(self.scenario_path).read_bytes()).hexdigest()
         return {
-            "format": 1,
+            "format": 2,
             "scenario": self.scenario_path,
-            "scenario_sha256": digest,
+            "scenario_sha256": self.source_sha256,
             "set": self.overrides,
             "vary": [v.text for v in self.varies],
             "runs": self.runs,
@@ -324,7 +337,7 @@ def run_raw(spec: SweepSpec, values: dict[str, list], pos: int, seed: int) -> di
     raw["seed"] = int(seed)
     for v in spec.varies:
         val = values[v.key][pos]
-        section, name = scn._split(v.field)
+        section, name = scn.split_field(v.field)
         dst = raw if section == "" else raw.setdefault(section, {})
         if v.is_list_field:
             if v.index is not None:
@@ -370,70 +383,67 @@ def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None
 # ----------------------------------------------------------------- one chunk
 
 
-def _structure(s: scn.Scenario):
-    m = s["measurement"]
-    dl = s["insertion"]["speed"] / m["rate"] if m["mode"] == "sampled" else m["step"]
-    keys = ("controller.type", "observer.type", "measurement.type", "measurement.mode")
-    return tuple(s.get_field(k) for k in keys) + (s["insertion"]["length"], dl)
-
-
-def _cell(v):
-    if isinstance(v, list):
-        return json.dumps(v)
-    return v
-
-
 def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[str, dict]:
     """Simulate chunk c; return its rows as CSV text (header included) and the
-    trajectories {run: columns} of the runs of ``spec.record`` in this chunk."""
+    trajectories {run: columns} of the runs of ``spec.record`` in this chunk.
+
+    The chunk's scenarios go through :func:`needlesim.simulate` as one list (it groups
+    them by structure), so run i here is exactly ``needlesim run`` of run i, a scene
+    scenario included."""
     runs = list(spec.chunk_runs(c))
     scenarios, seeds = build_scenarios(spec, runs, values)
-    groups: dict[tuple, list[int]] = {}
-    for pos, s in enumerate(scenarios):
-        groups.setdefault(_structure(s), []).append(pos)
-    rows: list[dict] = [dict() for _ in runs]
-    trajectories: dict[int, dict] = {}
-    for members in groups.values():
-        batch = sim.Batch.from_scenarios([scenarios[p] for p in members])
-        keep = [j for j, pos in enumerate(members) if runs[pos] in spec.record]
-        res = sim.simulate(batch, record=keep)
-        for j in keep:
-            trajectories[runs[members[j]]] = res.run_columns(j)
-        sm = res.summary
-        for j, pos in enumerate(members):
-            settle = float(sm["settle_length"][j])
-            reason = res.stopped_reason[j]
-            nan_free = bool(sm["nan_free"][j])
-            kappa = float(batch.kappa[j])
-            khat = float(sm["final_kappa_hat"][j])
-            row = rows[pos]
-            row.update(
-                settle_length=settle,
-                settled=not math.isnan(settle),
-                kappa=kappa,
-                final_kappa_hat=khat,
-                kappa_hat_error=khat - kappa,
-                saturated_length=float(sm["saturated_length"][j]),
-                nan_free=nan_free,
-                stopped_reason=reason,
-                final_l=float(sm["final_l"][j]),
-                success=(reason == "completed") and nan_free and not math.isnan(settle),
-            )
-            for k, name in enumerate(("x", "beta", "gamma")):
-                row[f"max_abs_{name}"] = float(sm["max_abs"][j, k])
-                row[f"final_abs_{name}"] = float(sm["final_abs"][j, k])
+    keep = [pos for pos, i in enumerate(runs) if i in spec.record]
+    results = simulate(scenarios, record=keep)
+    trajectories = {runs[pos]: results[pos].columns for pos in keep}
     header = ["run", "seed", *[v.key for v in spec.varies], *SUMMARY_COLUMNS]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     for pos, i in enumerate(runs):
-        r = rows[pos]
+        r = summary_row(results[pos])
         w.writerow(
             [i, int(seeds[pos])]
             + [_cell(values[v.key][pos]) for v in spec.varies]
             + [_fmt(r[k]) for k in SUMMARY_COLUMNS]
         )
     return buf.getvalue(), trajectories
+
+
+def summary_row(result) -> dict:
+    """One run's row of runs.csv (the columns of :data:`SUMMARY_COLUMNS`)."""
+    sm = result.summary
+    kappa = float(result.scenario["needle"]["kappa"])
+    row = dict(
+        settle_length=sm.settle_length,
+        settled=sm.settled,
+        kappa=kappa,
+        final_kappa_hat=sm.final_kappa_hat,
+        kappa_hat_error=sm.final_kappa_hat - kappa,
+        final_kappa_hat_std=sm.final_kappa_hat_std,
+        saturated_length=sm.saturated_length,
+        nan_free=sm.nan_free,
+        stopped_reason=sm.stopped_reason,
+        final_l=sm.final_l,
+        target_error=sm.target_error,
+        min_clearance=sm.min_clearance,
+        success=is_success(sm),
+    )
+    for k, name in enumerate(("x", "beta", "gamma")):
+        row[f"max_abs_{name}"] = sm.max_abs[k]
+        row[f"final_abs_{name}"] = sm.final_abs[k]
+    return row
+
+
+def is_success(sm) -> bool:
+    """See :data:`SUCCESS_RULE`."""
+    ok_stop = sm.stopped_reason == "completed" or sm.stopped_reason == "target_reached"
+    return ok_stop and sm.nan_free and sm.settled
+
+
+def _cell(v):
+    if isinstance(v, list):
+        return json.dumps(v)
+    return v
 
 
 def _fmt(v):
@@ -537,7 +547,7 @@ def run_sweep(
             folder = out / "trajectories"
             folder.mkdir(exist_ok=True)
             tmp = folder / f"run_{i:06d}.csv.tmp{os.getpid()}"
-            results.write_trajectory(tmp, cols)
+            write_trajectory(tmp, cols)
             os.replace(tmp, folder / f"run_{i:06d}.csv")
         _write_atomic(_chunk_path(out, c), text)
         if progress:

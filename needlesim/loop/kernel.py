@@ -187,6 +187,21 @@ def _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d
             _rk4(i, S, kap, est, ctrl, P, h, ks, sv, tmp)
 
 
+def closed_loop_rates(scenario, state) -> np.ndarray:
+    """d/dl of a scenario's continuous closed loop at ``state`` = (x, y, z, alpha, beta,
+    gamma, w_hat (3), th, zeta (3)): the kernel's own equations, for analysis (e.g. a
+    numerical Jacobian). The true kappa is needle.kappa."""
+    from .. import controllers, estimators
+    from .batch import Batch
+
+    b = Batch.from_scenarios([scenario])
+    est = estimators.REGISTRY[b.observer].kernel_code
+    ctrl = controllers.REGISTRY[b.controller].kernel_code
+    out = np.empty(13)
+    _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, b.params, 0, out)
+    return out
+
+
 def _segment(k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d0,
              P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Advance every active run through control steps k0 .. k1-1, state in place.

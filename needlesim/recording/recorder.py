@@ -11,16 +11,15 @@ import numpy as np
 import rerun as rr
 
 from needlesim.kinematics import quat_from_euler
+from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 
 from .blueprint import _join, make_blueprint
 from .scene import scene_archetypes
 from .sinks import close_stream, open_stream
 
-REQUIRED_COLUMNS = (
-    "step", "l", "x", "y", "z", "alpha", "beta", "gamma",
-    "u", "kappa", "kappa_hat", "x_hat", "beta_hat", "gamma_hat",
-)  # fmt: skip
-OPTIONAL_COLUMNS = ("layer", "min_clearance")
+#: The trajectory columns a recording needs (the core ones up to the estimates).
+REQUIRED_COLUMNS = COLUMNS[: COLUMNS.index("gamma_hat") + 1]
+OPTIONAL_COLUMNS = SCENE_COLUMNS
 
 # (true column, estimate column or None, entity below plots/)
 _STATE_SERIES = (

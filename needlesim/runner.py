@@ -1,0 +1,112 @@
+"""One scenario to files: what ``needlesim run`` does, as a function.
+
+:func:`run` loads nothing and prints nothing: it simulates a scenario through
+:func:`needlesim.simulate`, writes ``trajectory.csv``, ``summary.json`` and the kept
+imaging frames (:meth:`needlesim.Result.save`) and, given Rerun sink flags, a Rerun
+recording streamed live as the run goes. Whatever stops the run (an event, Ctrl-C in
+"stop" mode, a viewer that goes away), the rows computed so far are written.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .errors import NeedlesimError
+from .loop.result import Result
+from .simulation import environment_for, simulate
+
+
+def prepare_out(out: Path, field: str = "--out") -> Path:
+    """Create the results folder before any work, so a bad folder fails at once."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NeedlesimError(
+            "exists and is not a folder; allowed: a folder path", file=str(out), field=field
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise NeedlesimError(
+            f"cannot be created ({exc.strerror}); allowed: a writable folder path",
+            file=str(out),
+            field=field,
+        ) from None
+    return out
+
+
+def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | None = None,
+        engine: str = "auto", interrupt: str = "stop") -> Result:  # fmt: skip
+    """Simulate ``scenario`` and write its files into ``out``; returns the Result.
+
+    ``sinks``: parsed Rerun flags (:func:`needlesim.recording.add_sink_args`) to record
+    the run (``out/run.rrd`` by default) and stream it live; None records nothing.
+    ``warn`` is called with each viewer warning (an unreachable viewer never stops a run).
+    """
+    warn = warn or (lambda _message: None)
+    out = prepare_out(Path(out))
+    from .loop.batch import Batch
+
+    steps = Batch.from_scenarios([scenario]).steps
+    env = environment_for(scenario, steps)
+    rec = on_rows = None
+    try:
+        if sinks is not None:
+            from . import recording
+
+            cams = env.camera_names if env is not None else []
+            rec = recording.Recorder.from_args(
+                sinks, out, camera_names=cams, recording_name=scenario["name"]
+            )
+            for w in rec.warnings:
+                warn(w)
+            if env is not None:
+                rec.log_scene(env.scene.model, env.scene.data)
+            on_rows = _Throttled(rec.log_chunk)
+        result = simulate(scenario, on_rows=on_rows, interrupt=interrupt, engine=engine,
+                          environment=env)  # fmt: skip
+        if on_rows is not None:
+            on_rows.flush()  # every row before the frames and events that refer to them
+        result.save(out)
+        if rec is not None:
+            rec.log_events([(e.step, e.l, e.event) for e in result.summary.events])
+            if result.frames:
+                rec.log_frames(result.frames)
+    finally:  # what was computed stays in the file, whatever stopped the run
+        if env is not None:
+            env.close()
+        if rec is not None:
+            try:
+                on_rows.flush()
+            finally:
+                for w in rec.close():
+                    warn(w)
+    return result
+
+
+class _Throttled:
+    """Forward rows to the recorder at most every ``period`` s of wall time.
+
+    A live viewer needs a few updates a second, not one per chunk of rows; every send
+    costs a fixed few ms, which would dominate a run of a few ms (the kernel).
+    """
+
+    def __init__(self, log_chunk, period: float = 0.25):
+        self.log_chunk, self.period = log_chunk, period
+        self.pending: list[dict] = []
+        self.last = time.monotonic()
+
+    def __call__(self, start, stop, cols) -> None:
+        self.pending.append({k: np.array(v) for k, v in cols.items()})
+        if time.monotonic() - self.last >= self.period:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            rows = {k: np.concatenate([p[k] for p in self.pending]) for k in self.pending[0]}
+            self.log_chunk(rows)
+            self.pending = []  # only once sent: a failed send can be flushed again
+        self.last = time.monotonic()
