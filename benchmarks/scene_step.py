@@ -3,11 +3,13 @@
 Run: MUJOCO_GL=egl .venv/bin/python benchmarks/scene_step.py [--repeat R]
 
 Everything is measured in this one run, so the ratios hold on a noisy machine:
-- baseline: the core closed loop (``sim.simulate``) on the obstacle scenario with no
-  scene (homogeneous tissue, position + Gaussian noise), per control step;
+- baseline: the core closed loop (``needlesim.simulate``, the compiled kernel) on the
+  obstacle scenario with no scene (homogeneous tissue, position + Gaussian noise), per
+  control step; and the same on the per-step driver (``engine="steps"``), which is
+  what runs the parts that are Python code;
 - the same scenario inside the MuJoCo scene (mocap write, layer lookup, clearances,
   events) without imaging, then with analytic imaging;
-- the pieces alone: one kinematics step, Scene.set_tip_pose + layer_at + clearances,
+- the pieces alone: one kinematics step, Scene.set_tip_pose + Scene.probe,
   one analytic imaging frame, one rendered imaging frame (two 640x480 renders + segmentation).
 """
 
@@ -21,12 +23,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
+import needlesim  # noqa: E402
 from needlesim import kinematics as kin  # noqa: E402
-from needlesim import scenario, scene_loop, sim  # noqa: E402
 from needlesim.imaging import Imager  # noqa: E402
 from needlesim.scene import MODELS_DIR, Scene  # noqa: E402
 
-SCEN = scenario.bundled_dir() / "obstacles_offplane.toml"
+SCEN = "obstacles_offplane"
 
 
 def best_of(fn, repeat: int) -> float:
@@ -38,14 +40,14 @@ def best_of(fn, repeat: int) -> float:
     return min(times)
 
 
-def loop_cost(overrides: list[str], repeat: int) -> tuple[float, int]:
-    s = scenario.load(SCEN, overrides)
-    b = sim.Batch.from_scenarios([s])
+def loop_cost(overrides: dict, repeat: int, engine: str = "auto") -> tuple[float, int]:
+    s = needlesim.load(SCEN, overrides)
+    rows = len(needlesim.simulate(s, engine=engine)["l"])  # also compiles / loads
 
     def go():
-        sim.simulate(b, scene_loop.environment_for(s, 1, b.steps))
+        needlesim.simulate(s, engine=engine)
 
-    return best_of(go, repeat) / (b.steps + 1), b.steps + 1
+    return best_of(go, repeat) / rows, rows
 
 
 def per_call(fn, n: int) -> float:
@@ -61,20 +63,19 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
 
-    base, steps = loop_cost(
-        ["scene.model=", "imaging.mode=none", "imaging.save_frames=0", "measurement.noise=3e-4"],
-        args.repeat,
-    )
+    plain = {"scene.model": "", "imaging.mode": "none", "imaging.save_frames": 0,
+             "measurement.noise": 3e-4}  # fmt: skip
+    base, steps = loop_cost(plain, args.repeat)
+    stepper, _ = loop_cost(plain, args.repeat, engine="steps")
     scene_only, _ = loop_cost(
-        ["imaging.mode=none", "imaging.save_frames=0", "measurement.noise=3e-4"], args.repeat
+        {"imaging.mode": "none", "imaging.save_frames": 0, "measurement.noise": 3e-4}, args.repeat
     )
-    scene_img, _ = loop_cost(["imaging.save_frames=0"], args.repeat)
+    scene_img, _ = loop_cost({"imaging.save_frames": 0}, args.repeat)
 
     scene = Scene.from_file(MODELS_DIR / "scene_obstacles.xml")
     pts = np.column_stack(
         [np.linspace(-0.01, 0.01, 200), np.linspace(-0.05, 0.0, 200), np.linspace(0.01, 0.3, 200)]
     )
-    R = np.eye(3)
     quat, p = kin.pose_from_coordinates([0.003, 0, 0.005, 0, 0.15, 0])
 
     def kin_step(i):
@@ -82,9 +83,8 @@ def main() -> None:
 
     def scene_step(i):
         q = pts[i % len(pts)]
-        scene.set_tip_pose(R, q)
-        scene.layer_at(q)
-        scene.clearances(q)
+        scene.set_tip_pose(quat[0], q)
+        scene.probe(q)
 
     t_kin = per_call(kin_step, 2000)
     t_scene = per_call(scene_step, 2000)
@@ -97,11 +97,12 @@ def main() -> None:
     print(f"obstacle scenario, {steps} control steps, best of {args.repeat}")
     print(f"{'what':58s} {'per step':>12s} {'x core loop':>12s}")
     rows = [
-        ("core closed loop, no scene (baseline)", base),
+        ("core closed loop, no scene (baseline, kernel)", base),
+        ("core closed loop, no scene, per-step driver", stepper),
         ("closed loop in the MuJoCo scene, no imaging", scene_only),
         ("closed loop in the scene, analytic imaging", scene_img),
         ("  one kinematics step (kin.step, N = 1)", t_kin),
-        ("  scene queries: set_tip_pose + layer_at + clearances", t_scene),
+        ("  scene queries: set_tip_pose + probe (layer, clearances)", t_scene),
         ("  one analytic imaging frame (project, noise, triangulate)", t_analytic),
         ("  one rendered imaging frame (2 x 640x480 + segmentation)", t_render),
     ]

@@ -59,8 +59,9 @@ def simulate(
         depend on it. Keep 1 inside worker processes.
     interrupt : what Ctrl-C does: "raise" (default) lets it propagate; "stop" ends the
         runs on a finished row with stopped_reason "interrupted" and returns them.
-    environment : a prebuilt environment for a single scenario (e.g. a scene the caller
-        has already logged to a recording); built from the scenario by default.
+    environment : a prebuilt environment (see :mod:`needlesim.loop.environment`) for
+        scenarios of one batch, e.g. a scene the caller has already logged to a
+        recording, or a custom one; built from the scenarios by default.
     """
     if interrupt not in ("raise", "stop"):
         raise ValueError(f"interrupt must be 'raise' or 'stop', not {interrupt!r}")
@@ -70,8 +71,9 @@ def simulate(
     scens = [scenarios] if single else list(scenarios)
     if not scens:
         return []
-    if environment is not None and len(scens) != 1:
-        raise ValueError("environment= needs exactly one scenario")
+    batches = group(scens)
+    if environment is not None and len(batches) != 1:
+        raise ValueError("environment= needs scenarios of one batch (one structure)")
     if record is True:
         keep = set(range(len(scens)))
     elif record is False:
@@ -80,7 +82,7 @@ def simulate(
         keep = {int(i) for i in record}
     out: list[Result | None] = [None] * len(scens)
     with StopFlag(interrupt == "stop") as stop:
-        for members in group(scens):
+        for members in batches:
             b = Batch.from_scenarios([scens[i] for i in members])
             rec_idx = [j for j, i in enumerate(members) if i in keep]
             rows_cb = on_rows if members[0] == 0 else None
@@ -110,6 +112,8 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
         and ctrl.kernel_code is not None
         and b.latency_steps == 0
     )
+    if engine == "steps" and b.mode == "continuous":
+        raise ValueError("the per-step driver runs the sampled mode; the kernel the continuous")
     if b.mode == "continuous" and not compiled:
         raise NeedlesimError(
             "the continuous mode runs on the compiled kernel only (homogeneous tissue, "

@@ -1,0 +1,293 @@
+"""The one closed loop: both drivers, batches, streaming, stops and the noise stream."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+import numpy as np
+import pytest
+
+import needlesim
+from needlesim import noise
+from needlesim.loop.environment import Homogeneous, Query
+
+
+def _scen(name="paper_adaptive", **over):
+    return needlesim.load(name, over)
+
+
+def _varied(name, mode, n, length, noisy):
+    """n scenarios that differ in every number a batch may vary."""
+    rng = np.random.default_rng(7)
+    out = []
+    for i in range(n):
+        over = {
+            "measurement.mode": mode,
+            "insertion.length": length,
+            "needle.kappa": float(rng.uniform(4, 8)),
+            "controller.kappa_nominal": float(rng.uniform(3, 7)),
+            "initial.x": float(rng.uniform(-2e-3, 2e-3)),
+            "initial.beta": float(rng.uniform(-0.3, 0.3)),
+            "initial.gamma": float(rng.uniform(-1, 1)),
+            "observer.eps": float(rng.uniform(0.004, 0.008)),
+            "controller.poles": [float(-rng.uniform(15, 35))] * 3,
+            "seed": int(rng.integers(0, 2**62)),
+        }
+        if noisy:
+            over["measurement.noise"] = float(rng.uniform(0, 2e-6)) if i else 0.0
+        out.append(needlesim.load(name, over))
+    return out
+
+
+def assert_same(a: needlesim.Result, b: needlesim.Result, rtol=0.0, atol=0.0):
+    """Columns and summary equal (exactly, by default)."""
+    assert a.columns.keys() == b.columns.keys()
+    for k in a.columns:
+        np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
+    da, db = a.summary.to_dict(), b.summary.to_dict()
+    assert da.keys() == db.keys()
+    for k in da:
+        if isinstance(da[k], float):
+            np.testing.assert_allclose(da[k], db[k], rtol=rtol, atol=atol, err_msg=k)
+        else:
+            assert da[k] == db[k] or rtol or atol, k
+
+
+CASES = [
+    ("paper_adaptive", "sampled", True),
+    ("paper_baseline", "sampled", True),
+    ("paper_adaptive", "continuous", False),
+    ("paper_baseline", "continuous", False),
+]
+
+
+@pytest.mark.parametrize(("name", "mode", "noisy"), CASES)
+def test_kernel_batch_run_equals_single_run_bitwise(name, mode, noisy):
+    # The kernel computes each run with the same scalar code from its own inputs,
+    # so equality is exact (no tolerance).
+    scens = _varied(name, mode, 6, 0.05, noisy)
+    batch = needlesim.simulate(scens, engine="kernel")
+    for s, r in zip(scens, batch, strict=True):
+        assert_same(r, needlesim.simulate(s, engine="kernel"))
+
+
+@pytest.mark.parametrize(("name", "noisy"), [("paper_adaptive", True), ("paper_baseline", True)])
+def test_the_two_drivers_give_bit_identical_runs(name, noisy):
+    # Both drivers call the same compiled equations (needlesim.core) in the same order,
+    # so a sampled run is the same to the last bit on either (no tolerance). The
+    # per-step driver is the one that runs scenes, the EKF and latency.
+    scens = _varied(name, "sampled", 3, 0.03, noisy)
+    kern = needlesim.simulate(scens, engine="kernel")
+    steps = needlesim.simulate(scens, engine="steps")
+    for a, b in zip(kern, steps, strict=True):
+        assert_same(a, b)
+    for s, b in zip(scens, steps, strict=True):  # and batched = alone on the per-step driver
+        assert_same(b, needlesim.simulate(s, engine="steps"))
+
+
+def test_paper_case_unchanged_settle_and_estimate():
+    # Reference values of the first engine (numpy, before the kernel existed) on the
+    # paper case with the parameters the scenario had then: settled 0.2312 m, kappa_hat
+    # 3.85545982. The settle point is a grid row, so it is exact; kappa_hat moved only by
+    # rounding through the rewrites (measured 4e-12), 5e-9 leaves room for libm.
+    old = {
+        "controller.poles": [-25, -25, -25],
+        "observer.eps": 0.005,
+        "controller.gamma_max": 1.3,
+        "controller.adaptation_gain": 100.0,
+        "insertion.length": 0.3,
+    }
+    r = needlesim.simulate(_scen().replace(old))
+    assert r.summary.settle_length == pytest.approx(0.2312, abs=1e-12)
+    assert r.summary.final_kappa_hat == pytest.approx(3.85545982, abs=5e-9)
+
+
+@pytest.mark.parametrize("engine", ["kernel", "steps"])
+def test_record_subset_and_streaming(engine):
+    scens = _varied("paper_adaptive", "sampled", 5, 0.03, True)
+    full = needlesim.simulate(scens, engine=engine)
+    none = needlesim.simulate(scens, record=False, engine=engine)
+    assert all(r.columns is None for r in none)
+    for a, b in zip(full, none, strict=True):
+        assert a.summary.to_dict() == b.summary.to_dict()
+    got = []
+    part = needlesim.simulate(scens, record=[3, 0], engine=engine, chunk=40,
+                              on_rows=lambda a, z, c: got.append((a, z, c)))  # fmt: skip
+    assert [r.columns is not None for r in part] == [True, False, False, True, False]
+    assert_same(full[3], part[3])
+    n_rows = len(full[0]["l"])
+    assert got[0][0] == 0 and got[-1][1] == n_rows
+    assert all(g[1] == h[0] for g, h in zip(got, got[1:], strict=False))
+    np.testing.assert_array_equal(np.concatenate([c["x"] for _, _, c in got]), full[0]["x"])
+
+
+class _StopRunZeroAt(Homogeneous):
+    """Homogeneous tissue that raises an event for run 0 at one step: a Python
+    environment, so it runs on the per-step driver."""
+
+    compiled = False
+
+    def __init__(self, kappa, step):
+        super().__init__(kappa)
+        self.step = step
+
+    def query(self, k, quat, pos, active):
+        return Query(self.kappa, {}, [(0, "test_stop")] if k == self.step else [])
+
+
+def test_a_custom_environment_runs_and_a_stopped_run_keeps_its_state_in_any_batch():
+    scens = _varied("paper_adaptive", "sampled", 3, 0.1, True)
+    kappas = np.array([s.needle.kappa for s in scens])
+    alone = needlesim.simulate(scens[0], environment=_StopRunZeroAt(kappas[:1], 300))
+    batch = needlesim.simulate(scens, environment=_StopRunZeroAt(kappas, 300))
+    assert alone.summary.stopped_reason == batch[0].summary.stopped_reason == "test_stop"
+    assert len(alone["l"]) == len(batch[0]["l"]) == 301
+    assert alone.summary.events == (needlesim.Event(300, float(alone["l"][-1]), "test_stop"),)
+    assert_same(alone, batch[0])  # summaries included: bit-identical
+    # The others completed, unaffected: the same as without the custom environment.
+    assert_same(batch[1], needlesim.simulate(scens[1]))
+    # The frozen estimate is the one in the stop row.
+    assert alone.summary.final_kappa_hat == alone["kappa_hat"][-1]
+    with pytest.raises(ValueError, match="kernel"):
+        needlesim.simulate(scens[0], environment=_StopRunZeroAt(kappas[:1], 3), engine="kernel")
+
+
+def test_settle_and_saturated_lengths_match_an_independent_count():
+    s = _scen(**{"measurement": {"mode": "sampled"}, "controller": {"u_max": 40.0},
+                 "insertion": {"length": 0.4}})  # fmt: skip
+    r = needlesim.simulate(s)
+    c = r.columns
+    # Saturated length: the steps taken with |u| = u_max, each as long as the next step.
+    steps = np.diff(c["l"])
+    sat = np.abs(c["u"][:-1]) >= 40.0 * (1 - 1e-9)
+    assert sat.any()
+    assert r.summary.saturated_length == pytest.approx(steps[sat].sum(), rel=1e-12)
+    # Settle length: the row after the last one outside the tolerance, if the tolerance
+    # then holds for at least summary.settle_hold to the end.
+    bad = (np.abs(c["x"]) > s.summary.settle_x_tol) | (
+        np.maximum(np.abs(c["beta"]), np.abs(c["gamma"])) > s.summary.settle_angle_tol
+    )
+    last_bad = np.flatnonzero(bad).max()
+    expected = c["l"][last_bad + 1] if last_bad + 1 < len(c["l"]) else np.nan
+    if c["l"][-1] - expected < s.summary.settle_hold:
+        expected = np.nan
+    np.testing.assert_equal(r.summary.settle_length, expected)
+    assert np.isfinite(expected)
+    # A hold longer than what is left after that point makes the same run "never settled".
+    s2 = s.replace(summary={"settle_hold": float(c["l"][-1] - expected + 1e-3)})
+    assert not needlesim.simulate(s2).summary.settled
+
+
+def test_kernel_threads_give_the_same_numbers():
+    scens = _varied("paper_adaptive", "sampled", 8, 0.02, True)
+    one = needlesim.simulate(scens, engine="kernel")
+    two = needlesim.simulate(scens, engine="kernel", threads=2)
+    for a, b in zip(one, two, strict=True):
+        assert_same(a, b)
+
+
+@pytest.mark.parametrize(
+    "engine, mode, step", [("kernel", "continuous", 1e-7), ("steps", "sampled", 1e-5)]
+)
+def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, mode, step):
+    # Long enough (seconds) that the signal, sent from another thread after 0.5 s, lands
+    # mid-run; record=False keeps memory small. The kernel sees it between segments,
+    # the per-step driver between steps.
+    rate = 1e-3 / step  # sampled: the control step is speed / rate
+    scens = [s.replace(measurement={"step": step, "rate": rate}) for s in
+             _varied("paper_adaptive", mode, 2, 0.3 if mode == "continuous" else 3.0, False)]  # fmt: skip
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        r = needlesim.simulate(scens, record=False, engine=engine, interrupt="stop")
+    finally:
+        timer.cancel()
+    assert [x.summary.stopped_reason for x in r] == ["interrupted"] * 2
+    final_l = r[0].summary.final_l
+    assert 0 < final_l < scens[0].insertion.length and r[1].summary.final_l == final_l
+    k = round(final_l / step)
+    assert final_l == pytest.approx(k * step, rel=1e-12)
+    # The summary is exactly that of the same runs inserted only that far.
+    short = needlesim.simulate([s.replace(insertion={"length": final_l}) for s in scens],
+                               record=False, engine=engine)  # fmt: skip
+    for a, b in zip(r, short, strict=True):
+        da, db = a.summary.to_dict(), b.summary.to_dict()
+        for key in ("max_abs", "final_abs", "final_kappa_hat", "saturated_length", "final_l"):
+            assert da[key] == db[key], key
+
+
+# ----------------------------------------------------------------- noise stream
+
+
+def test_philox_known_answers():
+    # Random123 kat_vectors for philox4x32-10.
+    cases = [
+        ((0, 0, 0, 0), (0, 0), (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),
+        ((0xFFFFFFFF,) * 4, (0xFFFFFFFF,) * 2, (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)),
+        (
+            (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344),
+            (0xA4093822, 0x299F31D0),
+            (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1),
+        ),
+    ]
+    for ctr, key, want in cases:
+        assert tuple(int(v) for v in noise.philox4x32(*ctr, *key)) == want
+
+
+def test_noise_same_stream_whatever_the_batch_or_block():
+    seeds = np.array([0, 1, 12345, 2**40 + 3, 2**62 + 11])
+    for gen in (
+        lambda s, a, b: noise.standard_normal(s, np.arange(a, b, dtype=np.uint64)),
+        noise.standard_normal_compiled,
+    ):
+        full = gen(seeds, 0, 300)
+        # one run alone, any split of the draws into blocks, any order of runs
+        for i, s in enumerate(seeds):
+            alone = np.concatenate(
+                [gen([s], a, b)[0] for a, b in ((0, 7), (7, 8), (8, 150), (150, 300))]
+            )
+            np.testing.assert_array_equal(alone, full[i])
+        np.testing.assert_array_equal(gen(seeds[::-1], 0, 300)[::-1], full)
+    # NoiseStream (the compiled generator) with different block sizes and batches
+    sig = np.array([1.0, 2.0, 0.0, 0.5, 3.0])
+    a = noise.NoiseStream(seeds, sig, block=13)
+    b = noise.NoiseStream(seeds[[4, 1]], sig[[4, 1]], block=256)
+    for d in range(0, 300, 17):
+        np.testing.assert_array_equal(a.at(d), full[:, d] * sig)
+        np.testing.assert_array_equal(b.at(d), full[[4, 1], d] * sig[[4, 1]])
+    assert not a.at(5)[2]  # sigma 0 gives exact zero
+
+
+def test_compiled_noise_is_the_numpy_reference():
+    # Integer words: identical (Random123 known answers again, compiled).
+    want = (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1)
+    ctr = (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344, 0xA4093822, 0x299F31D0)
+    assert tuple(int(v) for v in noise.philox_words_nb(*ctr)) == want
+    # Normals: numpy's SIMD log/cos and libm's may differ in the last bit or two, so
+    # allow 1e-15 absolute on values of magnitude < 6 (a few ulp).
+    seeds = np.array([0, 7, 2**62 + 11])
+    ref = noise.standard_normal(seeds, np.arange(3, 5000, dtype=np.uint64))
+    np.testing.assert_allclose(noise.standard_normal_compiled(seeds, 3, 5000), ref, rtol=0,
+                               atol=1e-15)  # fmt: skip
+
+
+def test_noise_is_standard_normal():
+    z = noise.standard_normal(np.arange(20), np.arange(10_000, dtype=np.uint64)).ravel()
+    # 2e5 samples: the standard error of the mean is 2.2e-3 and of the variance 3.2e-3;
+    # 5 standard errors make a false failure ~1e-6 likely.
+    assert abs(z.mean()) < 5 * 2.3e-3
+    assert abs(z.var() - 1.0) < 5 * 3.2e-3
+    assert abs(np.mean(np.abs(z) > 1.96) - 0.05) < 5 * 4.9e-4
+    # different seeds are uncorrelated
+    c = np.corrcoef(noise.standard_normal([1, 2], np.arange(50_000, dtype=np.uint64)))[0, 1]
+    assert abs(c) < 5 / np.sqrt(50_000)
+
+
+def test_noise_enters_the_loop_per_seed():
+    # Same seed in two positions of a batch: same trajectory; another seed: not.
+    s = _scen(**{"measurement": {"mode": "sampled", "noise": 1e-6}, "insertion": {"length": 0.02}})
+    r = needlesim.simulate([s, s.replace(seed=5), s])
+    np.testing.assert_array_equal(r[0]["u"], r[2]["u"])
+    assert np.abs(r[0]["u"] - r[1]["u"]).max() > 0
