@@ -59,7 +59,7 @@ def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None
     """
     import tempfile
 
-    from . import sweep as sw
+    from . import montecarlo as sw
 
     texts = [f"{k}={v}" for k, v in vary.items()] if isinstance(vary, Mapping) else list(vary)
     spec = sw.SweepSpec.build(base, [], texts, runs, chunk_size, ())

@@ -98,7 +98,7 @@ def recording_args(parser: argparse.ArgumentParser) -> None:
 def cmd_sweep(args) -> int:
     from tqdm import tqdm
 
-    from . import sweep
+    from . import montecarlo as sweep
     from .errors import ScenarioError
 
     record = []

@@ -307,6 +307,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 
 
+def _planar_table(table, scenario: dict, file: str) -> dict:
+    """The ``[planar]`` table: validated by the planar problem it describes."""
+    from .planning.problem import PlanarProblem
+
+    PlanarProblem.from_table(table, scenario["needle"]["kappa"], file)
+    return copy.deepcopy(table)
+
+
+#: Free-form tables validated as a whole (not field by field): name -> check(table,
+#: the validated scenario so far, file) -> the table to keep. Absent: {}.
+TABLES = {"planar": _planar_table}
+
+
 class Section(Mapping):
     """One read-only table of a scenario: ``s.controller.poles`` or ``s["controller"]["poles"]``."""
 
@@ -338,7 +351,19 @@ class Section(Mapping):
 
 
 def _freeze(v):
-    return tuple(v) if isinstance(v, list) else v
+    if isinstance(v, list):
+        return tuple(_freeze(x) for x in v)
+    if isinstance(v, dict):
+        return Section({k: _freeze(x) for k, x in v.items()})
+    return v
+
+
+def _thaw(v):
+    if isinstance(v, tuple):
+        return [_thaw(x) for x in v]
+    if isinstance(v, Section):
+        return {k: _thaw(x) for k, x in v.items()}
+    return copy.deepcopy(v)
 
 
 class Scenario(Mapping):
@@ -397,12 +422,8 @@ class Scenario(Mapping):
 
     def to_dict(self) -> dict:
         """Plain nested dict (lists, not tuples): what summary.json records."""
-
-        def thaw(v):
-            return list(v) if isinstance(v, tuple) else copy.deepcopy(v)
-
         return {
-            k: ({kk: thaw(vv) for kk, vv in v.items()} if isinstance(v, dict) else thaw(v))
+            k: ({kk: _thaw(vv) for kk, vv in v.items()} if isinstance(v, dict) else _thaw(v))
             for k, v in self._data.items()
         }
 
@@ -628,12 +649,16 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
         raise ScenarioError("expected a table", file=file)
     out: dict = {}
     for key in raw:
+        if key in TABLES:
+            continue
         if key in SCHEMA and key != "":
             if not isinstance(raw[key], dict):
                 raise ScenarioError(f"expected a [{key}] table", file=file, field=key)
             continue
         if key not in SCHEMA[""]:
-            sections = ", ".join(sorted(k for k in SCHEMA if k)) + ", " + ", ".join(SCHEMA[""])
+            sections = ", ".join(sorted([*(k for k in SCHEMA if k), *TABLES])) + ", " + ", ".join(
+                SCHEMA[""]
+            )
             raise ScenarioError(f"unknown key; allowed: {sections}", file=file, field=key)
     for section, fields in SCHEMA.items():
         src = raw if section == "" else raw.get(section, {})
@@ -652,6 +677,8 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
             value = src[key] if key in src else copy.deepcopy(field.default)
             dst[key] = _check_value(file, dotted, field, value)
     _cross_checks(out, file)
+    for key, check in TABLES.items():
+        out[key] = check(raw[key], out, file) if raw.get(key) else {}
     return Scenario(out, file)
 
 
@@ -673,6 +700,9 @@ def apply_overrides(raw: dict, overrides: list[tuple[str, Any]], file: str) -> d
     raw = copy.deepcopy(raw)
     for dotted, value in overrides:
         section, key = split_field(dotted)
+        if section == "" and key in TABLES:
+            raw[key] = copy.deepcopy(value)
+            continue
         if section not in SCHEMA or (section == "" and key in SCHEMA):
             allowed = ", ".join(sorted(k for k in SCHEMA if k))
             raise ScenarioError(f"unknown section; allowed: {allowed}", file=file, field=dotted)

@@ -32,6 +32,34 @@ def environment_for(scenario, steps: int):
     return scene_env(scenario, steps)
 
 
+def engines_for(scenario) -> list[str]:
+    """The engines that can run a scenario: "kernel" (homogeneous tissue, high-gain or
+    no observer, no latency), "steps" (the sampled mode)."""
+    b = Batch.from_scenarios([scenario])
+    out = []
+    if _compiled(b, None if not scenario["scene"]["model"] else _PYTHON_ENV):
+        out.append("kernel")
+    if b.mode == "sampled":
+        out.append("steps")
+    return out
+
+
+class _PythonEnvironment:
+    compiled = False
+
+
+_PYTHON_ENV = _PythonEnvironment()
+
+
+def _compiled(b: Batch, env) -> bool:
+    return (
+        (env is None or env.compiled)
+        and estimators.REGISTRY[b.observer].kernel_code is not None
+        and controllers.REGISTRY[b.controller].kernel_code is not None
+        and b.latency_steps == 0
+    )
+
+
 def simulate(
     scenarios: Scenario | Sequence[Scenario],
     *,
@@ -106,12 +134,7 @@ def simulate(
 def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) -> list[Result]:
     env = env if env is not None else Homogeneous(b.params.kappa)
     est, ctrl = estimators.build(b), controllers.build(b)
-    compiled = (
-        env.compiled
-        and est.kernel_code is not None
-        and ctrl.kernel_code is not None
-        and b.latency_steps == 0
-    )
+    compiled = _compiled(b, env)
     if engine == "steps" and b.mode == "continuous":
         raise ValueError("the per-step driver runs the sampled mode; the kernel the continuous")
     if b.mode == "continuous" and not compiled:

@@ -102,6 +102,98 @@ def connection_segment(state, target, kappa, checker: ArcChecker) -> Segment | N
     return Segment(s, direction, duty)
 
 
+def controls_of(duty_cycles, kappa):
+    """(direction, duty) pairs: both directions per duty cycle, one straight control for 1."""
+    controls = []
+    for d in duty_cycles:
+        d = float(d)
+        if not 0.0 <= d <= 1.0:
+            raise ValueError(f"duty cycle {d}; allowed: [0, 1]")
+        controls += [(1, d)] if d >= 1.0 else [(1, d), (-1, d)]
+    direction = np.array([c[0] for c in controls], dtype=int)
+    duty = np.array([c[1] for c in controls], dtype=float)
+    return direction, duty, geo.segment_curvature(direction, duty, kappa)
+
+
+class Tree:
+    """A tree of planar states grown by exact arcs (the RRT's, reused by the SMR sampler).
+
+    Each expansion takes the node nearest a sample point under the metric
+    distance + heading_weight * |bearing of the point off the node's heading| and adds
+    the collision-free ends of every control at one random length. An expanded node
+    is not expanded again; one whose every control collides ``max_fails`` times is
+    dropped from the search (it is pressed against an obstacle or the workspace edge).
+    """
+
+    def __init__(self, problem, checker, duty_cycles, length_range, heading_weight,
+                 max_fails, capacity):
+        self.problem = problem
+        self.checker = checker
+        self.dir, self.duty, self.k = controls_of(duty_cycles, problem.kappa)
+        self.A = self.k.size
+        self.length_range = length_range
+        self.w = heading_weight
+        self.max_fails = max_fails
+        cap = capacity + self.A + 1
+        self.nodes = np.empty((cap, 3))
+        self.sin = np.empty(cap)
+        self.cos = np.empty(cap)
+        self.parent = np.full(cap, -1, dtype=int)
+        self.seg = np.zeros((cap, 3))  # (length, direction, duty) of the edge into the node
+        self.fails = np.zeros(cap, dtype=int)
+        self.dead = np.zeros(cap)  # +inf: left out of the nearest-node search
+        self.capacity = capacity
+        self.n = 0
+        self._add(np.asarray(problem.start, float)[None], -1, 0.0, [0], [0.0])
+
+    def _add(self, states, parent, length, direction, duty):
+        m = states.shape[0]
+        new = slice(self.n, self.n + m)
+        self.nodes[new] = states
+        self.sin[new], self.cos[new] = np.sin(states[:, 2]), np.cos(states[:, 2])
+        self.parent[new] = parent
+        self.seg[new, 0], self.seg[new, 1], self.seg[new, 2] = length, direction, duty
+        self.n += m
+
+    @property
+    def full(self) -> bool:
+        return self.n >= self.capacity
+
+    def nearest(self, q) -> int:
+        """Index of the node nearest q (2,) under the metric; -1 if every node is dead."""
+        n = self.n
+        dy, dz = q[0] - self.nodes[:n, 0], q[1] - self.nodes[:n, 1]
+        s, c = self.sin[:n], self.cos[:n]
+        bearing = np.arctan2(dy * c - dz * s, dy * s + dz * c)
+        metric = np.hypot(dy, dz) + self.w * np.abs(bearing) + self.dead[:n]
+        i = int(np.argmin(metric))
+        return i if math.isfinite(metric[i]) else -1
+
+    def expand(self, i: int, rng) -> tuple[np.ndarray, np.ndarray, float]:
+        """Expand node i: (indices of the new nodes, their arcs' samples (m, P, 3), length)."""
+        L = rng.uniform(*self.length_range)
+        pts, ok = self.checker.arcs(np.repeat(self.nodes[i][None], self.A, 0), self.k,
+                                    np.full(self.A, L))
+        if not ok.any():
+            self.fails[i] += 1
+            if self.fails[i] >= self.max_fails:
+                self.dead[i] = np.inf
+            return np.zeros(0, dtype=int), pts[:0], L
+        self.dead[i] = np.inf  # every child of i at this length is in the tree now
+        first = self.n
+        self._add(pts[ok, -1, :], i, L, self.dir[ok], self.duty[ok])
+        return np.arange(first, self.n), pts[ok], L
+
+    def branch(self, i: int) -> list[Segment]:
+        """Segments from the root to node i."""
+        out = []
+        while i > 0:
+            length, direction, duty = self.seg[i]
+            out.append(Segment(float(length), int(direction), float(duty)))
+            i = self.parent[i]
+        return out[::-1]
+
+
 def plan_rrt(
     problem: PlanarProblem,
     seed: int = 0,
@@ -114,14 +206,15 @@ def plan_rrt(
     heading_weight: float | None = None,
     goal_connect: bool = True,
     max_fails: int = 3,
-    expand_all: bool = True,
     spacing: float | None = None,
 ) -> Plan:
     """Plan with the kinodynamic RRT (module docstring). Returns a Plan named "rrt".
 
-    time_budget (s) and max_iterations bound the search; a search that runs out gives
-    found False and reason "time_budget". heading_weight (m/rad) weighs the bearing in
-    the nearest-node metric, default 0.5/kappa. spacing: collision-check spacing (m).
+    time_budget (s) and max_iterations bound the search; a search that runs out (or
+    whose every node is dead) gives found False and reason "time_budget".
+    heading_weight (m/rad) weighs the bearing in the nearest-node metric, default
+    0.5/kappa. max_fails: failed expansions before a node is dropped. spacing:
+    collision-check spacing (m), default min(margin/4, 0.5 mm).
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -132,106 +225,51 @@ def plan_rrt(
     w = 0.5 / kappa if heading_weight is None else float(heading_weight)
     lo = np.asarray(problem.workspace_min, float)
     hi = np.asarray(problem.workspace_max, float)
-
-    controls = []
-    for d in duty_cycles:
-        d = float(d)
-        controls += [(1, d)] if d >= 1.0 else [(1, d), (-1, d)]
-    ctrl_dir = np.array([c[0] for c in controls], dtype=int)
-    ctrl_duty = np.array([c[1] for c in controls], dtype=float)
-    ctrl_k = geo.segment_curvature(ctrl_dir, ctrl_duty, kappa)
-    A = len(controls)
-
-    cap = max_iterations * (A if expand_all else 1) + 1
-    cap = min(cap, 1 << 20)
-    nodes = np.empty((cap, 3))
-    sin_h = np.empty(cap)  # sin and cos of the node headings, for the metric
-    cos_h = np.empty(cap)
-    parent = np.full(cap, -1, dtype=int)
-    seg = np.zeros((cap, 3))  # (length, direction, duty) of the segment into the node
-    fails = np.zeros(cap, dtype=int)
-    dead = np.zeros(cap)  # +inf for nodes left out of the nearest-node search
-    nodes[0] = problem.start
-    sin_h[0], cos_h[0] = math.sin(problem.start[2]), math.cos(problem.start[2])
-    n = 1
-
-    def branch(i: int) -> list[Segment]:
-        out = []
-        while i > 0:
-            length, direction, duty = seg[i]
-            out.append(Segment(float(length), int(direction), float(duty)))
-            i = parent[i]
-        return out[::-1]
+    tree = Tree(problem, checker, duty_cycles, length_range, w, max_fails,
+                capacity=min(max_iterations * 6, 1 << 20))
 
     def finish(segments: list[Segment], iters: int) -> Plan:
         segments = shortcut(problem, segments, checker) if goal_connect else segments
         return make_plan(
             problem, "rrt", merge_segments(segments), time.perf_counter() - t0,
-            message=f"found after {iters} iterations, {n} nodes",
+            message=f"found after {iters} iterations, {tree.n} nodes",
         )
 
     if goal_connect:
-        c = connection_segment(nodes[0], target, kappa, checker)
+        c = connection_segment(tree.nodes[0], target, kappa, checker)
         if c is not None:
             return finish([c], 0)
 
     it = 0
-    while it < max_iterations and n + A <= cap:
+    while it < max_iterations and not tree.full:
         it += 1
         if time.perf_counter() - t0 > time_budget:
             break
         q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
-        dy, dz = q[0] - nodes[:n, 0], q[1] - nodes[:n, 1]
-        s, c = sin_h[:n], cos_h[:n]
-        bearing = np.arctan2(dy * c - dz * s, dy * s + dz * c)
-        metric = np.hypot(dy, dz) + w * np.abs(bearing) + dead[:n]
-        i = int(np.argmin(metric))
-        if not math.isfinite(metric[i]):
-            break  # every node is dead
-        L = rng.uniform(*length_range)
-        pts, ok = checker.arcs(np.repeat(nodes[i][None], A, 0), ctrl_k, np.full(A, L))
-        if not ok.any():
-            # A node that cannot be extended is usually pressed against an obstacle or
-            # the workspace edge; after a few failures it is left out of the search.
-            fails[i] += 1
-            if fails[i] >= max_fails:
-                dead[i] = np.inf
+        i = tree.nearest(q)
+        if i < 0:
+            break
+        added, pts, L = tree.expand(i, rng)
+        if added.size == 0:
             continue
-        if expand_all:
-            added = np.flatnonzero(ok)
-        else:
-            ends = pts[:, -1, :]
-            ey, ez = q[0] - ends[:, 0], q[1] - ends[:, 1]
-            es, ec = np.sin(ends[:, 2]), np.cos(ends[:, 2])
-            em = np.hypot(ey, ez) + w * np.abs(np.arctan2(ey * ec - ez * es, ey * es + ez * ec))
-            em[~ok] = np.inf
-            added = np.array([int(np.argmin(em))])
-        m = added.size
-        new = slice(n, n + m)
-        nodes[new] = pts[added, -1, :]
-        sin_h[new], cos_h[new] = np.sin(nodes[new, 2]), np.cos(nodes[new, 2])
-        parent[new] = i
-        seg[new, 0], seg[new, 1], seg[new, 2] = L, ctrl_dir[added], ctrl_duty[added]
-        if expand_all:
-            dead[i] = np.inf  # every child of i is in the tree already (for this length)
-        n += m
         # A new segment may pass through the target region itself.
-        dist = np.hypot(pts[added, :, 0] - target[0], pts[added, :, 1] - target[1])
+        dist = np.hypot(pts[..., 0] - target[0], pts[..., 1] - target[1])
         b, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
         if dist[b, j] <= tol and j > 0:
-            a = added[b]
-            last = Segment(L * j / (pts.shape[1] - 1), int(ctrl_dir[a]), float(ctrl_duty[a]))
-            return finish(branch(i) + [last], it)
+            node = added[b]
+            last = Segment(L * j / (pts.shape[1] - 1), int(tree.seg[node, 1]),
+                           float(tree.seg[node, 2]))
+            return finish(tree.branch(i) + [last], it)
         if goal_connect:
-            for node in range(n - m, n):
-                cs = connection_segment(nodes[node], target, kappa, checker)
+            for node in added:
+                cs = connection_segment(tree.nodes[node], target, kappa, checker)
                 if cs is not None:
-                    return finish(branch(node) + [cs], it)
+                    return finish(tree.branch(node) + [cs], it)
 
     return failed_plan(
         problem, "rrt", "time_budget",
         f"no path within the search budget ({time_budget} s or {max_iterations} iterations; "
-        f"{n} nodes)",
+        f"{tree.n} nodes)",
         time.perf_counter() - t0,
     )
 
