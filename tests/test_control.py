@@ -193,9 +193,11 @@ def test_linearising_law_guard_and_bound():
     params = ctl.ControlParams(
         np.array([[1e3, 1e2, 10.0]]), np.array([50.0]), np.array([1.2]), np.array([1.3])
     )
-    # Exactly on the singular set the denominator is replaced by c_min, and u is clipped.
+    # Exactly on the singular set the denominator is replaced by c_min (sign kept:
+    # cos(pi/2) = +6e-17), and u is clipped: w = (0, 0, 6), v = -60,
+    # u = -60 / (6 cos(1.2) cos(1.3)) = -103.2 rad/m, clipped to -u_max.
     u = ctl.linearising_control(np.array([[0.0, 0.0, np.pi / 2]]), np.array([6.0]), params)
-    assert np.isfinite(u).all() and abs(u[0]) <= 50.0
+    assert u[0] == -50.0
     # Away from it the law is the textbook formula.
     p = np.array([[1e-3, 0.1, 0.2]])
     u = ctl.linearising_control(p, np.array([6.0]), params)

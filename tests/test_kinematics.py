@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
 
 from needlesim import kinematics as kin
 
@@ -93,18 +94,86 @@ def test_reduced_model_matches_se3_run_to_integration_accuracy():
     np.testing.assert_allclose(red, np.array(ref), atol=1e-9)
 
 
-def test_rotation_stays_orthonormal_over_a_million_steps():
+# Orthonormality of R over any number of steps.
+#
+# kin.step renormalises the quaternion after every product. Normalisation maps any
+# finite nonzero quaternion onto |q| = 1 to within a few ulps, so the orthonormality
+# error of R(q) after a step is set by that one step's rounding, whatever the history:
+# it cannot accumulate. Two fast checks therefore give what a loop of 10^6 steps gave
+# (that loop took 80 s in numpy):
+#
+# 1. One step of 10^6 random (pose, twist) pairs, from quaternions whose norms are off
+#    by up to 1e-9 (more than 10^6 steps of rounding could accumulate, ~1e-10), gives
+#    |R R' - I| <= ORTHO_TOL and |det R - 1| <= ORTHO_TOL: at any step k the next pose
+#    is orthonormal to rounding, so by induction at every step.
+# 2. A loop of 10^3 steps over 2000 needles: the error does not grow (mean over the
+#    needles, last 10 steps against the first 10, within 25 %), and stays below
+#    ORTHO_TOL at every step.
+#
+# A product of 3x3 matrices without renormalisation fails both, and the second test
+# runs one beside the quaternion loop to show it. Measured (10^4 needles, random
+# twists): its mean error grows 12x (4.4e-16 -> 5.1e-15) in 10^3 steps and its maximum
+# reaches 8.8e-14 = 18 ORTHO_TOL; over 10^6 steps of a 3-needle loop it reached 8.9e-12,
+# growing linearly. The renormalised quaternion stayed at mean 4e-16, max 2.7e-15.
+ORTHO_TOL = 5e-15  # ~22 ulp of 1; measured maximum over 10^6 random steps: 2.7e-15
+
+
+def _ortho_error(R):
+    """max |R R' - I| per matrix, (N,)."""
+    return np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3)).max(axis=(1, 2))
+
+
+def _random_unit_quaternions(rng, n):
+    q = rng.normal(size=(n, 4))  # uniform on SO(3) after normalisation
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_one_step_from_any_pose_and_twist_is_orthonormal_to_rounding():
+    rng = np.random.default_rng(11)
+    n = 250_000
+    for _ in range(4):  # 10^6 (pose, twist) pairs in 4 batched calls (memory ~0.3 GB each)
+        quat = _random_unit_quaternions(rng, n) * (1.0 + rng.uniform(-1e-9, 1e-9, (n, 1)))
+        p = rng.normal(size=(n, 3))
+        # Twists from none (kappa = u = 0), through the Taylor branch (angle < 1e-4 rad:
+        # ~10 % of these), to several radians per step.
+        kappa = np.where(rng.random(n) < 0.05, 0.0, rng.uniform(0.0, 50.0, n))
+        u = np.where(rng.random(n) < 0.05, 0.0, rng.uniform(-1000.0, 1000.0, n))
+        dl = 10.0 ** rng.uniform(-7, -2, n)
+        quat1, _ = kin.step(quat, p, kappa, u, dl)
+        R = kin.rotation_from_quat(quat1)
+        err = _ortho_error(R)
+        assert err.max() <= ORTHO_TOL, err.max()
+        np.testing.assert_allclose(np.linalg.det(R), 1.0, rtol=0, atol=ORTHO_TOL)
+
+
+def test_orthonormality_error_does_not_grow_along_a_run():
     rng = np.random.default_rng(0)
-    n_runs = 3
-    R, p = kin.pose_from_coordinates(np.zeros((n_runs, 6)))
-    kappa = np.array([5.0, 10.0, 20.0])
-    us = rng.uniform(-50, 50, (1000, n_runs))
-    for k in range(1_000_000):
-        R, p = kin.step(R, p, kappa, us[k % 1000], 1e-4)
-    R = kin.rotation_from_quat(R)
-    err = np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3)).max()
-    assert err < 1e-12, err
-    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    n, steps = 2000, 1000
+    quat = _random_unit_quaternions(rng, n)
+    p = np.zeros((n, 3))
+    R_product = kin.rotation_from_quat(quat)  # the control: R <- R R_step, no renormalisation
+    kappa = rng.uniform(0.0, 30.0, n)
+    dl = 10.0 ** rng.uniform(-5, -2, n)
+    err_q, err_m = np.empty((steps, n)), np.empty((steps, n))
+    for k in range(steps):
+        u = rng.uniform(-200.0, 200.0, n)
+        quat, p = kin.step(quat, p, kappa, u, dl)
+        err_q[k] = _ortho_error(kin.rotation_from_quat(quat))
+        R_step = Rotation.from_rotvec(np.column_stack([kappa * dl, 0.0 * dl, u * dl]))
+        R_product = R_product @ R_step.as_matrix()
+        err_m[k] = _ortho_error(R_product)
+
+    def growth(err):
+        return err[-10:].mean() / err[:10].mean()
+
+    assert err_q.max() <= ORTHO_TOL, err_q.max()
+    assert growth(err_q) < 1.25, growth(err_q)
+    np.testing.assert_allclose(
+        np.linalg.det(kin.rotation_from_quat(quat)), 1.0, rtol=0, atol=ORTHO_TOL
+    )
+    # The same criteria catch the matrix product (measured here: growth 11, max 3.4e-14),
+    # so they are not too loose to fail.
+    assert growth(err_m) > 3.0 and err_m.max() > ORTHO_TOL, (growth(err_m), err_m.max())
 
 
 def test_step_equals_matrix_exponential_of_the_twist():

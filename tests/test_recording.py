@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -431,32 +432,75 @@ def test_unreachable_viewer_warns_and_still_writes_the_file(tmp_path):
     )
 
 
-def test_file_and_live_viewer_at_the_same_time(tmp_path):
-    """--connect to a real gRPC proxy (the `rerun` binary, no window): no warning, full file."""
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGTERM the process group of ``proc``, SIGKILL what is left, wait until it is empty."""
+    pgid = proc.pid  # start_new_session=True: the group id is the leader's pid
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pgid, sig)
+        except ProcessLookupError:
+            break
+        deadline = time.monotonic() + timeout
+        while _group_alive(pgid) and time.monotonic() < deadline:
+            proc.poll()  # reap the leader once it exits, so it does not linger as a zombie
+            time.sleep(0.05)
+        if not _group_alive(pgid):
+            break
+    proc.wait(timeout=timeout)
+    assert not _group_alive(pgid), f"process group {pgid} survived SIGKILL"
+
+
+@pytest.fixture
+def grpc_proxy():
+    """A real Rerun gRPC proxy (no window) on a free port; yields its URL.
+
+    ``.venv/bin/rerun`` is a Python wrapper that runs the real binary as its child
+    (rerun_cli: ``subprocess.call``) and does not pass SIGTERM on: terminating the
+    wrapper alone left the binary serving, reparented to init, after the test run. So
+    the proxy gets its own session (process group), and the whole group is stopped.
+    """
     port = _free_port()
-    proxy = subprocess.Popen(
+    proc = subprocess.Popen(
         [str(VENV_BIN / "rerun"), "--serve-grpc", "--port", str(port)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     try:
-        deadline = time.time() + 20
-        while time.time() < deadline:
+        deadline = time.monotonic() + 20
+        while True:
             try:
                 socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
                 break
             except OSError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail(f"rerun --serve-grpc did not listen on {port}")
                 time.sleep(0.1)
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        rec = Recorder.from_args(args_for("--connect", "--url", url), tmp_path)
-        rec.log_result(helix_columns(n=50))
-        assert rec.close() == []
-        assert rec.warnings == []
+        yield f"rerun+http://127.0.0.1:{port}/proxy"
     finally:
-        proxy.terminate()
-        proxy.wait(timeout=10)
+        _stop_group(proc)
+
+
+def test_file_and_live_viewer_at_the_same_time(tmp_path, grpc_proxy):
+    """--connect to a real gRPC proxy (the `rerun` binary, no window): no warning, full file."""
+    rec = Recorder.from_args(args_for("--connect", "--url", grpc_proxy), tmp_path)
+    cols = helix_columns(n=50)
+    rec.log_result(cols)
+    assert rec.close() == []
+    assert rec.warnings == []
     data = read_rrd(tmp_path / "run.rrd")
-    assert len(data["/world/needle/tip"]["step"]) == 50
+    assert data["/world/needle/tip"]["step"] == list(range(50))
+    np.testing.assert_array_equal(
+        scalar_column(data, "/plots/curvature/estimate"), cols["kappa_hat"]
+    )
 
 
 def test_no_display_gives_a_warning_not_a_crash(tmp_path, monkeypatch):
@@ -468,7 +512,9 @@ def test_no_display_gives_a_warning_not_a_crash(tmp_path, monkeypatch):
     rec.log_result(helix_columns(n=5))
     rec.close()
     assert any("no display" in w for w in rec.warnings)
-    assert (tmp_path / "run.rrd").stat().st_size > 0
+    # The file is still written in full (a non-empty file could hold the static part only).
+    data = read_rrd(tmp_path / "run.rrd")
+    assert data["/world/needle/tip"]["step"] == list(range(5))
 
 
 # --------------------------------------------------------------------------- viewer scripts

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import mujoco
 import numpy as np
 import pytest
@@ -63,7 +61,14 @@ def test_mjcf_compiles_without_warning_and_all_named(path):
 @pytest.mark.parametrize("path", SCENES, ids=lambda p: p.name)
 def test_scene_loads_and_tissue_nocollide(path):
     s = Scene.from_file(path)
-    assert len(s.layer_names) >= 1
+    # The layers are the geoms named tissue_<layer> (models/README.md), in model order,
+    # each with its curvature in user[0]: read from the compiled model directly.
+    m = mujoco.MjModel.from_xml_path(str(path))
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
+    tissue = [g for g, n in enumerate(names) if n.startswith("tissue_")]
+    assert tissue, "a scene without tissue"
+    assert s.layer_names == [names[g][len("tissue_") :] for g in tissue]
+    np.testing.assert_array_equal(s.layer_kappa, m.geom_user[tissue, 0])
     assert np.all(s.layer_kappa > 0)
     assert {"imaging_yz", "imaging_xz"} <= set(s.camera_names)
     m = s.model
@@ -292,7 +297,7 @@ def test_mujoco_warning_on_forward_is_an_error(tmp_path):
     _one_line_naming(ei.value, path)
 
 
-def test_resolve_model_path(tmp_path):
+def test_resolve_model_path(tmp_path, monkeypatch):
     assert resolve_model_path("scene_layered.xml") == MODELS_DIR / "scene_layered.xml"
     assert resolve_model_path("models/scene_layered.xml") == MODELS_DIR / "scene_layered.xml"
     local = tmp_path / "mine.xml"
@@ -301,7 +306,14 @@ def test_resolve_model_path(tmp_path):
     assert resolve_model_path("mine.xml", scenario_file=scenario) == local
     with pytest.raises(ModelError, match="not found"):
         resolve_model_path("nope.xml", scenario_file=scenario)
-    assert isinstance(MODELS_DIR, Path)
+    assert resolve_model_path(local) == local  # an absolute path is used as is
+    # The bundled folder does not depend on the working directory, and a relative name
+    # is not looked up there.
+    monkeypatch.chdir(tmp_path)
+    assert resolve_model_path("scene_layered.xml") == MODELS_DIR / "scene_layered.xml"
+    assert (MODELS_DIR / "scene_layered.xml").is_file() and MODELS_DIR.is_absolute()
+    with pytest.raises(ModelError, match="not found"):
+        resolve_model_path("mine.xml")
 
 
 def _reference_run(kappa, x0, beta0, lam, length=0.4, dl=1e-3):
