@@ -332,10 +332,15 @@ class Section(Mapping):
         return self._d[key]
 
     def __getattr__(self, key):
+        if key.startswith("_"):
+            raise AttributeError(key)
         try:
             return self._d[key]
         except KeyError:
             raise AttributeError(key) from None
+
+    def __reduce__(self):
+        return (Section, (self._d,))
 
     def __setattr__(self, key, value):
         raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
@@ -393,10 +398,15 @@ class Scenario(Mapping):
         return self._data[key]
 
     def __getattr__(self, key):
+        if key.startswith("_"):
+            raise AttributeError(key)
         try:
             return self[key]
         except KeyError:
             raise AttributeError(key) from None
+
+    def __reduce__(self):
+        return (_rebuild, (self.to_dict(), self.path))
 
     def __setattr__(self, key, value):
         raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
@@ -448,6 +458,10 @@ def flatten_overrides(overrides: Mapping[str, Any]) -> list[tuple[str, Any]]:
         else:
             pairs.append((key, value))
     return pairs
+
+
+def _rebuild(data: dict, path: str) -> Scenario:
+    return Scenario(data, path)
 
 
 def split_field(dotted: str) -> tuple[str, str]:

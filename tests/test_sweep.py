@@ -13,7 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from needlesim import cli, sim, sweep
+import needlesim
+from needlesim import cli
+from needlesim import montecarlo as sweep
+from needlesim.loop.result import read_trajectory
 from needlesim.errors import NeedlesimError, ScenarioError
 
 # Short sampled runs: 0.01 m at 7.5 Hz and 1 mm/s is 75 control steps.
@@ -141,7 +144,7 @@ def test_list_field_broadcast_and_index():
     for s in scens:
         p = s["controller"]["poles"]
         assert p[0] == p[1] == p[2] and -30 <= p[0] < -20
-        assert s["observer"]["a"] == [3.0, 3.0, 0.5]
+        assert s["observer"]["a"] == (3.0, 3.0, 0.5)
 
 
 # ----------------------------------------------------------------- end to end
@@ -160,8 +163,9 @@ def test_end_to_end_files_and_run_alone(tmp_path):
     assert t["run"].tolist() == list(range(40))
     assert set(VARY[0].split("=")[:1]) <= set(t)
     agg = json.loads((out / "aggregates.json").read_text())
-    assert agg["runs"] == 40 and 0 <= agg["success_rate"] <= 1
+    assert agg["runs"] == 40
     assert agg["counts"]["success"] == int(t["success"].sum())
+    assert agg["success_rate"] == pytest.approx(t["success"].mean(), abs=1e-12)
     assert "success rate" in (out / "aggregates.md").read_text()
     pngs = sorted(p.name for p in (out / "plots").glob("*.png"))
     assert len(pngs) == 3 + len(VARY)
@@ -169,22 +173,20 @@ def test_end_to_end_files_and_run_alone(tmp_path):
     # row i equals run i simulated alone
     scens, seeds = sweep.build_scenarios(spec, [0, 17, 39])
     for s, i in zip(scens, (0, 17, 39), strict=True):
-        r = sim.simulate(sim.Batch.from_scenarios([s]))
+        r = needlesim.simulate(s)
         assert t["seed"][i] == s["seed"]
-        np.testing.assert_array_equal(t["final_kappa_hat"][i], r.summary["final_kappa_hat"][0])
-        np.testing.assert_array_equal(t["max_abs_x"][i], r.summary["max_abs"][0, 0])
-        np.testing.assert_array_equal(t["settle_length"][i], r.summary["settle_length"][0])
+        np.testing.assert_array_equal(t["final_kappa_hat"][i], r.summary.final_kappa_hat)
+        np.testing.assert_array_equal(t["max_abs_x"][i], r.summary.max_abs[0])
+        np.testing.assert_array_equal(t["settle_length"][i], r.summary.settle_length)
 
 
 def test_recorded_runs_write_their_trajectories(tmp_path):
-    from needlesim import results
-
     sweep.run_sweep(_spec(record=(3, 25)), tmp_path / "s")
     files = sorted(p.name for p in (tmp_path / "s" / "trajectories").iterdir())
     assert files == ["run_000003.csv", "run_000025.csv"]
     (s,), _ = sweep.build_scenarios(_spec(), [25])
-    alone = sim.simulate(sim.Batch.from_scenarios([s])).run_columns(0)
-    got = results.read_trajectory(tmp_path / "s" / "trajectories" / "run_000025.csv")
+    alone = needlesim.simulate(s).columns
+    got = read_trajectory(tmp_path / "s" / "trajectories" / "run_000025.csv")
     for k, v in alone.items():  # written with %.17g: exact round trip
         np.testing.assert_array_equal(got[k], v, err_msg=k)
     # the table does not depend on which runs are recorded
@@ -287,7 +289,11 @@ def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
     if proc.returncode == 0:
         pytest.skip("sweep finished before the worker was killed")
     assert proc.returncode == 2 and "worker failed" in err and "resume" in err
-    assert len(err.strip().splitlines()[-1]) and not list(chunks.glob("*.tmp*"))
+    # The CLI ends with one line that names the error (no traceback), and no chunk
+    # was left half-written.
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("needlesim: error:") and "Traceback" not in err
+    assert not list(chunks.glob("*.tmp*"))
     kept = len(list(chunks.glob("chunk_*.csv")))
     assert 2 <= kept < 80
     assert cli.main(args) == 0  # resume

@@ -37,12 +37,16 @@ from needlesim.planning.problem import PlanarProblem
 
 
 class ArcChecker:
-    """Vectorised validity of arcs for one problem (margin guard, workspace inset)."""
+    """Vectorised validity of arcs for one problem (margin guard, workspace inset).
 
-    def __init__(self, problem: PlanarProblem, spacing: float | None = None):
+    An arc is valid if every sample after its first, at spacing h, has clearance >=
+    margin + h/2 + extra and lies in the workspace shrunk by the sagitta kappa h^2 / 8.
+    """
+
+    def __init__(self, problem: PlanarProblem, spacing: float | None = None, extra: float = 0.0):
         self.problem = problem
         self.h = float(spacing or geo.planning_spacing(problem.margin))
-        self.guard = problem.margin + geo.clearance_bound(self.h)
+        self.guard = problem.margin + geo.clearance_bound(self.h) + extra
         self.inset = geo.sagitta(problem.kappa, self.h)
         self.lo = np.asarray(problem.workspace_min, float) + self.inset
         self.hi = np.asarray(problem.workspace_max, float) - self.inset

@@ -63,13 +63,14 @@ from scipy.spatial import cKDTree
 from needlesim.planning import geometry as geo
 from needlesim.planning.plan import Plan, Segment, failed_plan, make_plan, merge_segments
 from needlesim.planning.problem import PlanarProblem
-from needlesim.planning.rrt import ArcChecker, Tree
+from needlesim.planning.rrt import ArcChecker, Tree, connection_segment
 
 SIGMA_CURVATURE_REL = 0.15
 SIGMA_CURVATURE_ABS = 0.03
 SIGMA_LENGTH_REL = 0.03
 #: Discount used only to break ties between equally likely plans toward shorter ones.
 TIE_DISCOUNT = 0.999
+_DEBUG = None
 
 
 def plan_smr(
@@ -179,6 +180,8 @@ def plan_smr(
         if delta < 1e-9:
             break
     p_start = float(Vp[0])
+    if _DEBUG is not None:
+        _DEBUG.update(X=X, V=V, Vp=Vp, policy=policy)
     info = f"{N} states, {n_tree} explored"
     if p_start <= 0.0:
         return failed_plan(
@@ -189,7 +192,7 @@ def plan_smr(
     # ---- the most likely path: nominal arcs along the policy, from the true state
     node, state = 0, X[0]
     segments: list[Segment] = []
-    e_follow = rng.standard_normal((A, M, 3))
+    e_follow = rng.standard_normal((A, 4 * M, 3))
     for _ in range(N):
         pts, ok = checker.arcs(np.repeat(state[None], A, 0), ctrl_k, np.full(A, step))
         valid = _point_valid(checker, pts)
@@ -201,38 +204,45 @@ def plan_smr(
             offset = int(policy[node])
         else:
             offset = 0
+        last = None
         if np.isfinite(reach).any():
             a, j = np.unravel_index(int(np.argmin(reach)), reach.shape)
             d, duty = controls[a + offset]
             if j > 0:
-                segments.append(Segment(step * j / (pts.shape[1] - 1), d, duty))
+                last = Segment(step * j / (pts.shape[1] - 1), d, duty)
+        elif float(problem.target_distance(state)) <= 2 * step:
+            # Terminal step: the true state is up to snap_radius off the roadmap state
+            # whose value said "reached", so steer the last arc exactly at the target.
+            last = connection_segment(state, target, kappa, checker)
+        if last is not None:
+            segments.append(last)
             return make_plan(
                 problem, "smr", merge_segments(segments), time.perf_counter() - t0,
                 success_probability=p_start,
                 message=f"policy success probability {p_start:.3f} ({info})",
             )
-        if node >= 0 and ok[policy[node]]:
-            a = int(policy[node])
-        else:
-            # Off the roadmap, or the policy's arc is blocked from the true state: the
-            # action of highest expected value over sampled outcomes.
-            q = np.mean(V[_outcomes(
-                _perturbed(state, ctrl_k, kappa, step, e_follow, frac).reshape(-1, n_pts, 3),
-                road, target, tol, kd, embed, snap_radius, SUCCESS, FAIL,
-            )].reshape(A, M), axis=1)
-            q[~ok] = -np.inf
-            a = int(np.argmax(q))
-            if not np.isfinite(q[a]):
-                break
+        # The policy at the true state: the action of highest expected value over
+        # sampled outcomes binned as in the roadmap (ties: the nearest state's action).
+        q = np.mean(V[_outcomes(
+            _perturbed(state, ctrl_k, kappa, step, e_follow, frac).reshape(-1, n_pts, 3),
+            road, target, tol, kd, embed, snap_radius, SUCCESS, FAIL,
+        )].reshape(A, -1), axis=1)
+        if node >= 0:
+            q[policy[node]] += 1e-9
+        q[~ok] = -np.inf
+        a = int(np.argmax(q))
+        if not q[a] > 0:
+            break
         d, duty = controls[a]
         segments.append(Segment(step, d, duty))
-        nxt = child.get((node, a)) if node >= 0 else None
+        if _DEBUG is not None:
+            _DEBUG.setdefault("trace", []).append((node, a, float(V[node]) if node >= 0 else None, float(np.min(dist))))
+        # The next roadmap state as the transitions define it: the nearest one.
         state = pts[a, -1]
-        if nxt is not None:
-            node = nxt
-        else:
-            dd, nn = kd.query(embed(state[None]))
-            node = int(nn[0]) if dd[0] <= snap_radius else -1
+        dd, nn = kd.query(embed(state[None]))
+        node = int(nn[0]) if dd[0] <= snap_radius else -1
+    if _DEBUG is not None:
+        _DEBUG.update(segments=segments)
     return failed_plan(
         problem, "smr", "no_path",
         f"the policy's most likely path is blocked after {len(segments)} steps "
