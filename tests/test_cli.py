@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from needlesim import cli, results, scenario
+from needlesim import cli, scenario
+from needlesim.loop.result import read_trajectory
 from needlesim.errors import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -69,7 +70,7 @@ def test_overrides_set_any_field_and_are_validated():
     )
     assert s["controller"]["adaptation_gain"] == 0.1
     assert s["controller"]["type"] == "kallem_cowan"
-    assert s["controller"]["poles"] == [-10.0, -20.0, -30.0]
+    assert s["controller"]["poles"] == (-10.0, -20.0, -30.0)
     assert s["seed"] == 3
     with pytest.raises(ScenarioError, match=r"controller.adaptation_gain: got 'fast'"):
         scenario.load(ROOT / "scenarios/paper_adaptive.toml", ["controller.adaptation_gain=fast"])
@@ -105,7 +106,7 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
     a = (tmp_path / "a/trajectory.csv").read_bytes()
     b = (tmp_path / "b/trajectory.csv").read_bytes()
     assert a == b  # same scenario, same seed: same bytes
-    cols = results.read_trajectory(tmp_path / "a/trajectory.csv")
+    cols = read_trajectory(tmp_path / "a/trajectory.csv")
     assert set(REQUIRED) <= set(cols)
     assert np.isfinite(np.column_stack([cols[k] for k in REQUIRED])).all()
     summary = json.loads((tmp_path / "a/summary.json").read_text())
@@ -142,8 +143,22 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
 def test_list_shows_every_bundled_scenario(capsys):
     assert cli.main(["list"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == len(SCENARIOS)
+    names = [scenario.bundled_name(p) for p in scenario.bundled()]
+    assert [line.split()[0] for line in out] == names
+    assert {p.stem for p in SCENARIOS} < set(names)  # the top-level ones and planar/*
     assert all("INVALID" not in line for line in out)
+
+
+def test_version_and_an_unknown_scenario_name(capsys):
+    import needlesim
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"needlesim {needlesim.__version__}"
+    assert cli.main(["run", "no_such_scenario", "--no-recording"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no_such_scenario" in err[0] and "paper_adaptive" in err[0], err
 
 
 def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_results(tmp_path):
@@ -166,7 +181,7 @@ def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_resu
     ]
     assert cli.main(args) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
-    cols = results.read_trajectory(tmp_path / "trajectory.csv")
+    cols = read_trajectory(tmp_path / "trajectory.csv")
     assert summary["stopped_reason"] in ("hit_obstacle:vessel", "left_tissue")
     assert summary["stopped_reason"] != "completed"
     assert summary["events"][0]["event"] == summary["stopped_reason"]
@@ -192,7 +207,7 @@ def test_layered_scene_switches_curvature_at_the_boundary(tmp_path):
         )
         == 0
     )
-    cols = results.read_trajectory(tmp_path / "trajectory.csv")
+    cols = read_trajectory(tmp_path / "trajectory.csv")
     # Layers from models/scene_layered.xml: fat (6 1/m) until z = 0.12 m, muscle (10 1/m).
     deep = cols["z"] > 0.12 + 1e-3
     shallow = (cols["z"] < 0.12 - 1e-3) & (cols["z"] > 0.004)
@@ -261,7 +276,7 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
     assert p.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err
     summary = json.loads((out / "summary.json").read_text())
-    cols = results.read_trajectory(out / "trajectory.csv")
+    cols = read_trajectory(out / "trajectory.csv")
     assert summary["stopped_reason"] == "interrupted"
     assert 1 < len(cols["l"]) < 300_001
     assert summary["final_l"] == cols["l"][-1]

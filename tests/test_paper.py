@@ -9,8 +9,11 @@ import zlib
 import numpy as np
 import pytest
 
-from needlesim import cli, paper, results, sim
+from needlesim import cli, paper
 from needlesim import control as ctl
+from needlesim.loop.batch import Batch
+from needlesim.loop.kernel import closed_loop_rates
+from needlesim.loop.result import read_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +45,8 @@ def test_paper_numbers_equal_run(paper_out, tmp_path):
         a = json.loads((paper_out / key / "summary.json").read_text())
         b = json.loads((run_dir / "summary.json").read_text())
         assert a == b  # same code path: bit-identical floats
-        ta = results.read_trajectory(paper_out / key / "trajectory.csv")
-        tb = results.read_trajectory(run_dir / "trajectory.csv")
+        ta = read_trajectory(paper_out / key / "trajectory.csv")
+        tb = read_trajectory(run_dir / "trajectory.csv")
         for col in tb:
             np.testing.assert_array_equal(ta[col], tb[col])
 
@@ -74,32 +77,30 @@ def _close(a, b, tol):
 def test_state_feedback_pole_formula_matches_jacobian(pole, kn):
     s = paper.load_case(
         "paper_baseline",
-        [
-            f"controller.poles=[{pole},{pole},{pole}]",
-            f"controller.kappa_nominal={kn}",
-            "measurement.type=state",
-            "observer.type=none",
-        ],
+        {
+            "controller.poles": [pole] * 3,
+            "controller.kappa_nominal": kn,
+            "measurement.type": "state",
+            "observer.type": "none",
+        },
     )
-    b = sim.Batch.from_scenarios([s])
     formula = paper.baseline_poles_state_feedback(6.0, kn, ctl.gains_from_poles([pole] * 3))
     # Central differences with h = 1e-7 on rates of size ~1e4 per unit state leave
     # ~1e-6 relative error; a triple root splits by ~cbrt(1e-6) = 1e-2 relative, so
     # compare polynomial coefficients (well conditioned) tightly, and roots loosely.
-    J = paper.closed_loop_jacobian(b)
+    J = paper.closed_loop_jacobian(s)
     np.testing.assert_allclose(np.poly(J), np.poly(formula), rtol=1e-6)
     assert _close(np.linalg.eigvals(J), formula, 2e-2)
 
 
 @pytest.mark.parametrize("eps", [2e-3, 5e-3])
 def test_output_feedback_matrix_matches_jacobian(eps):
-    s = paper.load_case("paper_baseline", [f"observer.eps={eps}"])
-    b = sim.Batch.from_scenarios([s])
+    s = paper.load_case("paper_baseline", {"observer.eps": eps})
     c = s["controller"]
     M = paper.baseline_output_feedback_matrix(
         6.0, c["kappa_nominal"], ctl.gains_from_poles(c["poles"]), s["observer"]["a"], eps
     )
-    J = paper.closed_loop_jacobian(b)
+    J = paper.closed_loop_jacobian(s)
     # Entries reach a3/eps^3 = 1.25e8; central differences at h = 1e-7 are exact to
     # rounding for the linear parts, ~1e-6 relative where sin/asin curve.
     np.testing.assert_allclose(J, M, rtol=1e-5, atol=1e-6 * np.abs(M).max())
@@ -115,7 +116,10 @@ def test_output_feedback_e_is_driven_by_innovation_only():
     """In output feedback z = W(x_hat, th) = w_hat, so e' = Lambda e + H (y - w1^)
     - e3 cos(b^) sin(g^) th': kappa - th enters e only through the innovation."""
     rng = np.random.default_rng(1)
-    b = sim.Batch.from_scenarios([paper.load_case("paper_adaptive")])
+    s = paper.load_case("paper_adaptive")
+    params = ctl.ControlParams(None, None, np.array([s.controller.beta_max]),
+                               np.array([s.controller.gamma_max]))  # fmt: skip
+    b = Batch.from_scenarios([s])
     checked = 0
     for _ in range(100):
         p = np.array([[rng.normal() * 3e-3, rng.normal() * 0.1, rng.normal() * 0.4]])
@@ -123,16 +127,17 @@ def test_output_feedback_e_is_driven_by_innovation_only():
         q[0, [0, 4, 5]] = p[0]
         th = np.array([rng.uniform(3.0, 7.0)])
         w = ctl.W(p, 6.0) + rng.normal(size=(1, 3)) * np.array([1e-4, 0.01, 0.1])
-        ph = ctl.W_inverse(w, th, b.params)
+        ph = ctl.W_inverse(w, th, params)
         if not np.allclose(ctl.W(ph, th), w, rtol=0, atol=1e-12):
             continue  # inverse map saturated: the identity holds only unsaturated
         zeta = w + rng.normal(size=(1, 3)) * 1e-3
-        _, dw, dth, dzeta = sim._closed_loop_rates(b, q, w, th, zeta, b.kappa, True)
+        d = closed_loop_rates(s, np.concatenate([q[0], w[0], th, zeta[0]]))
+        dw, dth, dzeta = d[6:9], d[9], d[10:13]
         e = (w - zeta)[0]
         innov = q[0, 0] - w[0, 0]
-        pred = b.adaptive.lam[0] * e + b.observer.H[0] * innov
-        pred[2] -= np.cos(ph[0, 1]) * np.sin(ph[0, 2]) * dth[0]
-        np.testing.assert_allclose((dw - dzeta)[0], pred, rtol=1e-12, atol=1e-12)
+        pred = b.params.lam[0] * e + b.params.H[0] * innov
+        pred[2] -= np.cos(ph[0, 1]) * np.sin(ph[0, 2]) * dth
+        np.testing.assert_allclose(dw - dzeta, pred, rtol=1e-12, atol=1e-12)
         checked += 1
     assert checked > 50
 
@@ -142,8 +147,8 @@ def test_state_feedback_wrong_kn_is_exactly_linear_in_w():
     (off the singular-set guard), w = W(p, kappa): the characteristic polynomial of
     baseline_poles_state_feedback holds globally there, not only at p = 0."""
     rng = np.random.default_rng(2)
-    s = paper.load_case("paper_baseline", ["measurement.type=state", "observer.type=none"])
-    b = sim.Batch.from_scenarios([s])
+    s = paper.load_case("paper_baseline", {"measurement.type": "state", "observer.type": "none"})
+    b = Batch.from_scenarios([s])
     k1, k2, k3 = b.params.gains[0]
     kappa, kn = 6.0, 4.0
     r = kappa / kn
@@ -153,10 +158,8 @@ def test_state_feedback_wrong_kn_is_exactly_linear_in_w():
             continue
         q = np.zeros((1, 6))
         q[0, [0, 4, 5]] = x, be, g
-        dq, *_ = sim._closed_loop_rates(
-            b, q, np.full((1, 3), np.nan), np.array([kn]), np.zeros((1, 3)), b.kappa, False
-        )
-        db, dg = dq[0, 4], dq[0, 5]
+        d = closed_loop_rates(s, np.concatenate([q[0], np.full(3, np.nan), [kn], np.zeros(3)]))
+        db, dg = d[4], d[5]
         w3dot = kappa * (-np.sin(be) * np.sin(g) * db + np.cos(be) * np.cos(g) * dg)
         w1, w2, w3 = x, np.sin(be), kappa * np.cos(be) * np.sin(g)
         pred = r * (-k1 * w1 - k2 * w2 - k3 * w3 / r) + kappa**2 * (1 / r - 1) * w2
