@@ -625,7 +625,8 @@ def test_viewer_renders_the_recording(tmp_path):
 
 
 def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_unchanged(tmp_path):
-    from needlesim import cli, results
+    from needlesim import cli
+    from needlesim.loop.result import read_trajectory
 
     common = ["run", "obstacles_offplane", "--set", "insertion.length=0.05", "--headless"]
     assert cli.main([*common, "--out", str(tmp_path / "on")]) == 0
@@ -634,7 +635,7 @@ def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_uncha
     on = (tmp_path / "on/trajectory.csv").read_bytes()
     assert on == (tmp_path / "off/trajectory.csv").read_bytes()  # logging changes nothing
 
-    cols = results.read_trajectory(tmp_path / "on/trajectory.csv")
+    cols = read_trajectory(tmp_path / "on/trajectory.csv")
     data = read_rrd(tmp_path / "on/run.rrd")
     # Values go through float64 unchanged, so equality is exact.
     np.testing.assert_array_equal(
