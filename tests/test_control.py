@@ -4,11 +4,15 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+import needlesim
 from needlesim import control as ctl
-from needlesim import scenario, sim
+from needlesim import scenario
+from needlesim.loop.batch import control_step, latency_steps
 
 
-def _scenario(**over):
+def _scenario(**sections):
+    """The test case (schema defaults elsewhere), then ``sections`` as Python values:
+    ``_scenario(controller={"type": "adaptive"}, initial={"beta": 0.1})``."""
     raw = {
         "needle": {"kappa": 6.0},
         "insertion": {"length": 0.2, "speed": 1e-3},
@@ -17,14 +21,11 @@ def _scenario(**over):
         "observer": {"type": "none"},
         "measurement": {"type": "state", "mode": "continuous", "step": 1e-4},
     }
-    for dotted, value in over.items():
-        section, key = dotted.split("__")
-        raw.setdefault(section, {})[key] = value
-    return scenario.validate(raw, "test")
+    return scenario.validate(raw, "test").replace(**sections)
 
 
-def _run(s):
-    return sim.simulate(sim.Batch.from_scenarios([s])).run_columns(0)
+def _run(s, engine="auto"):
+    return needlesim.simulate(s, engine=engine).columns
 
 
 def test_gains_from_poles_give_the_designed_polynomial():
@@ -138,12 +139,9 @@ def _lyapunov_along(c, s, kappa_true=6.0):
 
 def test_adaptive_state_feedback_lyapunov_function_never_increases():
     s = _scenario(
-        controller__type="adaptive",
-        controller__kappa_nominal=4.0,
-        controller__adaptation_gain=1e4,
-        insertion__length=0.15,
-        initial__beta=0.1,
-        initial__gamma=0.4,
+        controller={"type": "adaptive", "kappa_nominal": 4.0, "adaptation_gain": 1e4},
+        insertion={"length": 0.15},
+        initial={"beta": 0.1, "gamma": 0.4},
     )
     c = _run(s)
     V, th = _lyapunov_along(c, s)
@@ -156,17 +154,12 @@ def test_adaptive_state_feedback_lyapunov_function_never_increases():
 
 def test_projection_keeps_kappa_hat_in_bounds():
     s = _scenario(
-        controller__type="adaptive",
-        controller__kappa_nominal=4.0,
-        controller__adaptation_gain=1e4,
-        controller__kappa_min=3.9,
-        controller__kappa_max=4.1,
-        observer__type="high_gain",
-        measurement__type="x",
-        measurement__mode="sampled",
-        initial__beta=0.2,
-        initial__gamma=0.8,
-    )
+        controller={"type": "adaptive", "kappa_nominal": 4.0, "adaptation_gain": 1e4,
+                    "kappa_min": 3.9, "kappa_max": 4.1},
+        observer={"type": "high_gain"},
+        measurement={"type": "x", "mode": "sampled"},
+        initial={"beta": 0.2, "gamma": 0.8},
+    )  # fmt: skip
     c = _run(s)
     th = c["kappa_hat"]
     assert th.min() >= 3.9 and th.max() <= 4.1
@@ -176,16 +169,16 @@ def test_projection_keeps_kappa_hat_in_bounds():
 
 @pytest.mark.parametrize("gamma0", [np.pi / 2, np.pi / 2 - 1e-9, -np.pi / 2])
 def test_singular_set_gives_no_nan(gamma0):
-    for mode in ("continuous", "sampled"):
+    # The continuous mode runs on the kernel only; a sampled run on either driver.
+    for mode, engine in (("continuous", "kernel"), ("sampled", "kernel"), ("sampled", "steps")):
         s = _scenario(
-            initial__gamma=float(gamma0),
-            initial__beta=0.3,
-            measurement__mode=mode,
-            insertion__length=0.05,
+            initial={"gamma": float(gamma0), "beta": 0.3},
+            measurement={"mode": mode},
+            insertion={"length": 0.05},
         )
-        c = _run(s)
+        c = _run(s, engine)
         for k in ("x", "beta", "gamma", "u"):
-            assert np.isfinite(c[k]).all(), (k, mode)
+            assert np.isfinite(c[k]).all(), (k, mode, engine)
         assert np.abs(c["u"]).max() <= s["controller"]["u_max"]
 
 
@@ -222,9 +215,17 @@ def test_projection_stops_an_outward_rate_at_the_bounds_and_zeta_uses_it():
     dth, dzeta = ctl.adaptation_rates(p, th, np.zeros((2, 3)), u, ap)
     assert dth[0] == 0.0  # outward: stopped
     assert dth[1] != 0.0 and np.sign(dth[1]) == sign  # inward: free
-    # zeta' = g0 + g1 th + g2 th' - Lambda e uses the projected th'.
-    g0, g1, g2 = ctl.adaptive_terms(p, th, u)
-    e = ctl.W(p, th)
+    # zeta' = g0 + g1 th + g2 th' - Lambda e uses the projected th'. The model's terms,
+    # written out here as the independent reference (docs/model.md section 3):
+    # g0 = (sin b, 0, th cos b cos g u), g1 = (0, cos b sin g, -th sin b),
+    # g2 = (0, 0, cos b sin g).
+    b, g = p[:, 1], p[:, 2]
+    zero = np.zeros_like(b)
+    g0 = np.column_stack([np.sin(b), zero, th * np.cos(b) * np.cos(g) * u])
+    g1 = np.column_stack([zero, np.cos(b) * np.sin(g), -th * np.sin(b)])
+    g2 = np.column_stack([zero, zero, np.cos(b) * np.sin(g)])
+    e = np.column_stack([p[:, 0], np.sin(b), th * np.cos(b) * np.sin(g)])  # W(p, th) - 0
+    # The same few products and sums in another order: agreement to rounding (1e-14).
     expected = g0 + g1 * th[:, None] + g2 * dth[:, None] - e * ap.lam
     np.testing.assert_allclose(dzeta, expected, rtol=1e-14, atol=0)
 
@@ -249,13 +250,9 @@ def test_sampled_adaptation_is_stable_for_any_step_and_keeps_v_nonincreasing():
     # A stiff auxiliary system (Lambda = -3e4 1/m) at a 1.3e-4 m step: h |lambda| = 4,
     # where an explicit Euler step diverges. The exact ZOH update stays finite.
     s = _scenario(
-        controller__type="adaptive",
-        controller__kappa_nominal=4.0,
-        controller__lambda_poles=[-3e4] * 3,
-        measurement__mode="sampled",
-        measurement__rate=7.5,
-        insertion__speed=1e-3,
-        insertion__length=0.1,
+        controller={"type": "adaptive", "kappa_nominal": 4.0, "lambda_poles": [-3e4] * 3},
+        measurement={"mode": "sampled", "rate": 7.5},
+        insertion={"speed": 1e-3, "length": 0.1},
     )
     c = _run(s)
     assert np.isfinite(c["kappa_hat"]).all() and np.isfinite(c["zeta_3"]).all()
@@ -266,14 +263,10 @@ def test_sampled_adaptation_is_stable_for_any_step_and_keeps_v_nonincreasing():
     # (at least 8x), so the rises are discretisation error and not a wrong sign.
     def max_rise(rate):
         s = _scenario(
-            controller__type="adaptive",
-            controller__kappa_nominal=4.0,
-            controller__adaptation_gain=1e4,
-            measurement__mode="sampled",
-            measurement__rate=rate,
-            insertion__length=0.15,
-            initial__beta=0.1,
-            initial__gamma=0.4,
+            controller={"type": "adaptive", "kappa_nominal": 4.0, "adaptation_gain": 1e4},
+            measurement={"mode": "sampled", "rate": rate},
+            insertion={"length": 0.15},
+            initial={"beta": 0.1, "gamma": 0.4},
         )
         c = _run(s)
         V, th = _lyapunov_along(c, s)
@@ -287,21 +280,20 @@ def test_sampled_adaptation_is_stable_for_any_step_and_keeps_v_nonincreasing():
 def test_latency_delays_the_measurement_by_whole_control_steps():
     # 0.4 s at 1 mm/s is 0.4 mm of insertion: 3 control steps of 0.1333 mm at 7.5 Hz.
     s = _scenario(
-        observer__type="high_gain",
-        measurement__type="x",
-        measurement__mode="sampled",
-        measurement__rate=7.5,
-        imaging__latency=0.4,
-        insertion__length=0.02,
-        initial__beta=0.1,
-        initial__gamma=0.4,
+        observer={"type": "high_gain"},
+        measurement={"type": "x", "mode": "sampled", "rate": 7.5},
+        imaging={"latency": 0.4},
+        insertion={"length": 0.02},
+        initial={"beta": 0.1, "gamma": 0.4},
     )
-    b = sim.Batch.from_scenarios([s])
-    assert b.latency_steps == 3
-    c = sim.simulate(b).run_columns(0)
+    dl = control_step(s)
+    assert dl == pytest.approx(1e-3 / 7.5, rel=1e-15) and latency_steps(s) == 3
+    c = _run(s)
     # Recover the measurement y_k that entered the observer's exact ZOH update from the
-    # recorded states: w[k+1] = Ad w[k] + by y_k + bphi phi0_k.
-    Ad, by, bphi = b.observer.discretise(b.dl)
+    # recorded states: w[k+1] = Ad w[k] + by y_k + bphi phi0_k, with the ZOH built here
+    # from the scenario's own a and eps.
+    obs = ctl.HighGainObserver(np.array([s.observer.a]), np.array([s.observer.eps]))
+    Ad, by, bphi = obs.discretise(dl)
     w = np.column_stack([c["w_hat_1"], c["w_hat_2"], c["w_hat_3"]])
     p_hat = np.column_stack([c["x_hat"], c["beta_hat"], c["gamma_hat"]])
     phi0 = ctl.phi(p_hat, c["u"], c["kappa_hat"])

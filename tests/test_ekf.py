@@ -1,14 +1,17 @@
-"""The EKF observer (needlesim/ekf.py) standalone and in the closed loop."""
+"""The EKF observer (needlesim/estimators/ekf.py) standalone and in the closed loop."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from needlesim import ekf as E
+import needlesim
+from needlesim import estimators, scenario
 from needlesim import kinematics as kin
-from needlesim import scenario, sim
 from needlesim.errors import ScenarioError
+from needlesim.estimators import ekf as E
+from needlesim.loop.batch import Batch
+from needlesim.simulation import engines_for
 
 DL = 1e-3 / 7.5  # the loop's control step at 1 mm/s and 7.5 Hz, m
 
@@ -68,8 +71,11 @@ def test_noise_free_tracking_and_exact_mean_on_helix():
         np.testing.assert_allclose(s[:, :6], coords, rtol=0, atol=1e-9)
         assert s[0, 6] == pytest.approx(kappa, abs=1e-9)
         s_pred, P = f.predict(s, P, u, DL)
-        # The mean prediction is exactly the SE(3) step of kinematics.
-        q_exp, p_exp = kin.step(*kin.pose_from_coordinates(s[:, :6]), kappa, u, DL)
+        # The mean prediction is exactly the SE(3) step of kinematics at the state's own
+        # kappa (held over the step). Not at the true 8: the updates moved the state's
+        # kappa by up to 2e-12 1/m, and at gamma ~ 1.77 rad (R11 small) that alone moves
+        # gamma by 1e-15 rad; at the state's kappa 1e-15 is rounding of the read-back.
+        q_exp, p_exp = kin.step(*kin.pose_from_coordinates(s[:, :6]), s[:, 6], u, DL)
         np.testing.assert_allclose(
             s_pred[:, :6], kin.coordinates_from_pose(q_exp, p_exp), rtol=0, atol=1e-15
         )
@@ -150,40 +156,30 @@ def _hard_entry(observer: str, **extra) -> scenario.Scenario:
 
 
 def test_closed_loop_ekf_settles_where_the_x_only_observer_does_not():
-    r_hg = sim.simulate(sim.Batch.from_scenarios([_hard_entry("high_gain")]))
-    r_ekf = sim.simulate(sim.Batch.from_scenarios([_hard_entry("ekf", ekf_position_std=3e-4)]))
+    r_hg, r_ekf = needlesim.simulate(
+        [_hard_entry("high_gain"), _hard_entry("ekf", ekf_position_std=3e-4)]
+    )
     hg, ek = r_hg.summary, r_ekf.summary
     print(
-        "\nhigh_gain: settle",
-        hg["settle_length"][0],
-        "max",
-        hg["max_abs"][0],
-        "final",
-        hg["final_abs"][0],
-        "\nekf:       settle",
-        ek["settle_length"][0],
-        "max",
-        ek["max_abs"][0],
-        "final",
-        ek["final_abs"][0],
-        "kappa_hat",
-        ek["final_kappa_hat"][0],
-    )
-    assert r_ekf.stopped_reason[0] == "completed"
+        "\nhigh_gain: settle", hg.settle_length, "max", hg.max_abs, "final", hg.final_abs,
+        "\nekf:       settle", ek.settle_length, "max", ek.max_abs, "final", ek.final_abs,
+        "kappa_hat", ek.final_kappa_hat,
+    )  # fmt: skip
+    assert ek.stopped_reason == "completed" and ek.nan_free
     # Settled: |x| < 0.5 mm and |beta|, |gamma| < 0.05 from some l to the end.
-    assert np.isfinite(ek["settle_length"][0])
+    assert np.isfinite(ek.settle_length)
     # Roll estimated through gamma's wrap-free integration: the needle never flips.
-    assert ek["max_abs"][0, 2] < np.pi / 2
+    assert ek.max_abs[2] < np.pi / 2
     # kappa estimate within the filter's own 3 sigma of the true 4 1/m, and that
     # sigma is below the 2 1/m (50 %) prior.
-    sd = ek["final_kappa_hat_std"][0]
-    assert abs(ek["final_kappa_hat"][0] - 4.0) < 3 * sd
+    sd = ek.final_kappa_hat_std
+    assert abs(ek.final_kappa_hat - 4.0) < 3 * sd
     assert sd < 1.0
     # The paper's x-only observer with the principal-branch inverse loses the roll:
     # |gamma| passes pi/2 and x ends centimetres away.
-    assert not np.isfinite(hg["settle_length"][0])
-    assert hg["max_abs"][0, 2] > np.pi / 2
-    assert hg["final_abs"][0, 0] > 10 * ek["final_abs"][0, 0]
+    assert not np.isfinite(hg.settle_length)
+    assert hg.max_abs[2] > np.pi / 2
+    assert hg.final_abs[0] > 10 * ek.final_abs[0]
 
 
 def test_schema_cross_checks():
@@ -213,7 +209,10 @@ def test_schema_cross_checks():
 
 @pytest.mark.parametrize("name", ["obstacles_ekf", "layered_ekf"])
 def test_bundled_ekf_scenarios_build(name):
-    s = scenario.load(scenario.resolve(name))
-    b = sim.Batch.from_scenarios([s])
-    assert b.ekf is not None and b.observer is None
-    assert b.ekf.position_std[0] == pytest.approx(3e-4)
+    s = needlesim.load(name)
+    est = estimators.build(Batch.from_scenarios([s]))
+    # The EKF is the estimator (not the high-gain observer), with the file's noise level,
+    # and as numpy code it runs on the per-step driver only.
+    assert isinstance(est, estimators.EKFEstimator)
+    assert est.ekf.position_std[0] == pytest.approx(3e-4)
+    assert est.kernel_code is None and engines_for(s) == ["steps"]

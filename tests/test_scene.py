@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from needlesim.errors import ModelError
+from needlesim.kinematics import quat_from_euler
 from needlesim.scene import MODELS_DIR, Scene, resolve_model_path
 
 ALL_MJCF = sorted(MODELS_DIR.rglob("*.xml"))
@@ -76,14 +77,24 @@ def test_scene_loads_and_tissue_nocollide(path):
 
 
 def test_set_tip_pose_updates_site_and_quat(layered):
-    # Rx(0.3) Ry(0.2): any non-trivial rotation.
-    a, b = 0.3, 0.2
+    # Rx(0.3) Ry(0.2) Rz(-0.4): any non-trivial rotation, built as a matrix here.
+    a, b, g = 0.3, 0.2, -0.4
     Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
     Ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
-    R = Rx @ Ry
+    Rz = np.array([[np.cos(g), -np.sin(g), 0], [np.sin(g), np.cos(g), 0], [0, 0, 1]])
+    R = Rx @ Ry @ Rz
+    # The scene takes the unit quaternion (w, x, y, z), as the kinematics carries it;
+    # MuJoCo's own matrix-to-quaternion conversion is the independent reference for it.
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, R.ravel())
+    q_kin = quat_from_euler(a, b, g)[0]
+    # The same rotation (up to the sign of q): a few ulps of unit-size numbers, 1e-15.
+    np.testing.assert_allclose(q_kin * np.sign(q_kin @ quat), quat, atol=1e-15)
     p = np.array([0.01, -0.02, 0.05])
-    layered.set_tip_pose(R, p)
-    # mj_kinematics round-trips mat -> quat -> mat to double precision.
+    layered.set_tip_pose(q_kin, p)
+    np.testing.assert_array_equal(layered.data.mocap_quat[layered._tip_mocap], q_kin)
+    # mj_kinematics turns quat -> mat to double precision; the site sits at the body
+    # origin with the body's frame, so it carries p and R exactly up to rounding: 1e-12.
     np.testing.assert_allclose(layered.tip_pos, p, atol=1e-12)
     np.testing.assert_allclose(
         layered.data.site_xmat[layered.tip_site].reshape(3, 3), R, atol=1e-12
@@ -134,6 +145,11 @@ def test_layer_lookup_either_side_of_boundaries(layered, z, layer):
         assert np.isnan(k)
     else:
         assert k == layered.layer_kappa[layer]
+    # The one-pass probe the loop uses says the same (no obstacles, no target here).
+    pr = layered.probe([0.0, -0.05, z])
+    assert pr.layer == layer and pr.events == (["left_tissue"] if layer < 0 else [])
+    np.testing.assert_equal(pr.kappa, k)
+    assert pr.target_error is None and pr.clearances.shape == (0,)
     assert layered.layer_kappa.tolist() == [6.0, 6.0, 10.0]
 
 
@@ -202,6 +218,14 @@ def test_clearance_sphere_capsule_box_analytic(tmp_path):
         expected = [sphere(p), capsule(p), box(p)]
         # Native sphere-sphere/capsule/box colliders: exact up to rounding; 1e-9 m.
         np.testing.assert_allclose(s.clearances(p), expected, atol=1e-9, err_msg=str(p))
+        # The loop's one-pass probe: the same distances, and a hit exactly where the
+        # analytic distance is <= 0 (every point is >= 1.5 mm from every surface, far
+        # beyond the 1e-9 m error, so the sign cannot flip; 6 of them are inside).
+        pr = s.probe(p)
+        np.testing.assert_allclose(pr.clearances, expected, atol=1e-9, err_msg=str(p))
+        hits = [f"hit_obstacle:{n}" for n, d in zip(s.obstacle_names, expected, strict=True)
+                if d <= 0]  # fmt: skip
+        assert pr.events == hits and pr.layer == 0 and pr.kappa == 5.0, str(p)
 
 
 def test_obstacle_scene_layout(obstacles):
