@@ -51,21 +51,49 @@ class ArcChecker:
         self.lo = np.asarray(problem.workspace_min, float) + self.inset
         self.hi = np.asarray(problem.workspace_max, float) - self.inset
 
-    def valid_points(self, pts: np.ndarray) -> np.ndarray:
-        """pts (B, n, 3) -> (B,) whether every point after the first is valid."""
-        q = pts[:, 1:, :2]
-        ok = np.all((q >= self.lo) & (q <= self.hi), axis=(1, 2))
-        if ok.any() and self.problem.obstacles:
-            c = self.problem.clearance(q[ok])
-            ok[ok] = np.all(c >= self.guard, axis=1)
+    def free_radius(self, points: np.ndarray) -> np.ndarray:
+        """(..., >=2) -> how far each point can move and stay valid (m; < 0: invalid).
+
+        The smaller of clearance - guard and the distance to the shrunk workspace's
+        sides; both are 1-Lipschitz, so every point within that distance is valid.
+        """
+        q = np.asarray(points, float)[..., :2]
+        r = np.minimum(np.min(q - self.lo, axis=-1), np.min(self.hi - q, axis=-1))
+        if self.problem.obstacles:
+            r = np.minimum(r, self.problem.clearance(q) - self.guard)
+        return r
+
+    def point_valid(self, pts: np.ndarray, reach=None) -> np.ndarray:
+        """pts (B, n, 3) -> (B, n) whether each sample is in the shrunk box and clear.
+
+        reach (B,), optional: an upper bound on the distance of a row's samples from its
+        first (an arc's length); rows whose first sample has a free radius >= reach are
+        valid throughout without testing the others.
+        """
+        B, n = pts.shape[:2]
+        ok = np.ones((B, n), dtype=bool)
+        todo = np.ones(B, dtype=bool)
+        if reach is not None:
+            todo = self.free_radius(pts[:, 0]) < np.broadcast_to(reach, (B,))
+        if todo.any():
+            q = pts[todo, :, :2]
+            v = np.all((q >= self.lo) & (q <= self.hi), axis=-1)
+            if self.problem.obstacles:
+                v &= self.problem.clearance(q) >= self.guard
+            ok[todo] = v
         return ok
+
+    def valid_points(self, pts: np.ndarray, reach=None) -> np.ndarray:
+        """pts (B, n, 3) -> (B,) whether every sample after the first is valid."""
+        return self.point_valid(pts, reach)[:, 1:].all(axis=1)
 
     def arcs(self, states, curvatures, lengths) -> tuple[np.ndarray, np.ndarray]:
         """Sample B arcs of the same length at spacing <= h: (pts (B, n, 3), valid (B,))."""
+        lengths = np.asarray(lengths, float)
         L = float(np.max(lengths))
         n = max(2, int(math.ceil(L / self.h - 1e-9)) + 1)
         pts = geo.arc_points(states, curvatures, lengths, n)
-        return pts, self.valid_points(pts)
+        return pts, self.valid_points(pts, lengths)
 
 
 def connect_arc(state, target, kappa: float) -> tuple[float, float] | None:

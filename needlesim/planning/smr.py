@@ -1,15 +1,17 @@
 """Stochastic Motion Roadmap (Alterovitz, Simeon and Goldberg, RSS 2007), planar.
 
-1. States. ``n_states`` planar states (y, z, heading) in the free workspace. The
-   paper samples them uniformly; at the few thousand states that fit in 0.5 s a
+1. States. ``n_states`` planar states (y, z, heading) in the free workspace, plus the
+   start. The paper samples them uniformly; at the ~2000 states that fit in 0.5 s a
    uniform sample of the 3D state space leaves ~7 mm and ~0.7 rad between
-   neighbours, and snapping outcomes to such neighbours made the value function
-   meaningless (we measured policies of "success probability 1" whose nominal path
-   ran into the obstacle). So by default the states are sampled from the reachable
-   set instead: the nodes of a Voronoi-biased forward exploration from the start
-   (the RRT's tree, rrt.Tree, goal bias 0.2) whose every edge is one nominal action
-   of length ``step``. ``reachable_fraction`` < 1 replaces the rest by uniform samples
-   (position uniform in the free workspace, heading uniform in +-max_heading).
+   neighbours, and binning outcomes to such neighbours made the value function
+   meaningless (we measured policies of "success probability 1" whose path ran into
+   the obstacle). So by default the states are sampled from the reachable set: the
+   nodes of a Voronoi-biased forward exploration from the start (rrt.Tree, goal bias
+   0.2) whose every edge is one nominal action of length ``step``; it goes on past
+   ``n_states`` (up to ``max_states_factor`` times) until one of its arcs has passed
+   through the target region. ``reachable_fraction`` < 1 replaces that share of the
+   states by uniform samples (position uniform in the free workspace, heading uniform
+   in +-max_heading), as in the paper.
 2. Actions: an insertion of ``step`` metres with bevel direction +1 / -1 and a duty
    cycle from ``duty_cycles`` (duty 1 is one straight action): nominal signed
    curvature direction * kappa * (1 - duty).
@@ -22,33 +24,38 @@
    SIGMA_CURVATURE_REL = 0.15 (15 % of the commanded curvature: tissue
    inhomogeneity), SIGMA_CURVATURE_ABS = 0.03 (3 % of kappa on every action: the
    residual bending of a duty-cycled or straight insertion), SIGMA_LENGTH_REL = 0.03
-   (3 % of the step: insertion slip).
-4. Transitions. An outcome arc (exact, geometry.arc_end, sampled every
-   ``roadmap_spacing``) that comes within the tolerance of the target before any
-   invalid sample is a success (absorbing). One that leaves the workspace or comes
-   closer than margin + h/2 to an obstacle is a failure (absorbing). Any other outcome
-   moves to the state nearest its end under the metric
+   (3 % of the step: insertion slip). Over 8 mm that spreads the end of an arc by
+   about 0.1 mm sideways, 0.25 mm along and 0.025 rad.
+4. Transitions. Outcome arcs are exact (geometry.arc_end), sampled every
+   ``roadmap_spacing`` h. One that comes within the tolerance of the target before
+   any invalid sample is a success (absorbing); one that leaves the workspace or comes
+   closer than margin + h/2 to an obstacle is a failure (absorbing; the guard makes
+   the continuous arc keep the margin). Any other outcome is binned: to the action's
+   nominal successor (the exploration's edge ends exactly on a state) if within
+   ``nominal_radius``, else to the nearest state under the metric
    |dp|^2 + heading_weight^2 |(cos, sin) dheading|^2 (scipy cKDTree on
-   (y, z, w cos theta, w sin theta)); if that state is farther than ``snap_radius``
-   the outcome counts as a failure too (the roadmap knows nothing there; this keeps
-   the estimate pessimistic instead of letting outcomes jump across gaps).
+   (y, z, w cos theta, w sin theta)) if within ``snap_radius``, else to failure (the
+   roadmap knows nothing there: pessimistic rather than letting outcomes jump). At an
+   explored state, an action whose nominal arc is not an edge of the exploration is
+   not offered (its outcomes fail unless they reach the target): binning it to
+   neighbouring states would let the policy take steps no plan can execute.
    Probabilities are outcome frequencies.
 5. Value iteration maximises the probability of reaching the target (a discount of
    0.999 only breaks ties toward shorter plans); ``success_probability`` is the
    undiscounted probability of that policy from the start (policy evaluation).
 
-The plan is the policy's most likely path: from the start, the nominal arc of the
-policy's action, which (an edge of the exploration) ends exactly on the next state,
-until a nominal arc passes within the tolerance of the target; the last arc is cut at
-its sample closest to the target. Those arcs were checked at h = min(margin/4, 0.5 mm)
-with clearance >= margin + h/2, as in the RRT.
+The plan is the policy's most likely path: the nominal outcome of the policy's
+action, which ends exactly on the next state (an edge), repeated until a nominal arc
+passes within the tolerance of the target (cut there, at its sample nearest the
+target). When the policy's outcomes reach the target but its nominal arc grazes the
+region, a last exact arc through the target (rrt.connection_segment, continuous duty
+cycle) ends the plan if the target is within two steps. Every arc is checked at
+spacing h with clearance >= margin + h/2.
 
-Limits. The per-step spread of the outcomes (a few tenths of a millimetre and a few
-hundredths of a radian over 8 mm) is small against the roadmap's spacing, so most
-outcomes snap back to the nominal next state: the probability mostly counts outcome
-arcs that touch an obstacle's margin, step by step, and drift accumulated over many
-steps is not represented. Deterministic per seed (numpy default_rng(seed)); nothing
-is cached.
+Limits. success_probability is the roadmap's estimate: it depends on the binning
+(radii above) and represents drift accumulated over many steps only as far as
+outcomes are binned away from the nominal successor. The planner does not check it
+by simulation. Deterministic per seed (numpy default_rng(seed)); nothing is cached.
 """
 
 from __future__ import annotations
@@ -70,20 +77,21 @@ SIGMA_CURVATURE_ABS = 0.03
 SIGMA_LENGTH_REL = 0.03
 #: Discount used only to break ties between equally likely plans toward shorter ones.
 TIE_DISCOUNT = 0.999
-_DEBUG = None
 
 
 def plan_smr(
     problem: PlanarProblem,
     seed: int = 0,
     *,
-    n_states: int = 2000,
+    n_states: int = 1500,
     step: float = 0.008,
     n_outcomes: int = 8,
     duty_cycles: tuple = (0.0, 0.5, 1.0),
     heading_weight: float = 0.01,
     snap_radius: float = 0.001,
+    nominal_radius: float = 0.0003,
     reachable_fraction: float = 1.0,
+    max_states_factor: int = 3,
     max_heading: float = 0.5 * math.pi,
     roadmap_spacing: float = 0.001,
     max_sweeps: int = 2000,
@@ -92,9 +100,9 @@ def plan_smr(
 
     n_states: roadmap size; step: action length (m); n_outcomes: sampled outcomes per
     state and action; heading_weight: metres per radian of heading in the metric;
-    snap_radius: farthest an outcome may be from its roadmap state (metric, m);
-    reachable_fraction: share of states from the forward exploration (the rest
-    uniform); roadmap_spacing: collision-check spacing of the outcome arcs (m).
+    nominal_radius, snap_radius: binning radii (metric, m; step 4 of the module
+    docstring); reachable_fraction: share of states from the forward exploration (the
+    rest uniform); roadmap_spacing: collision-check spacing h of every arc (m).
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -105,16 +113,21 @@ def plan_smr(
     hi = np.asarray(problem.workspace_max, float)
 
     # ---- 1. states: the start, the explored reachable set, uniform samples
-    checker = ArcChecker(problem)
+    # One checker for the exploration, the outcomes and the plan, so that an edge the
+    # roadmap trusts is an arc the plan can run (spacing h, clearance >= margin + h/2).
+    checker = road = ArcChecker(problem, roadmap_spacing)
     n_reach = max(1, int(round(reachable_fraction * n_states)))
     explorer = Tree(problem, checker, duty_cycles, (step, step), 0.5 / kappa,
-                    max_fails=3, capacity=n_reach + 1)
-    while not explorer.full:
+                    max_fails=3, capacity=max_states_factor * (n_reach + 1))
+    reached = False  # whether an explored arc has passed through the target region
+    while explorer.n < n_reach + 1 or (not reached and not explorer.full):
         q = target if rng.random() < 0.2 else rng.uniform(lo, hi)
         i = explorer.nearest(q)
         if i < 0:
             break
-        explorer.expand(i, rng)
+        added, pts, _ = explorer.expand(i, rng)
+        if added.size and not reached:
+            reached = bool(np.any(problem.target_distance(pts) <= tol))
     n_tree = explorer.n
     n_uniform = max(0, n_states + 1 - n_tree)
     pos = np.empty((0, 2))
@@ -134,13 +147,14 @@ def plan_smr(
     controls = list(zip(explorer.dir.tolist(), explorer.duty.tolist(), strict=True))
     ctrl_k = explorer.k
     A = len(controls)
-    child = {}
+    child = np.full((N, A), -1, dtype=int)
     for j in range(1, n_tree):
         key = (int(explorer.seg[j, 1]), float(explorer.seg[j, 2]))
-        child[(int(explorer.parent[j]), controls.index(key))] = j
+        child[int(explorer.parent[j]), controls.index(key)] = j
 
     # ---- 3-4. outcomes and transitions
-    road = ArcChecker(problem, roadmap_spacing)
+    has_child = np.ones((N, A), dtype=bool)  # uniform states: every action offered
+    has_child[:n_tree] = child[:n_tree] >= 0
     n_pts = max(2, int(math.ceil(step * (1 + 4 * SIGMA_LENGTH_REL) / road.h)) + 1)
     frac = np.linspace(0.0, 1.0, n_pts)
     M = n_outcomes
@@ -155,7 +169,13 @@ def plan_smr(
         s = step * (1 + SIGMA_LENGTH_REL * e[..., 2])
         pts = geo.arc_end(X[:, None, None, :], k[..., None], s[..., None] * frac)
         dest = _outcomes(pts.reshape(N * M, n_pts, 3), road, target, tol, kd, embed,
-                         snap_radius, SUCCESS, FAIL)
+                         snap_radius, nominal_radius, SUCCESS, FAIL, X,
+                         np.repeat(child[:, a], M), s.ravel())
+        # At an explored state an action is offered only if its nominal arc is an edge
+        # of the exploration (or reaches the target): otherwise binning its outcomes to
+        # neighbouring states would let the policy take steps no plan can execute.
+        blocked = np.repeat(~has_child[:, a], M)
+        dest = np.where(blocked & (dest != SUCCESS), FAIL, dest)
         P_list.append(
             sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2))
         )
@@ -180,8 +200,6 @@ def plan_smr(
         if delta < 1e-9:
             break
     p_start = float(Vp[0])
-    if _DEBUG is not None:
-        _DEBUG.update(X=X, V=V, Vp=Vp, policy=policy)
     info = f"{N} states, {n_tree} explored"
     if p_start <= 0.0:
         return failed_plan(
@@ -189,31 +207,26 @@ def plan_smr(
             time.perf_counter() - t0, success_probability=0.0,
         )
 
-    # ---- the most likely path: nominal arcs along the policy, from the true state
-    node, state = 0, X[0]
+    # ---- the most likely path: the nominal arcs of the policy, edge after edge
+    node = 0
     segments: list[Segment] = []
-    e_follow = rng.standard_normal((A, 4 * M, 3))
     for _ in range(N):
-        pts, ok = checker.arcs(np.repeat(state[None], A, 0), ctrl_k, np.full(A, step))
-        valid = _point_valid(checker, pts)
-        valid[:, 0] = True
-        dist = np.hypot(pts[..., 0] - target[0], pts[..., 1] - target[1])
-        reach = np.where(np.cumprod(valid, axis=1).astype(bool) & (dist <= tol), dist, np.inf)
-        if node >= 0 and np.isfinite(reach[policy[node]]).any():
-            reach = reach[policy[node] : policy[node] + 1]
-            offset = int(policy[node])
-        else:
-            offset = 0
+        a = int(policy[node])
+        d, duty = controls[a]
+        pts, ok = checker.arcs(X[node][None], ctrl_k[a : a + 1], np.array([step]))
+        valid = checker.point_valid(pts, np.array([step]))[0]
+        valid[0] = True
+        dist = np.hypot(pts[0, :, 0] - target[0], pts[0, :, 1] - target[1])
+        reach = np.where(np.cumprod(valid).astype(bool) & (dist <= tol), dist, np.inf)
         last = None
         if np.isfinite(reach).any():
-            a, j = np.unravel_index(int(np.argmin(reach)), reach.shape)
-            d, duty = controls[a + offset]
+            j = int(np.argmin(reach))
             if j > 0:
                 last = Segment(step * j / (pts.shape[1] - 1), d, duty)
-        elif float(problem.target_distance(state)) <= 2 * step:
-            # Terminal step: the true state is up to snap_radius off the roadmap state
-            # whose value said "reached", so steer the last arc exactly at the target.
-            last = connection_segment(state, target, kappa, checker)
+        if last is None and float(problem.target_distance(X[node])) <= 2 * step:
+            # Terminal step: the policy's outcomes reach the region but its nominal arc
+            # grazes it; steer the last arc exactly through the target instead.
+            last = connection_segment(X[node], target, kappa, checker)
         if last is not None:
             segments.append(last)
             return make_plan(
@@ -221,70 +234,50 @@ def plan_smr(
                 success_probability=p_start,
                 message=f"policy success probability {p_start:.3f} ({info})",
             )
-        # The policy at the true state: the action of highest expected value over
-        # sampled outcomes binned as in the roadmap (ties: the nearest state's action).
-        q = np.mean(V[_outcomes(
-            _perturbed(state, ctrl_k, kappa, step, e_follow, frac).reshape(-1, n_pts, 3),
-            road, target, tol, kd, embed, snap_radius, SUCCESS, FAIL,
-        )].reshape(A, -1), axis=1)
-        if node >= 0:
-            q[policy[node]] += 1e-9
-        q[~ok] = -np.inf
-        a = int(np.argmax(q))
-        if not q[a] > 0:
+        if child[node, a] < 0 or not ok[0]:
             break
-        d, duty = controls[a]
         segments.append(Segment(step, d, duty))
-        if _DEBUG is not None:
-            _DEBUG.setdefault("trace", []).append((node, a, float(V[node]) if node >= 0 else None, float(np.min(dist))))
-        # The next roadmap state as the transitions define it: the nearest one.
-        state = pts[a, -1]
-        dd, nn = kd.query(embed(state[None]))
-        node = int(nn[0]) if dd[0] <= snap_radius else -1
-    if _DEBUG is not None:
-        _DEBUG.update(segments=segments)
+        node = int(child[node, a])
     return failed_plan(
         problem, "smr", "no_path",
-        f"the policy's most likely path is blocked after {len(segments)} steps "
+        f"the policy's most likely path leaves the roadmap after {len(segments)} steps "
         f"(success probability {p_start:.3f}, {info})",
         time.perf_counter() - t0, success_probability=p_start,
     )
 
 
-def _perturbed(state, ctrl_k, kappa, step, e, frac):
-    """Samples (A, M, P, 3) of the outcome arcs of every action from one state."""
-    k = ctrl_k[:, None] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
-        SIGMA_CURVATURE_ABS * kappa * e[..., 1]
-    )
-    s = step * (1 + SIGMA_LENGTH_REL * e[..., 2])
-    return geo.arc_end(np.asarray(state)[None, None, None, :], k[..., None], s[..., None] * frac)
+def _outcomes(flat, road, target, tol, kd, embed, snap_radius, nominal_radius, SUCCESS, FAIL,
+              X, nominal, reach):
+    """Destination of each outcome arc (B, P, 3): SUCCESS, FAIL or a state index.
 
-
-def _outcomes(flat, road, target, tol, kd, embed, snap_radius, SUCCESS, FAIL):
-    """Destination of each outcome arc (B, P, 3): SUCCESS, FAIL or a state index."""
+    nominal (B,): the state the action's nominal arc ends on (-1 if none); an outcome
+    within nominal_radius of it is binned there, any other to its nearest state if that
+    is within snap_radius, else to FAIL. reach (B,): the arcs' lengths.
+    """
     n = flat.shape[1]
-    valid = _point_valid(road, flat)
+    valid = road.point_valid(flat, reach)
     valid[:, 0] = True
     bad = ~valid
-    hit = np.hypot(flat[..., 0] - target[0], flat[..., 1] - target[1]) <= tol
+    hit = np.zeros(flat.shape[:2], dtype=bool)
+    near = np.hypot(flat[:, 0, 0] - target[0], flat[:, 0, 1] - target[1]) <= reach + tol
+    if near.any():
+        f = flat[near]
+        hit[near] = np.hypot(f[..., 0] - target[0], f[..., 1] - target[1]) <= tol
     first_hit = np.where(hit.any(axis=1), hit.argmax(axis=1), n)
     first_bad = np.where(bad.any(axis=1), bad.argmax(axis=1), n)
     dest = np.full(flat.shape[0], FAIL, dtype=int)
     dest[first_hit < first_bad] = SUCCESS
     rest = (first_hit >= first_bad) & (first_bad == n)
     if rest.any():
-        dist, nearest = kd.query(embed(flat[rest, -1, :]))
-        dest[rest] = np.where(dist <= snap_radius, nearest, FAIL)
+        ends = embed(flat[rest, -1, :])
+        dist, nearest = kd.query(ends)
+        nom = nominal[rest]
+        has = nom >= 0
+        d_nom = np.full(nom.shape, np.inf)
+        d_nom[has] = np.linalg.norm(ends[has] - embed(X[nom[has]]), axis=1)
+        use_nom = d_nom <= nominal_radius
+        dest[rest] = np.where(use_nom, nom, np.where(dist <= snap_radius, nearest, FAIL))
     return dest
-
-
-def _point_valid(checker: ArcChecker, pts: np.ndarray) -> np.ndarray:
-    """(B, n, 3) -> (B, n) whether each point is inside the shrunk workspace and clear."""
-    q = pts[..., :2]
-    ok = np.all((q >= checker.lo) & (q <= checker.hi), axis=-1)
-    if checker.problem.obstacles:
-        ok &= checker.problem.clearance(q) >= checker.guard
-    return ok
 
 
 def _policy_matrix(P_list, policy) -> sparse.csr_matrix:
