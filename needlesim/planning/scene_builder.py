@@ -22,9 +22,10 @@ plane x = 0, from MuJoCo's own geom_type / geom_xpos / geom_xmat / geom_size:
   as a circle if it is one and otherwise as its bounding rectangle (conservative);
 - a box in any other orientation: the bounding rectangle of its section polygon,
   from the edges crossing the plane (conservative);
-- a cylinder or capsule in any other orientation: every point of the section is
-  within r of the part of the axis segment with |x| <= r, so the bounding box of that
-  part's projection grown by r (conservative);
+- a capsule in any other orientation: the exact bounding rectangle of its section
+  (a union of discs along the axis); a cylinder: that of the capsule with the same
+  radius and half-length, which contains it (conservative, loose by up to r along
+  the axis);
 - a mesh: its bounding box (geom_aabb) treated as a box as above (conservative).
 
 "Conservative" means the returned shape contains the true section, so a plan that
@@ -123,19 +124,47 @@ def _section_round(capsule, c, R, r, h, name):
         along = h + (rho if capsule else 0.0)
         half = (along, rho) if abs(a[1]) > abs(a[2]) else (rho, along)
         return Rect((c[1] - half[0], c[2] - half[1]), (c[1] + half[0], c[2] + half[1]), name)
-    # General orientation: the part of the axis segment with |x| <= r.
-    p0, p1 = c - h * a, c + h * a
-    ts = [0.0, 1.0]
-    dx = p1[0] - p0[0]
+    # General orientation: a capsule's section is the union, over the axis points q with
+    # |q_x| <= r, of the discs of radius sqrt(r^2 - q_x^2) about q's projection; its
+    # bounding box is exact (below). A cylinder lies inside the capsule of the same r, h.
+    return _capsule_bbox(c - h * a, c + h * a, r, name)
+
+
+def _capsule_bbox(p0, p1, r, name):
+    """Bounding box of the section of the capsule around segment p0-p1 (radius r) by x = 0.
+
+    Per side, the largest of s * (p0_j + d_j t) + sqrt(r^2 - (p0_x + d_x t)^2) over t in
+    [0, 1] with |x| <= r: a concave function, maximal at its stationary point
+    u = x = sign(d_x) r b / sqrt(b^2 + d_x^2) (b = s d_j) if that is inside, else at an end.
+    """
+    d = p1 - p0
+    x0, dx = p0[0], d[0]
     if abs(dx) > 0:
-        ts += [(-r - p0[0]) / dx, (r - p0[0]) / dx]
-    ts = np.clip(np.array(ts), 0.0, 1.0)
-    pts = p0 + ts[:, None] * (p1 - p0)
-    pts = pts[np.abs(pts[:, 0]) <= r + 1e-15]
-    if pts.size == 0:
+        t_lo, t_hi = sorted(((-r - x0) / dx, (r - x0) / dx))
+        t_lo, t_hi = max(t_lo, 0.0), min(t_hi, 1.0)
+    else:
+        t_lo, t_hi = (0.0, 1.0) if abs(x0) < r else (1.0, 0.0)
+    if t_lo > t_hi:
         return None
-    lo, hi = pts[:, 1:].min(axis=0) - r, pts[:, 1:].max(axis=0) + r
-    return Rect(tuple(lo), tuple(hi), name)
+    bounds = []
+    for j in (1, 2):
+        for s in (1.0, -1.0):
+            b = s * d[j]
+            ts = [t_lo, t_hi]
+            if abs(dx) > 0 and (b != 0 or dx != 0):
+                u = math.copysign(1.0, dx) * r * b / math.hypot(b, dx)
+                t = (u - x0) / dx
+                if t_lo <= t <= t_hi:
+                    ts.append(t)
+            best = max(
+                s * (p0[j] + d[j] * t) + math.sqrt(max(r * r - (x0 + dx * t) ** 2, 0.0))
+                for t in ts
+            )
+            bounds.append(s * best)
+    (yhi, ylo), (zhi, zlo) = bounds[:2], bounds[2:]
+    if not (ylo < yhi and zlo < zhi):
+        return None
+    return Rect((ylo, zlo), (yhi, zhi), name)
 
 
 def _section_box(c, R, half, name):
