@@ -121,11 +121,12 @@ def circle_distance(points, centers, radii) -> np.ndarray:
 
     centers (K, 2), radii (K,).
     """
-    p = np.asarray(points, dtype=float)[..., None, :]
+    p = np.asarray(points, dtype=float)
     c = np.asarray(centers, dtype=float).reshape(-1, 2)
     r = np.asarray(radii, dtype=float).reshape(-1)
-    d = p - c
-    return np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2) - r
+    dy = p[..., 0, None] - c[:, 0]
+    dz = p[..., 1, None] - c[:, 1]
+    return np.sqrt(dy * dy + dz * dz) - r
 
 
 def rect_distance(points, mins, maxs) -> np.ndarray:
@@ -134,15 +135,14 @@ def rect_distance(points, mins, maxs) -> np.ndarray:
     mins, maxs (K, 2) corners. Exact Euclidean distance outside, minus the distance to
     the nearest side inside.
     """
-    p = np.asarray(points, dtype=float)[..., None, :]
+    p = np.asarray(points, dtype=float)
     lo = np.asarray(mins, dtype=float).reshape(-1, 2)
     hi = np.asarray(maxs, dtype=float).reshape(-1, 2)
-    center = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo)
-    q = np.abs(p - center) - half
-    outside = np.sqrt(np.maximum(q[..., 0], 0.0) ** 2 + np.maximum(q[..., 1], 0.0) ** 2)
-    inside = np.minimum(np.maximum(q[..., 0], q[..., 1]), 0.0)
-    return outside + inside
+    center, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    qy = np.abs(p[..., 0, None] - center[:, 0]) - half[:, 0]
+    qz = np.abs(p[..., 1, None] - center[:, 1]) - half[:, 1]
+    oy, oz = np.maximum(qy, 0.0), np.maximum(qz, 0.0)
+    return np.sqrt(oy * oy + oz * oz) + np.minimum(np.maximum(qy, qz), 0.0)
 
 
 def clearance_bound(spacing: float) -> float:

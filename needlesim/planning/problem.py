@@ -131,10 +131,14 @@ class PlanarProblem:
 
         Only the first two columns (y, z) are read, so (..., 3) states can be passed.
         """
-        d = self.obstacle_distances(points)
-        if d.shape[-1] == 0:
-            return np.full(d.shape[:-1], np.inf)
-        return d.min(axis=-1)
+        cc, cr, rlo, rhi = self._arrays
+        p = geo.as_points(points)
+        out = np.full(p.shape[:-1], np.inf)
+        if cr.size:
+            out = np.minimum(out, geo.circle_distance(p, cc, cr).min(axis=-1))
+        if rlo.size:
+            out = np.minimum(out, geo.rect_distance(p, rlo, rhi).min(axis=-1))
+        return out
 
     def in_workspace(self, points, inset: float = 0.0) -> np.ndarray:
         """Whether points (..., >=2) lie in the workspace box shrunk by inset (m) on each side."""

@@ -63,37 +63,57 @@ class ArcChecker:
             r = np.minimum(r, self.problem.clearance(q) - self.guard)
         return r
 
-    def point_valid(self, pts: np.ndarray, reach=None) -> np.ndarray:
+    def point_valid(self, pts: np.ndarray, reach=None, free0=None) -> np.ndarray:
         """pts (B, n, 3) -> (B, n) whether each sample is in the shrunk box and clear.
 
         reach (B,), optional: an upper bound on the distance of a row's samples from its
         first (an arc's length); rows whose first sample has a free radius >= reach are
-        valid throughout without testing the others.
+        valid throughout without testing the others. free0 (B,): those free radii if
+        known (else computed).
         """
+        return self.check(pts, reach, free0)[0]
+
+    def check(self, pts: np.ndarray, reach=None, free0=None):
+        """(point validity (B, n) as point_valid, a lower bound (B,) on the free radius
+        of each row's last sample)."""
         B, n = pts.shape[:2]
         ok = np.ones((B, n), dtype=bool)
-        todo = np.ones(B, dtype=bool)
-        if reach is not None:
-            todo = self.free_radius(pts[:, 0]) < np.broadcast_to(reach, (B,))
+        if reach is None:
+            todo = np.ones(B, dtype=bool)
+            free_end = np.full(B, -np.inf)
+        else:
+            reach = np.broadcast_to(np.asarray(reach, float), (B,))
+            if free0 is None:
+                free0 = self.free_radius(pts[:, 0])
+            todo = free0 < reach
+            free_end = free0 - reach  # Lipschitz: the end is within reach of the start
         if todo.any():
             q = pts[todo, :, :2]
             v = np.all((q >= self.lo) & (q <= self.hi), axis=-1)
+            end = q[:, -1]
+            fe = np.minimum(np.min(end - self.lo, axis=-1), np.min(self.hi - end, axis=-1))
             if self.problem.obstacles:
-                v &= self.problem.clearance(q) >= self.guard
+                c = self.problem.clearance(q)
+                v &= c >= self.guard
+                fe = np.minimum(fe, c[:, -1] - self.guard)
             ok[todo] = v
-        return ok
+            free_end[todo] = fe
+        return ok, free_end
 
     def valid_points(self, pts: np.ndarray, reach=None) -> np.ndarray:
         """pts (B, n, 3) -> (B,) whether every sample after the first is valid."""
         return self.point_valid(pts, reach)[:, 1:].all(axis=1)
 
-    def arcs(self, states, curvatures, lengths) -> tuple[np.ndarray, np.ndarray]:
-        """Sample B arcs of the same length at spacing <= h: (pts (B, n, 3), valid (B,))."""
+    def arcs(self, states, curvatures, lengths, free0=None, with_free=False):
+        """Sample B arcs of the same length at spacing <= h: (pts (B, n, 3), valid (B,)),
+        and with_free, the lower bounds on the free radius at their ends (check)."""
         lengths = np.asarray(lengths, float)
         L = float(np.max(lengths))
         n = max(2, int(math.ceil(L / self.h - 1e-9)) + 1)
         pts = geo.arc_points(states, curvatures, lengths, n)
-        return pts, self.valid_points(pts, lengths)
+        valid, free_end = self.check(pts, lengths, free0)
+        ok = valid[:, 1:].all(axis=1)
+        return (pts, ok, free_end) if with_free else (pts, ok)
 
 
 def connect_arc(state, target, kappa: float) -> tuple[float, float] | None:
@@ -174,14 +194,17 @@ class Tree:
         self.seg = np.zeros((cap, 3))  # (length, direction, duty) of the edge into the node
         self.fails = np.zeros(cap, dtype=int)
         self.dead = np.zeros(cap)  # +inf: left out of the nearest-node search
+        self.free = np.zeros(cap)  # lower bound on each node's free radius (ArcChecker)
         self.capacity = capacity
         self.n = 0
-        self._add(np.asarray(problem.start, float)[None], -1, 0.0, [0], [0.0])
+        start = np.asarray(problem.start, float)[None]
+        self._add(start, -1, 0.0, [0], [0.0], checker.free_radius(start))
 
-    def _add(self, states, parent, length, direction, duty):
+    def _add(self, states, parent, length, direction, duty, free):
         m = states.shape[0]
         new = slice(self.n, self.n + m)
         self.nodes[new] = states
+        self.free[new] = free
         self.sin[new], self.cos[new] = np.sin(states[:, 2]), np.cos(states[:, 2])
         self.parent[new] = parent
         self.seg[new, 0], self.seg[new, 1], self.seg[new, 2] = length, direction, duty
@@ -204,8 +227,10 @@ class Tree:
     def expand(self, i: int, rng) -> tuple[np.ndarray, np.ndarray, float]:
         """Expand node i: (indices of the new nodes, their arcs' samples (m, P, 3), length)."""
         L = rng.uniform(*self.length_range)
-        pts, ok = self.checker.arcs(np.repeat(self.nodes[i][None], self.A, 0), self.k,
-                                    np.full(self.A, L))
+        pts, ok, free_end = self.checker.arcs(
+            np.repeat(self.nodes[i][None], self.A, 0), self.k, np.full(self.A, L),
+            free0=np.full(self.A, self.free[i]), with_free=True,
+        )
         if not ok.any():
             self.fails[i] += 1
             if self.fails[i] >= self.max_fails:
@@ -213,7 +238,7 @@ class Tree:
             return np.zeros(0, dtype=int), pts[:0], L
         self.dead[i] = np.inf  # every child of i at this length is in the tree now
         first = self.n
-        self._add(pts[ok, -1, :], i, L, self.dir[ok], self.duty[ok])
+        self._add(pts[ok, -1, :], i, L, self.dir[ok], self.duty[ok], free_end[ok])
         return np.arange(first, self.n), pts[ok], L
 
     def branch(self, i: int) -> list[Segment]:

@@ -160,6 +160,7 @@ def plan_smr(
     M = n_outcomes
     SUCCESS, FAIL = N, N + 1
     rows = np.repeat(np.arange(N), M)
+    free_X = road.free_radius(X)  # arcs shorter than this from a state are valid
     P_list = []
     for a in range(A):
         e = rng.standard_normal((N, M, 3))
@@ -167,10 +168,9 @@ def plan_smr(
             SIGMA_CURVATURE_ABS * kappa * e[..., 1]
         )
         s = step * (1 + SIGMA_LENGTH_REL * e[..., 2])
-        pts = geo.arc_end(X[:, None, None, :], k[..., None], s[..., None] * frac)
-        dest = _outcomes(pts.reshape(N * M, n_pts, 3), road, target, tol, kd, embed,
-                         snap_radius, nominal_radius, SUCCESS, FAIL, X,
-                         np.repeat(child[:, a], M), s.ravel())
+        dest = _outcomes(rows, k.ravel(), s.ravel(), X, free_X, road, frac, target, tol, kd,
+                         embed, snap_radius, nominal_radius, SUCCESS, FAIL,
+                         np.repeat(child[:, a], M))
         # At an explored state an action is offered only if its nominal arc is an edge
         # of the exploration (or reaches the target): otherwise binning its outcomes to
         # neighbouring states would let the policy take steps no plan can execute.
@@ -246,35 +246,41 @@ def plan_smr(
     )
 
 
-def _outcomes(flat, road, target, tol, kd, embed, snap_radius, nominal_radius, SUCCESS, FAIL,
-              X, nominal, reach):
-    """Destination of each outcome arc (B, P, 3): SUCCESS, FAIL or a state index.
+def _outcomes(rows, k, s, X, free_X, road, frac, target, tol, kd, embed, snap_radius,
+              nominal_radius, SUCCESS, FAIL, nominal):
+    """Destination of each outcome arc: SUCCESS, FAIL or a state index.
 
-    nominal (B,): the state the action's nominal arc ends on (-1 if none); an outcome
-    within nominal_radius of it is binned there, any other to its nearest state if that
-    is within snap_radius, else to FAIL. reach (B,): the arcs' lengths.
+    Outcome b is the arc of curvature k[b] and length s[b] from state X[rows[b]].
+    Its samples (at fractions frac of s) are made and checked only where needed: near
+    an obstacle or the workspace edge (s beyond the state's free radius) or the
+    target. nominal (B,): the state the action's nominal arc ends on (-1 if none); an
+    outcome within nominal_radius of it is binned there, any other to its nearest state
+    if that is within snap_radius, else to FAIL.
     """
-    n = flat.shape[1]
-    valid = road.point_valid(flat, reach)
-    valid[:, 0] = True
-    bad = ~valid
-    hit = np.zeros(flat.shape[:2], dtype=bool)
-    near = np.hypot(flat[:, 0, 0] - target[0], flat[:, 0, 1] - target[1]) <= reach + tol
-    if near.any():
-        f = flat[near]
-        hit[near] = np.hypot(f[..., 0] - target[0], f[..., 1] - target[1]) <= tol
-    first_hit = np.where(hit.any(axis=1), hit.argmax(axis=1), n)
-    first_bad = np.where(bad.any(axis=1), bad.argmax(axis=1), n)
-    dest = np.full(flat.shape[0], FAIL, dtype=int)
+    B, n = rows.size, frac.size
+    ends = geo.arc_end(X[rows], k, s)
+    first_hit = np.full(B, n)
+    first_bad = np.full(B, n)
+    start_to_target = np.hypot(X[rows, 0] - target[0], X[rows, 1] - target[1])
+    need = (free_X[rows] < s) | (start_to_target <= s + tol)
+    if need.any():
+        idx = rows[need]
+        pts = geo.arc_end(X[idx][:, None, :], k[need, None], s[need, None] * frac)
+        valid = road.point_valid(pts, s[need], free_X[idx])
+        valid[:, 0] = True
+        hit = np.hypot(pts[..., 0] - target[0], pts[..., 1] - target[1]) <= tol
+        first_hit[need] = np.where(hit.any(axis=1), hit.argmax(axis=1), n)
+        first_bad[need] = np.where(valid.all(axis=1), n, (~valid).argmax(axis=1))
+    dest = np.full(B, FAIL, dtype=int)
     dest[first_hit < first_bad] = SUCCESS
     rest = (first_hit >= first_bad) & (first_bad == n)
     if rest.any():
-        ends = embed(flat[rest, -1, :])
-        dist, nearest = kd.query(ends)
+        e = embed(ends[rest])
+        dist, nearest = kd.query(e)
         nom = nominal[rest]
         has = nom >= 0
         d_nom = np.full(nom.shape, np.inf)
-        d_nom[has] = np.linalg.norm(ends[has] - embed(X[nom[has]]), axis=1)
+        d_nom[has] = np.linalg.norm(e[has] - embed(X[nom[has]]), axis=1)
         use_nom = d_nom <= nominal_radius
         dest[rest] = np.where(use_nom, nom, np.where(dist <= snap_radius, nearest, FAIL))
     return dest
