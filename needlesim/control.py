@@ -204,6 +204,17 @@ def angles(t: np.ndarray) -> np.ndarray:
     return _angles_all(np.ascontiguousarray(t, dtype=float))
 
 
+def regulation_frame(t: np.ndarray, th_s: np.ndarray) -> np.ndarray:
+    """The estimate (true frame, N x 5) in the frame of the signed curvature th_s:
+    gamma - pi where th_s < 0, i.e. sin g and cos g negated (exact)."""
+    if np.all(th_s >= 0):
+        return t
+    out = t.copy()
+    flip = th_s < 0
+    out[flip, 3:5] = -out[flip, 3:5]
+    return out
+
+
 def W(p: np.ndarray, th) -> np.ndarray:
     """Linearising coordinates w = (x, sin b, th cos b sin g), shape (N, 3)."""
     return W_trig(trig(p), th)

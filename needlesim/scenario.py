@@ -112,6 +112,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "controller": {
         "type": _c("adaptive", "Plane-stabilising controller.", "kallem_cowan", "adaptive", "none"),
+        "direction": Field(
+            "int",
+            -1,
+            "In-plane bending direction the controller holds: -1 (bevel gamma about 0, "
+            "the paper's) or +1 (bevel flipped, gamma about pi), as a plan's segment "
+            "direction (+1 turns the heading from +z toward +y). The law runs on the "
+            "signed curvature -direction * kappa_hat (the reduced model's symmetry).",
+            lo=-1,
+            hi=1,
+        ),
         "poles": _l3(
             [-25.0, -25.0, -25.0],
             "Closed-loop poles of w''' = v, 1/m (all real parts < 0).",
@@ -292,6 +302,49 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=100,
         ),
     },
+    "planning": {
+        "planner": _c(
+            "rrt",
+            "Planner of a planar scenario (one with a [planar] table): 'rrt' (kinodynamic "
+            "RRT over exact arcs), 'smr' (Stochastic Motion Roadmap), 'ompl' (OMPL, optional).",
+            "rrt",
+            "smr",
+            "ompl",
+        ),
+        "replan_interval": _f(
+            0.01,
+            "Insertion length between replans from the current estimate, m (0: never).",
+            lo=0.0,
+        ),
+        "time_budget": _f(0.5, "Planning time budget per plan, s.", lo=0.0, lo_open=True),
+        "cycle_length": _f(
+            0.002,
+            "Duty-cycled insertion: length of one cycle, m (Minhas et al. 2007).",
+            lo=0.0,
+            lo_open=True,
+        ),
+        "spin_rate": _f(
+            25133.0,
+            "Duty-cycled insertion and bevel flips: spin rate while spinning, rad/m (4 turns "
+            "per mm; each cycle spins whole turns, at a rate within a factor 2 of this).",
+            lo=0.0,
+            lo_open=True,
+        ),
+    },
+    "uncertainty": {
+        "kappa_error": _f(
+            0.0,
+            "needlesim compare: relative error of the curvature the planner and the "
+            "controller assume (controller.kappa_nominal = needle.kappa (1 +/- e)).",
+            lo=0.0,
+            hi=0.9,
+        ),
+        "x0": _f(0.0, "needlesim compare: out-of-plane start offset |x(0)|, m.", lo=0.0),
+        "beta0": _f(0.0, "needlesim compare: out-of-plane start angle |beta(0)|, rad.", lo=0.0,
+                    hi=1.0),
+        "gamma0": _f(0.0, "needlesim compare: bevel roll error |gamma(0)|, rad.", lo=0.0,
+                     hi=1.0),
+    },
     "summary": {
         "settle_x_tol": _f(5e-4, "Settled when |x| stays below this, m ...", lo=0.0, lo_open=True),
         "settle_angle_tol": _f(
@@ -320,7 +373,24 @@ def _planar_table(table, scenario: dict, file: str) -> dict:
 TABLES = {"planar": _planar_table}
 
 
-class Section(Mapping):
+class _Frozen(Mapping):
+    """A read-only mapping whose keys also read as attributes."""
+
+    __slots__ = ()
+
+    def __getattr__(self, key):
+        if key.startswith("_"):
+            raise AttributeError(key)
+        try:
+            return self[key]
+        except KeyError:
+            raise AttributeError(key) from None
+
+    def __setattr__(self, key, value):
+        raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
+
+
+class Section(_Frozen):
     """One read-only table of a scenario: ``s.controller.poles`` or ``s["controller"]["poles"]``."""
 
     __slots__ = ("_d",)
@@ -331,19 +401,8 @@ class Section(Mapping):
     def __getitem__(self, key):
         return self._d[key]
 
-    def __getattr__(self, key):
-        if key.startswith("_"):
-            raise AttributeError(key)
-        try:
-            return self._d[key]
-        except KeyError:
-            raise AttributeError(key) from None
-
     def __reduce__(self):
         return (Section, (self._d,))
-
-    def __setattr__(self, key, value):
-        raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
 
     def __iter__(self):
         return iter(self._d)
@@ -371,7 +430,7 @@ def _thaw(v):
     return copy.deepcopy(v)
 
 
-class Scenario(Mapping):
+class Scenario(_Frozen):
     """A validated, frozen scenario: section -> key -> value, plus the file it came from.
 
     Read it as ``s.controller.poles``, ``s["controller"]["poles"]`` or
@@ -397,19 +456,8 @@ class Scenario(Mapping):
             return self._sections[key]
         return self._data[key]
 
-    def __getattr__(self, key):
-        if key.startswith("_"):
-            raise AttributeError(key)
-        try:
-            return self[key]
-        except KeyError:
-            raise AttributeError(key) from None
-
     def __reduce__(self):
         return (_rebuild, (self.to_dict(), self.path))
-
-    def __setattr__(self, key, value):
-        raise AttributeError("a scenario is frozen; use Scenario.replace(...)")
 
     def __iter__(self):
         return iter(self._data)
@@ -535,6 +583,10 @@ def _check_range(v, field: Field, bad):
 
 def _cross_checks(s: Scenario, file: str):
     c, o, m = s["controller"], s["observer"], s["measurement"]
+    if c["direction"] == 0:
+        raise ScenarioError(
+            "got 0; allowed: -1 or +1", file=file, field="controller.direction"
+        )
     if c["kappa_min"] >= c["kappa_max"]:
         raise ScenarioError(
             f"kappa_min {c['kappa_min']:g} must be below kappa_max {c['kappa_max']:g}",
@@ -596,9 +648,10 @@ def _cross_checks(s: Scenario, file: str):
             field="measurement.noise",
         )
     im = s["imaging"]
-    if (im["mode"] != "none" or im["save_frames"] > 0) and not s["scene"]["model"]:
+    scene = s["scene"]["model"] or s["planar"]  # a planar scenario builds its scene
+    if (im["mode"] != "none" or im["save_frames"] > 0) and not scene:
         raise ScenarioError(
-            "imaging needs cameras; allowed: set scene.model, or "
+            "imaging needs cameras; allowed: set scene.model or a [planar] table, or "
             "imaging.mode = 'none' and imaging.save_frames = 0",
             file=file,
             field="imaging.mode",
@@ -641,7 +694,7 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field=where,
         )
-    if s["scene"]["model"] and m["mode"] != "sampled":
+    if scene and m["mode"] != "sampled":
         raise ScenarioError(
             "a scene is queried at every control step; allowed: measurement.mode 'sampled' "
             "(the continuous mode replicates the paper in homogeneous tissue)",
@@ -690,9 +743,9 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
             dotted = key if section == "" else f"{section}.{key}"
             value = src[key] if key in src else copy.deepcopy(field.default)
             dst[key] = _check_value(file, dotted, field, value)
-    _cross_checks(out, file)
     for key, check in TABLES.items():
         out[key] = check(raw[key], out, file) if raw.get(key) else {}
+    _cross_checks(out, file)
     return Scenario(out, file)
 
 

@@ -206,15 +206,23 @@ class Scene:
         a required element (needle tip mocap body, tissue layer with kappa, ...).
         """
         path = Path(path)
-        file = str(path)
         if not path.is_file():
-            raise ModelError("model file not found", file=file)
+            raise ModelError("model file not found", file=str(path))
+        return cls._checked(lambda: mujoco.MjModel.from_xml_path(str(path)), str(path))
+
+    @classmethod
+    def from_xml_string(cls, xml: str, file: str = "<generated scene>") -> Scene:
+        """The same checks as :meth:`from_file` on MJCF text (e.g. a planar scene)."""
+        return cls._checked(lambda: mujoco.MjModel.from_xml_string(xml), file)
+
+    @classmethod
+    def _checked(cls, load, file: str) -> Scene:
         warnings: list[str] = []
         previous = mujoco.get_mju_user_warning()
         mujoco.set_mju_user_warning(lambda msg: warnings.append(str(msg)))
         try:
             try:
-                model = mujoco.MjModel.from_xml_path(str(path))
+                model = load()
             except Exception as exc:  # MuJoCo raises ValueError with a multi-line reason
                 raise ModelError(f"does not compile: {_first_line(exc)}", file=file) from None
             data = mujoco.MjData(model)

@@ -42,7 +42,7 @@ class SceneEnvironment:
         self.frames: list[tuple[int, str, np.ndarray, np.ndarray]] = []
         self._path: list[np.ndarray] = []
         self.min_clearance = np.full(1, np.inf)
-        self.target_error = np.full(1, np.nan)
+        self.target_error = np.full(1, np.nan)  # closest approach to the target, m
 
     @property
     def path(self) -> np.ndarray:
@@ -63,15 +63,23 @@ class SceneEnvironment:
         pr = self.scene.probe(p)
         clearance = pr.clearances.min() if pr.clearances.size else np.inf
         self.min_clearance[0] = min(self.min_clearance[0], clearance)
+        events = [e for e in pr.events if e != "target_reached"]
         if pr.target_error is not None:
-            self.target_error[0] = pr.target_error
+            # The target is reached when the tip, within the tolerance, stops getting
+            # closer: the run stops one row past its closest approach, which is the
+            # target error (not the first row inside the tolerance).
+            best = self.target_error[0]
+            inside = "target_reached" in pr.events or best <= self.scene.target_tolerance
+            if inside and pr.target_error >= best:
+                events.append("target_reached")
+            self.target_error[0] = np.fmin(best, pr.target_error)
         if k in self.frame_steps and self._imager is not None:
             self.scene.set_shaft(self.path)
             self.frames.extend((k, *f) for f in self._imager.frame(p))
         # Outside the tissue kappa is NaN for one row only: the event 'left_tissue'
         # stops the run on the same step, before kappa is used.
         cols = {"layer": np.array([float(pr.layer)]), "min_clearance": np.array([clearance])}
-        return Query(np.array([pr.kappa]), cols, [(0, e) for e in pr.events])
+        return Query(np.array([pr.kappa]), cols, [(0, e) for e in events])
 
     def _measure(self, p_delayed: np.ndarray, active) -> np.ndarray:
         return self._imager.measure(p_delayed[0])[0][None, :]
@@ -85,12 +93,22 @@ class SceneEnvironment:
 
 
 def environment_for(scenario, steps: int) -> SceneEnvironment | None:
-    """The scene environment a scenario names (None if it names no scene)."""
+    """The scene environment a scenario names (None if it names none): its MJCF
+    ``scene.model``, or for a planar scenario the scene built from its [planar] table
+    (cylinders and boxes for its circles and rects, its target, tissue of needle.kappa),
+    so 3D execution, clearance and events use the geometry the planner saw."""
     name = scenario["scene"]["model"]
-    if not name:
+    if not name and not scenario["planar"]:
         return None
     try:
-        scene = Scene.from_file(resolve_model_path(name, scenario.path))
+        if name:
+            scene = Scene.from_file(resolve_model_path(name, scenario.path))
+        else:
+            from .planning import problem_for
+            from .planning.scene_builder import mjcf_from_problem
+
+            xml = mjcf_from_problem(problem_for(scenario), kappa=scenario["needle"]["kappa"])
+            scene = Scene.from_xml_string(xml, file=f"{scenario.path} [planar]")
     except ModelError as exc:  # say which scenario field named the model
         raise ModelError(str(exc), file=scenario.path, field="scene.model") from None
     im = scenario["imaging"]

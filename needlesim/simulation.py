@@ -37,7 +37,8 @@ def engines_for(scenario) -> list[str]:
     no observer, no latency), "steps" (the sampled mode)."""
     b = Batch.from_scenarios([scenario])
     out = []
-    if _compiled(b, None if not scenario["scene"]["model"] else _PYTHON_ENV):
+    python_env = scenario["scene"]["model"] or scenario["planar"]
+    if _compiled(b, _PYTHON_ENV if python_env else None):
         out.append("kernel")
     if b.mode == "sampled":
         out.append("steps")
@@ -57,6 +58,8 @@ def _compiled(b: Batch, env) -> bool:
         and estimators.REGISTRY[b.observer].kernel_code is not None
         and controllers.REGISTRY[b.controller].kernel_code is not None
         and b.latency_steps == 0
+        and bool(np.all(b.col("controller.direction") == -1))  # the kernel: gamma about 0
+        and not b.scenarios[0]["planar"]
     )
 
 
@@ -133,7 +136,7 @@ def simulate(
 
 def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) -> list[Result]:
     env = env if env is not None else Homogeneous(b.params.kappa)
-    est, ctrl = estimators.build(b), controllers.build(b)
+    est, ctrl = estimators.build(b), controllers.build(b, env)
     compiled = _compiled(b, env)
     if engine == "steps" and b.mode == "continuous":
         raise ValueError("the per-step driver runs the sampled mode; the kernel the continuous")
@@ -182,7 +185,8 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
             cols = {nm: o.rec[c, j, :end].copy() for c, nm in enumerate(COLUMNS)}
             cols.update({nm: v[j, :end].copy() for nm, v in o.extra.items()})
         path = env.path if (i == 0 and getattr(env, "path", None) is not None) else None
-        results.append(Result(s, summary, cols, list(env.frames) if i == 0 else [], path))
+        results.append(Result(s, summary, cols, list(env.frames) if i == 0 else [], path,
+                              plans=o.report.get("plans", [])))  # fmt: skip
     return results
 
 

@@ -31,9 +31,18 @@ REGISTRY = {
 }
 
 
-def build(batch):
-    """The controller a batch's scenarios name (controller.type)."""
-    return REGISTRY[batch.controller].from_batch(batch)
+def build(batch, env=None):
+    """The controller a batch's scenarios name (controller.type); for a planar scenario
+    (one with a [planar] table, run alone) that controller follows the plan."""
+    base = REGISTRY[batch.controller].from_batch(batch)
+    s = batch.scenarios[0]
+    if not s["planar"]:
+        return base
+    from ..planning import problem_for
+    from .plan_following import PlanFollowing
+
+    scene = env.scene if (env is not None and s["scene"]["model"]) else None
+    return PlanFollowing(base, problem_for(s, scene), s["planning"], s["seed"])
 
 
 __all__ = ["REGISTRY", "build", "AdaptiveController", "KallemCowan", "NoControl"]

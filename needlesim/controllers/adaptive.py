@@ -6,13 +6,18 @@ adaptation updates with the auxiliary system zeta (Campion-Bastin form, see
 stable linear part and th by one Euler step clipped to [kappa_min, kappa_max]
 (:func:`needlesim.core.adaptive_step`). th starts at controller.kappa_nominal and
 zeta at W(p_hat(0), th(0)), so e(0) = 0.
+
+About the flipped bevel (signed curvature th_s < 0, see kallem_cowan.py) the same law
+runs in the flipped frame on th_s with the bounds [-kappa_max, -kappa_min]; W, and so
+zeta, take the same values in both frames. While the bevel spins (duty cycling, a
+flip) the adaptation is held: its model assumes the law's own input.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..control import AdaptiveParams, W_trig, adaptive_step
+from ..control import AdaptiveParams, W_trig, adaptive_step, regulation_frame
 from ..loop.kernel import CTRL_ADAPTIVE
 from .kallem_cowan import KallemCowan
 
@@ -20,8 +25,8 @@ from .kallem_cowan import KallemCowan
 class AdaptiveController(KallemCowan):
     kernel_code = CTRL_ADAPTIVE
 
-    def __init__(self, params, kappa_nominal):
-        super().__init__(params, kappa_nominal)
+    def __init__(self, params, kappa_nominal, direction=-1):
+        super().__init__(params, kappa_nominal, direction)
         self.th = kappa_nominal.copy()
         self.zeta = np.full((kappa_nominal.shape[0], 3), np.nan)
         self.ap = AdaptiveParams(params.gam, params.lam, None, params.P, params.kmin, params.kmax)
@@ -29,11 +34,19 @@ class AdaptiveController(KallemCowan):
     def kappa_value(self, kappa_hat):
         return self.th
 
-    def initial(self, t, th) -> None:
-        self.zeta = W_trig(t, th)
+    def initial(self, t, th_s) -> None:
+        self.zeta = W_trig(regulation_frame(t, th_s), th_s)
 
-    def advance(self, t, th, u, h, active) -> None:
-        self.th = adaptive_step(t, th, self.zeta, u, self.ap, h, active)
+    def advance(self, t, th_s, u, h, active, spin=False) -> None:
+        if spin:
+            return
+        ap = self.ap
+        if np.any(th_s < 0):
+            f = th_s < 0
+            ap = AdaptiveParams(ap.gamma, ap.lam, None, ap.P, np.where(f, -ap.kappa_max,
+                                ap.kappa_min), np.where(f, -ap.kappa_min, ap.kappa_max))  # fmt: skip
+        th_s_new = adaptive_step(regulation_frame(t, th_s), th_s, self.zeta, u, ap, h, active)
+        self.th = np.abs(th_s_new)
 
     def record(self) -> np.ndarray:
         return self.zeta

@@ -54,6 +54,9 @@ import numpy as np
 from .. import kinematics as kin
 from ..kinematics import wrap
 
+#: Largest roll (rad) of one covariance sub-step while the bevel spins.
+SPIN_SUBSTEP = 0.2
+
 #: Lower bound on |cos(beta)| in the Jacobian (see the module doc).
 COS_BETA_MIN = 1e-3
 
@@ -258,9 +261,19 @@ class EKFEstimator:
     def kappa_hat(self) -> np.ndarray:
         return self.s[:, 6].copy()
 
-    def predict(self, u, h, active) -> None:
-        s, P = self.ekf.predict(self.s, self.P, u, h)
-        self._keep(active, s, P)
+    def predict(self, u, h, active, spin=False) -> None:
+        """Propagate over h with u held. The covariance uses the Jacobian at the start
+        of a step, so a spinning piece is split into sub-steps of at most
+        SPIN_SUBSTEP rad of roll (the mean is exact either way)."""
+        u = np.broadcast_to(np.asarray(u, float), (self.s.shape[0],))
+        n_sub = max(1, int(np.ceil(np.max(np.abs(u)) * h / SPIN_SUBSTEP))) if spin else 1
+        for _ in range(n_sub):
+            s, P = self.ekf.predict(self.s, self.P, u, h / n_sub)
+            self._keep(active, s, P)
+
+    def pose(self) -> np.ndarray:
+        """(N, 6) estimated (x, y, z, alpha, beta, gamma)."""
+        return self.s[:, :6].copy()
 
     def record(self) -> np.ndarray:
         return np.full((self.s.shape[0], 3), np.nan)

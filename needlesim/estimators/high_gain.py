@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from .. import core
-from ..control import inverse_map
+from ..control import HighGainObserver, discretise_unique, inverse_map, regulation_frame
 from ..loop.kernel import EST_HGO
 
 
@@ -29,42 +29,63 @@ def _zoh_all(w, y, t, th, u, Ad, by, bphi, active):
 class HighGainEstimator:
     kernel_code = EST_HGO
 
-    def __init__(self, params, last_step: int | None):
+    def __init__(self, params, dl: float, last_h: float | None, a, eps):
         self.p = params
-        self.last_step = last_step  # step index whose update uses the short-step ZOH
+        self.dl, self.last_h = dl, last_h  # the step lengths of Ad and Ad_last
+        self.a, self.eps = a, eps
+        self._disc: dict[float, tuple] = {}  # other piece lengths (duty cycling)
         n = params.kappa.shape[0]
         self.n = n
         self.w = np.zeros((n, 3))
         self.y = np.zeros(n)
         self._t = np.full((n, 5), np.nan)
         self._th = np.full(n, np.nan)
-        self.k = 0
 
     @classmethod
     def from_batch(cls, batch):
-        return cls(batch.params, batch.steps - 1 if batch.short_last_step else None)
+        ls = batch.lengths
+        last = float(ls[-1] - ls[-2]) if batch.short_last_step else None
+        return cls(batch.params, batch.dl, last, batch.col("observer.a"), batch.col("observer.eps"))
 
     def initial(self, m) -> None:
         self.w[:, 0] = m.position[:, 0]
         self.y = m.position[:, 0].copy()
 
     def update(self, m, active) -> None:
-        self.k += 1
         self.y = np.where(active, m.position[:, 0], self.y)
 
-    def estimate(self, th) -> np.ndarray:
-        self._th = np.asarray(th, float)
-        self._t = inverse_map(self.w, th, self.p.sb_max, self.p.sg_max)
-        return self._t
+    def estimate(self, th_s) -> np.ndarray:
+        """The inverse map at the signed curvature th_s gives the estimate in the
+        regulation frame (see controllers/kallem_cowan.py); returned in the true one."""
+        self._th = np.asarray(th_s, float)
+        self._t = inverse_map(self.w, th_s, self.p.sb_max, self.p.sg_max)
+        return regulation_frame(self._t, self._th)
 
     def kappa_hat(self):
         return None
 
-    def predict(self, u, h, active) -> None:
+    def _discretisation(self, h: float) -> tuple:
         p = self.p
-        last = self.k == self.last_step
-        Ad, by, bphi = (p.Ad_last, p.by_last, p.bphi_last) if last else (p.Ad, p.by, p.bphi)
-        _zoh_all(self.w, self.y, self._t, self._th, np.asarray(u, float), Ad, by, bphi, active)
+        if abs(h - self.dl) <= 1e-9 * self.dl:
+            return p.Ad, p.by, p.bphi
+        if self.last_h is not None and abs(h - self.last_h) <= 1e-9 * self.last_h:
+            return p.Ad_last, p.by_last, p.bphi_last
+        key = round(h, 15)
+        if key not in self._disc:
+            self._disc[key] = discretise_unique(HighGainObserver(self.a, self.eps), h)
+        return self._disc[key]
+
+    def predict(self, u, h, active, spin=False) -> None:
+        """The exact ZOH over h with y and phi0 held. While the bevel spins whole turns
+        (or flips, with the frame) w3 returns to its value, so the nominal input phi0
+        is taken as 0 over a spinning piece."""
+        Ad, by, bphi = self._discretisation(h)
+        u = np.zeros(self.n) if spin else np.asarray(u, float)
+        th = np.zeros(self.n) if spin else self._th
+        _zoh_all(self.w, self.y, self._t, th, u, Ad, by, bphi, active)
+
+    def pose(self):
+        return None
 
     def record(self) -> np.ndarray:
         return self.w

@@ -33,8 +33,11 @@ class FullStateEstimator:
     def kappa_hat(self):
         return None
 
-    def predict(self, u, h, active) -> None:
+    def predict(self, u, h, active, spin=False) -> None:
         pass
+
+    def pose(self):
+        return None
 
     def record(self) -> np.ndarray:
         return np.full((self.n, 3), np.nan)

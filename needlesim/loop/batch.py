@@ -81,11 +81,12 @@ STRUCTURE_FIELDS = (
 
 
 def structure(s, index: int = 0) -> tuple:
-    """What runs of one batch must share. A scene scenario runs in a batch of its own
-    (``index`` tells runs apart): its environment is Python code queried per run, so
-    batching buys nothing, and each run keeps its own imaging noise stream."""
+    """What runs of one batch must share. A scene or planar scenario runs in a batch of
+    its own (``index`` tells runs apart): its environment and planner are Python code
+    queried per run, so batching buys nothing, and each run keeps its own imaging noise
+    stream."""
     key = tuple(s.get_field(f) for f in STRUCTURE_FIELDS) + (control_step(s), latency_steps(s))
-    return key + (("scene", index),) if s["scene"]["model"] else key
+    return key + (("alone", index),) if (s["scene"]["model"] or s["planar"]) else key
 
 
 def group(scenarios: Sequence) -> list[list[int]]:
@@ -145,7 +146,7 @@ class Batch:
         s0 = scenarios[0]
         key0 = structure(s0)
         for i, s in enumerate(scenarios[1:], 1):
-            if structure(s, i if s["scene"]["model"] else 0) != key0:
+            if structure(s, i if (s["scene"]["model"] or s["planar"]) else 0) != key0:
                 diff = [f for f in STRUCTURE_FIELDS if s.get_field(f) != s0.get_field(f)]
                 what = ", ".join(diff) or "the control step, latency steps or scene"
                 raise ScenarioError(

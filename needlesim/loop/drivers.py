@@ -5,11 +5,14 @@ Both call the parts in the same fixed order at every control step k:
 1. the environment's query at the tip pose (true kappa, extra columns, events);
 2. the sensor's measurement of step k;
 3. the estimator: ``initial`` at k = 0, else ``update``;
-4. the controller's curvature value th, the estimate at th, the spin command u;
+4. the controller's step (``begin``: e.g. a replan), its curvature value th and
+   bevel sign (the regulation frame: gamma about 0, or about pi after a bevel flip),
+   the estimate at the signed th, the spin command u;
 5. the row is recorded and folded into the streaming summary; a non-finite row or
    an event stops the run there (its rows so far are kept);
 6. the plant (the exact SE(3) step), the estimator and the controller advance over
-   [l_k, l_k+1] with u held. Stopped runs keep their state, so a run's numbers never
+   [l_k, l_k+1] with u held, or piece by piece where the controller spins the bevel
+   over part of the step (duty cycling, a bevel flip). Stopped runs keep their state, so a run's numbers never
    depend on the batch it is in.
 
 :func:`run_kernel` does this in compiled code (:mod:`needlesim.loop.kernel`) when every
@@ -30,7 +33,7 @@ from numba import njit
 
 from .. import core
 from ..control import angles
-from ..kinematics import euler_from_quat, step
+from ..kinematics import euler_from_quat, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
 from . import kernel as kk
@@ -58,6 +61,7 @@ class Output:
     non_finite: np.ndarray
     kappa_std: np.ndarray
     env_summary: dict[str, np.ndarray] = field(default_factory=dict)
+    report: dict = field(default_factory=dict)  # the controller's own (e.g. its plans)
 
 
 class StopFlag:
@@ -197,11 +201,13 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
             est.initial(m)
         else:
             est.update(m, active)
+        ctrl.begin(k, l, m, est)
         th = np.array(ctrl.kappa_value(est.kappa_hat()), float)
-        t = est.estimate(th)
+        th_s = ctrl.bevel_sign() * th  # the curvature value in the regulation frame
+        t = est.estimate(th_s)
         if k == 0:
-            ctrl.initial(t, th)
-        u = ctrl.command(t, th)
+            ctrl.initial(t, th_s)
+        u = ctrl.command(t, th_s)
         row[INDEX["step"]], row[INDEX["l"]] = k, l
         row[INDEX["x"] : INDEX["x"] + 3] = pos.T
         row[INDEX["alpha"] : INDEX["alpha"] + 3] = ang.T
@@ -214,7 +220,12 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         for name, v in q.columns.items():
             extra[name][keep, k] = np.asarray(v, float)[record[keep]]
         h = lengths[k + 1] - l if k < K else 0.0
-        _summarise_all(active, l, pos[:, 0], ang[:, 1], ang[:, 2], th, u, h, b.params, M)
+        # The settle test and max |gamma| are about the bevel the controller holds
+        # (gamma - pi after a flip).
+        sign = ctrl.bevel_sign()
+        g_reg = ang[:, 2] if np.all(sign > 0) else np.where(sign > 0, ang[:, 2],
+                                                            wrap(ang[:, 2] - np.pi))  # fmt: skip
+        _summarise_all(active, l, pos[:, 0], ang[:, 1], g_reg, th, u, h, b.params, M)
         finite = np.isfinite(pos).all(1) & np.isfinite(ang).all(1) & np.isfinite(u)
         finite &= np.isfinite(th)
         for i in np.flatnonzero(active & ~finite):
@@ -246,12 +257,19 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
             flushed = k + 1
         if done:
             break
-        # ---- advance over [l, l + h] with u held --------------------------------
-        quat_new, pos_new = step(quat, pos, q.kappa, u, h)
-        quat = np.where(active[:, None], quat_new, quat)
-        pos = np.where(active[:, None], pos_new, pos)
-        est.predict(u, h, active)
-        ctrl.advance(t, th, u, h, active)
+        # ---- advance over [l, l + h]: u held, or the controller's pieces ----------
+        # (a duty-cycled or flipping bevel spins over parts of the step; the estimator
+        # and the controller advance piece by piece with the input applied).
+        pieces = ctrl.pieces(l, h, u)
+        for j, (hp, up, spin) in enumerate(pieces):
+            quat_new, pos_new = step(quat, pos, q.kappa, up, hp)
+            quat = np.where(active[:, None], quat_new, quat)
+            pos = np.where(active[:, None], pos_new, pos)
+            est.predict(up, hp, active, spin)
+            ctrl.advance(t, th_s, up, hp, active, spin)
+            if j + 1 < len(pieces):
+                th_s = ctrl.bevel_sign() * th
+                t = est.estimate(th_s)
     return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,
-                  est.kappa_std(), env.summary())  # fmt: skip
+                  est.kappa_std(), env.summary(), ctrl.report())  # fmt: skip
 

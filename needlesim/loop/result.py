@@ -40,7 +40,8 @@ class Summary:
     """One run's summary. The same fields whatever the driver; NaN where undefined.
 
     settle_length : m, first l after which the settle test holds to the end (NaN: never).
-    max_abs, final_abs : (|x| m, |beta| rad, |gamma| rad), maximum and at the last row.
+    max_abs, final_abs : (|x| m, |beta| rad, |gamma| rad), maximum and at the last row;
+        gamma is measured from the bevel the controller holds (gamma - pi when flipped).
     final_kappa_hat : 1/m, the curvature the controller used on the last row.
     final_kappa_hat_std : 1/m, the EKF's own standard deviation of it (NaN otherwise).
     saturated_length : m run with |u| = u_max.
@@ -103,6 +104,7 @@ class Result:
     columns: dict[str, np.ndarray] | None = None
     frames: list = field(default_factory=list)
     path: np.ndarray | None = None  # (M, 3) inserted tip path of a scene run, m
+    plans: list = field(default_factory=list)  # planar runs: [(l at which it starts, Plan)]
 
     @property
     def units(self) -> dict[str, str]:

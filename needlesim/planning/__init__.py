@@ -76,6 +76,7 @@ def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options)
 
 __all__ = [
     "PLANNERS",
+    "problem_for",
     "Circle",
     "Plan",
     "PlanarProblem",
@@ -84,3 +85,23 @@ __all__ = [
     "plan",
     "validate_plan",
 ]
+
+
+def problem_for(scenario, scene=None) -> PlanarProblem:
+    """The planar problem of a scenario with a ``[planar]`` table, as its planner sees
+    it: the curvature is ``controller.kappa_nominal`` (what the planner believes; the
+    tissue's is ``needle.kappa``). With ``scene.model`` set, the obstacles are the
+    sections of that MuJoCo scene's obstacles with the plane x = 0 (``scene``: its
+    loaded :class:`needlesim.scene.Scene`), plus any listed in the table."""
+    table = scenario.to_dict()["planar"]
+    kappa = scenario["controller"]["kappa_nominal"]
+    base = PlanarProblem.from_table(table, kappa, scenario.path)
+    if scene is None:
+        return base
+    cut = PlanarProblem.from_scene(
+        scene.model, scene.data, base.start, base.target, base.tolerance, base.margin,
+        kappa, (base.workspace_min, base.workspace_max),
+    )  # fmt: skip
+    from dataclasses import replace
+
+    return replace(base, obstacles=tuple(cut.obstacles) + tuple(base.obstacles))

@@ -92,6 +92,7 @@ def plan_smr(
     nominal_radius: float = 0.0003,
     reachable_fraction: float = 1.0,
     max_states_factor: int = 3,
+    goal_bias: float = 0.2,
     max_heading: float = 0.5 * math.pi,
     roadmap_spacing: float = 0.001,
     max_sweeps: int = 2000,
@@ -121,7 +122,7 @@ def plan_smr(
                     max_fails=3, capacity=max_states_factor * (n_reach + 1))
     reached = False  # whether an explored arc has passed through the target region
     while explorer.n < n_reach + 1 or (not reached and not explorer.full):
-        q = target if rng.random() < 0.2 else rng.uniform(lo, hi)
+        q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
         i = explorer.nearest(q)
         if i < 0:
             break

@@ -1,0 +1,216 @@
+"""Executing a planar plan in the 3D closed loop, with replanning (Reed et al. 2011).
+
+The plan (:class:`needlesim.planning.Plan`) sets, along the insertion, the in-plane
+bevel direction and the duty cycle; the scenario's plane controller (Kallem-Cowan,
+adaptive, or the law fed by the EKF) regulates the out-of-plane state about that
+bevel, every control step (1 mm by default in the planar scenarios). Every
+``planning.replan_interval`` of insertion the planner plans again from the current
+estimate of the tip's planar pose and with the curvature the controller uses.
+
+The bevel, per plan segment:
+
+- direction -1 (heading decreasing): gamma about 0; direction +1: gamma about pi.
+  A change of direction is a bevel flip: the needle spins by pi at
+  ``planning.spin_rate``, then the controller regulates about the new bevel (its
+  signed curvature changes sign, see :mod:`needlesim.controllers.kallem_cowan`);
+- duty cycle d (Minhas et al. 2007): in each cycle of ``planning.cycle_length`` the
+  needle spins for the first d of it, n whole turns, n = round(spin_rate d L / 2 pi),
+  at the rate 2 pi n / (d L) (within a factor 2 of ``planning.spin_rate``), and holds
+  the bevel for the rest, for an effective curvature of about kappa (1 - d). A spin
+  shorter than half a turn at spin_rate (n = 0) is not made: d is quantised.
+  The spinning itself is simulated (the plant steps along the real helix); d = 1
+  spins throughout (a straight path).
+
+The estimate of the planar pose (y, z, heading) at a replan: the estimator's own pose
+when it has one (the EKF); otherwise the measured tip position and a heading from
+the plan corrected by the measured chord since the last replan (the chord of an arc
+points along its middle, so heading = planned heading + measured chord angle -
+planned chord angle).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..planning import PlanarProblem, plan
+from ..planning.geometry import arc_end
+
+TWO_PI = 2.0 * math.pi
+_EPS = 1e-12
+
+
+class PlanFollowing:
+    """The plan-following controller of one run (planar scenarios run alone)."""
+
+    kernel_code = None
+
+    def __init__(self, base, problem: PlanarProblem, cfg, seed: int):
+        self.base = base
+        self.problem = problem
+        self.planner = cfg["planner"]
+        self.interval = cfg["replan_interval"]
+        self.budget = cfg["time_budget"]
+        self.cycle = cfg["cycle_length"]
+        self.spin_rate = cfg["spin_rate"]
+        self.seed = int(seed)
+        self.plans: list[tuple[float, object]] = []  # (l at which it starts, Plan)
+        self.sign = 1.0  # the bevel held: +1 gamma about 0, -1 about pi
+        self.spin_left = 0.0  # rad still to spin of the spin in progress
+        self.spin_now = 0.0  # its rate, rad/m
+        self.flip_to = None  # the bevel sign a flip in progress ends in
+        self._phase_seg = None  # (plan, segment) whose duty cycles run
+        self._phase0 = 0.0  # insertion length at which they started
+        self._l0 = 0.0  # insertion length at which the current plan starts
+        self._anchor = None  # (l, measured y, z, planned y, z) at the last (re)plan
+
+    @property
+    def n(self) -> int:
+        return self.base.n
+
+    # ---- planning ----------------------------------------------------------------
+    def _plan_from(self, l: float, start, kappa: float) -> None:
+        from dataclasses import replace
+
+        prob = replace(self.problem, start=tuple(float(v) for v in start), kappa=float(kappa))
+        p = plan(prob, self.planner, seed=self.seed + len(self.plans),
+                 time_budget=self.budget)  # fmt: skip
+        if p.found or not self.plans:
+            self.plans.append((l, p))
+            self._l0 = l
+
+    def _current(self):
+        return self.plans[-1][1]
+
+    def _segment_at(self, l: float):
+        """(segment, its start l, its end l, (plan, index)) of the current plan at
+        insertion l; past the plan's end its last segment goes on."""
+        p = self._current()
+        s0 = self._l0
+        segs = p.segments
+        plan_id = len(self.plans)
+        if not segs:
+            return None, s0, math.inf, None
+        for i, seg in enumerate(segs):
+            if l < s0 + seg.length - _EPS:
+                return seg, s0, s0 + seg.length, (plan_id, i)
+            s0 += seg.length
+        last = segs[-1]
+        return last, s0 - last.length, math.inf, (plan_id, len(segs))
+
+    def _planned_pose(self, l: float):
+        """(y, z, heading) the current plan predicts at insertion l."""
+        p = self._current()
+        state = np.array(p.path[0]) if len(p.path) else np.array(self.problem.start, float)
+        s = l - self._l0
+        for seg in p.segments:
+            step = min(s, seg.length)
+            state = arc_end(state, seg.curvature(p.kappa), step)
+            s -= step
+            if s <= 0:
+                break
+        if s > 0 and p.segments:
+            state = arc_end(state, p.segments[-1].curvature(p.kappa), s)
+        return np.asarray(state, float).reshape(3)
+
+    def _estimated_pose(self, l, m, est):
+        pose = est.pose()
+        if pose is not None:  # the EKF: (x, y, z, alpha, beta, gamma); heading = -alpha
+            return np.array([pose[0, 1], pose[0, 2], -pose[0, 3]])
+        y, z = m.position[0, 1], m.position[0, 2]
+        plan_now = self._planned_pose(l)
+        if self._anchor is None:
+            return np.array([y, z, plan_now[2]])
+        _, y0, z0, py0, pz0 = self._anchor
+        chord_meas = math.atan2(y - y0, z - z0)
+        chord_plan = math.atan2(plan_now[0] - py0, plan_now[1] - pz0)
+        return np.array([y, z, plan_now[2] + chord_meas - chord_plan])
+
+    # ---- the controller interface ------------------------------------------------
+    def begin(self, k, l, m, est) -> None:
+        kappa = float(np.asarray(self.kappa_value(est.kappa_hat()))[0])
+        if k == 0:
+            self._plan_from(l, self.problem.start, kappa)
+        elif self.interval > 0 and l - self.plans[-1][0] >= self.interval - 1e-9:
+            self._plan_from(l, self._estimated_pose(l, m, est), kappa)
+        else:
+            return
+        planned = self._planned_pose(l)
+        self._anchor = (l, m.position[0, 1], m.position[0, 2], planned[0], planned[1])
+
+    def bevel_sign(self) -> np.ndarray:
+        return np.full(self.n, self.sign)
+
+    def kappa_value(self, kappa_hat):
+        return self.base.kappa_value(kappa_hat)
+
+    def initial(self, t, th_s) -> None:
+        self.base.initial(t, th_s)
+
+    def command(self, t, th_s) -> np.ndarray:
+        return self.base.command(t, th_s)
+
+    def advance(self, t, th_s, u, h, active, spin=False) -> None:
+        self.base.advance(t, th_s, u, h, active, spin)
+
+    def record(self) -> np.ndarray:
+        return self.base.record()
+
+    def report(self) -> dict:
+        return {"plans": list(self.plans)}
+
+    def pieces(self, l: float, h: float, u: np.ndarray) -> list:
+        """Split [l, l + h] where the bevel spins: a flip when the plan's direction
+        changes, the spinning part of each duty cycle. A started spin always completes
+        (whole turns, or pi for a flip), whatever the plan does meanwhile, so the bevel
+        ends where it should; a duty cycle starts only where its spin fits in the
+        segment. Held parts take the law's u, or 0 after a flip in the step (the law's
+        u was computed for the other bevel)."""
+        out = []
+        pos, end = l, l + h
+        u_hold = u
+        while pos < end - _EPS:
+            if self.spin_left > 0:  # finish the spin in progress
+                piece = min(end - pos, self.spin_left / self.spin_now)
+                out.append((piece, np.full(self.n, self.spin_now), True))
+                self.spin_left -= piece * self.spin_now
+                pos += piece
+                if self.spin_left <= 1e-9 * self.spin_now:
+                    self.spin_left = 0.0
+                    if self.flip_to is not None:
+                        self.sign, self.flip_to = self.flip_to, None
+                        u_hold = np.zeros(self.n)
+                    self._phase0 = pos if self._phase_seg is None else self._phase0
+                continue
+            seg, seg_l0, seg_l1, ident = self._segment_at(pos)
+            if seg is None:
+                out.append((end - pos, u_hold, False))
+                break
+            if ident != self._phase_seg:  # a new segment (or plan): cycles start here
+                self._phase_seg, self._phase0 = ident, pos
+            want = -1.0 if seg.direction > 0 else 1.0
+            if want != self.sign:  # bevel flip: spin by pi, then hold the other bevel
+                self.spin_left, self.spin_now, self.flip_to = math.pi, self.spin_rate, want
+                self._phase_seg = None  # the cycles start after the flip
+                continue
+            d = float(seg.duty_cycle)
+            stop = min(end, seg_l1)
+            spin_len = (seg_l1 - pos if d >= 1.0 else d * self.cycle) if d > 0 else 0.0
+            turns = round(self.spin_rate * spin_len / TWO_PI) if math.isfinite(spin_len) else 0
+            if d >= 1.0 and not math.isfinite(spin_len):  # past the plan's end: spin on
+                out.append((end - pos, np.full(self.n, self.spin_rate), True))
+                break
+            c = (pos - self._phase0) % self.cycle if d < 1.0 else 0.0
+            if self.cycle - c < 1e-12:  # on a cycle boundary, up to rounding
+                c = 0.0
+            if turns >= 1 and c < 1e-12 and pos + spin_len <= seg_l1 + 1e-9:
+                self.spin_left, self.spin_now = TWO_PI * turns, TWO_PI * turns / spin_len
+                continue
+            # hold until the next cycle starts (or the segment ends): a spin shorter
+            # than half a turn at spin_rate (turns = 0) is not made, d is quantised.
+            if 0.0 < d < 1.0:
+                stop = min(stop, pos + self.cycle - c)
+            out.append((stop - pos, u_hold, False))
+            pos = max(stop, pos + _EPS)
+        return out or [(h, u, False)]
