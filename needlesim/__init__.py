@@ -20,7 +20,7 @@ import os as _os
 # must be set before mujoco is first imported, so a scene runs with no variable set.
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
-from .api import list_scenarios, load, sweep  # noqa: E402
+from .api import list_scenarios, load, plan, sweep  # noqa: E402
 from .errors import NeedlesimError, ScenarioError  # noqa: E402
 from .loop.result import Event, Result, Summary  # noqa: E402
 from .scenario import Scenario  # noqa: E402
@@ -37,6 +37,7 @@ __all__ = [
     "Summary",
     "list_scenarios",
     "load",
+    "plan",
     "simulate",
     "sweep",
     "__version__",

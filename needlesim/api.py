@@ -69,3 +69,33 @@ def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None
             return sw.read_table(Path(tmp) / "runs.csv") if res.complete else None
     res = sw.run_sweep(spec, Path(out), workers, scheduler)
     return sw.read_table(Path(out) / "runs.csv")
+
+
+def plan(scenario, planner: str | None = None, seed: int | None = None):
+    """Plan a planar scenario (one with a ``[planar]`` table) from its start, with the
+    curvature its controller assumes (controller.kappa_nominal); returns a
+    :class:`needlesim.planning.Plan`. ``planner`` defaults to planning.planner,
+    ``seed`` to the scenario's seed; the time budget is planning.time_budget."""
+    from .controllers.plan_following import plan_within
+    from .planning import problem_for
+
+    s = scenario if isinstance(scenario, scn.Scenario) else load(scenario)
+    if not s["planar"]:
+        raise ScenarioError(
+            "has no [planar] table; allowed: a planar scenario (needlesim list: planar/...)",
+            file=s.path,
+            field="planar",
+        )
+    scene = None
+    if s["scene"]["model"]:
+        from .scene_loop import environment_for
+
+        scene = environment_for(s, 1).scene
+    name = planner or s["planning"]["planner"]
+    if name not in scn.SCHEMA["planning"]["planner"].choices:
+        raise ScenarioError(
+            f"got {name!r}; allowed: {scn.SCHEMA['planning']['planner'].allowed()}",
+            file="--planner",
+        )
+    return plan_within(problem_for(s, scene), name, s["seed"] if seed is None else seed,
+                       s["planning"]["time_budget"])  # fmt: skip

@@ -240,15 +240,17 @@ def adaptive_step(x, sb, cb, sg, cg, th, zeta, u, gam, lam, P, kmin, kmax, h):
 
 @_jit
 def summarise(i, l, x, beta, gamma, th, u, h, settle_x_tol, settle_angle_tol, u_sat,
-              max_abs, final, last_bad_l, final_l, saturated):  # fmt: skip
+              max_abs, final, last_bad_l, final_l, saturated, sumsq):  # fmt: skip
     """Fold row (l, x, beta, gamma, th, u) of run i into its streaming summary.
 
     max_abs (N, 3) of |x|, |beta|, |gamma| (NaN sticks); final (N, 4) the last row's
     (x, beta, gamma, th); last_bad_l the last l where |x| > settle_x_tol or an angle
     exceeds settle_angle_tol; saturated the length run with |u| >= u_sat (the next
-    step's h).
+    step's h); sumsq (N, 4) the sums of x^2, beta^2, gamma^2 and the row count (RMS).
     """
+    sumsq[i, 3] += 1.0
     for j, v in enumerate((x, beta, gamma)):
+        sumsq[i, j] += v * v
         av = abs(v)
         m = max_abs[i, j]
         if av != av or m != m:

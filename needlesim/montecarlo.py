@@ -98,11 +98,23 @@ SUMMARY_COLUMNS = (
     "min_clearance",
     "success",
 )
+#: Extra columns of a planar scenario's runs (a plan executed in 3D with replanning).
+PLANAR_COLUMNS = (
+    "plan_found",
+    "plan_success_probability",
+    "predicted_target_error",
+    "planning_time_ms",
+    "replans",
+    "rms_x",
+    "path_length",
+)
 SUCCESS_RULE = (
     "completed the insertion or reached the scene's target (stopped_reason = completed "
     "or target_reached), nan_free, and settled "
     "(settle_length defined: |x| <= summary.settle_x_tol and |beta|, |gamma| <= "
-    "summary.settle_angle_tol from then to the end)"
+    "summary.settle_angle_tol from then to the end); a planar scenario's run "
+    "(a plan executed with replanning) succeeds when it reaches the target "
+    "(stopped_reason = target_reached) and stays nan_free"
 )
 
 
@@ -395,7 +407,8 @@ def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[str, di
     keep = [pos for pos, i in enumerate(runs) if i in spec.record]
     results = simulate(scenarios, record=keep)
     trajectories = {runs[pos]: results[pos].columns for pos in keep}
-    header = ["run", "seed", *[v.key for v in spec.varies], *SUMMARY_COLUMNS]
+    columns = summary_columns(spec)
+    header = ["run", "seed", *[v.key for v in spec.varies], *columns]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
@@ -404,14 +417,21 @@ def run_chunk(spec: SweepSpec, c: int, values: dict[str, list]) -> tuple[str, di
         w.writerow(
             [i, int(seeds[pos])]
             + [_cell(values[v.key][pos]) for v in spec.varies]
-            + [_fmt(r[k]) for k in SUMMARY_COLUMNS]
+            + [_fmt(r[k]) for k in columns]
         )
     return buf.getvalue(), trajectories
 
 
+def summary_columns(spec) -> tuple[str, ...]:
+    """runs.csv's summary columns: :data:`SUMMARY_COLUMNS`, and for a planar scenario
+    :data:`PLANAR_COLUMNS` too."""
+    return SUMMARY_COLUMNS + (PLANAR_COLUMNS if spec.base["planar"] else ())
+
+
 def summary_row(result) -> dict:
-    """One run's row of runs.csv (the columns of :data:`SUMMARY_COLUMNS`)."""
+    """One run's row of runs.csv (the columns of :func:`summary_columns`)."""
     sm = result.summary
+    plans = [p for _, p in result.plans]
     kappa = float(result.scenario["needle"]["kappa"])
     row = dict(
         settle_length=sm.settle_length,
@@ -426,16 +446,31 @@ def summary_row(result) -> dict:
         final_l=sm.final_l,
         target_error=sm.target_error,
         min_clearance=sm.min_clearance,
-        success=is_success(sm),
+        success=is_success(sm, bool(result.scenario["planar"])),
     )
+    if plans:
+        first = plans[0]
+        times = [p.planning_time_s for p in plans]
+        row.update(
+            plan_found=bool(first.found),
+            plan_success_probability=(math.nan if first.success_probability is None
+                                      else float(first.success_probability)),  # fmt: skip
+            predicted_target_error=float(first.predicted_target_error),
+            planning_time_ms=float(np.median(times) * 1e3),
+            replans=len(plans) - 1,
+            rms_x=sm.rms[0],
+            path_length=sm.final_l,
+        )
     for k, name in enumerate(("x", "beta", "gamma")):
         row[f"max_abs_{name}"] = sm.max_abs[k]
         row[f"final_abs_{name}"] = sm.final_abs[k]
     return row
 
 
-def is_success(sm) -> bool:
-    """See :data:`SUCCESS_RULE`."""
+def is_success(sm, planar: bool = False) -> bool:
+    """See :data:`SUCCESS_RULE`; a planar run succeeds when it reaches the target."""
+    if planar:
+        return sm.stopped_reason == "target_reached" and sm.nan_free
     ok_stop = sm.stopped_reason == "completed" or sm.stopped_reason == "target_reached"
     return ok_stop and sm.nan_free and sm.settled
 

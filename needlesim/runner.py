@@ -71,10 +71,19 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
         if on_rows is not None:
             on_rows.flush()  # every row before the frames and events that refer to them
         result.save(out)
+        if result.plans:
+            write_plans(out, scenario, result)
         if rec is not None:
             rec.log_events([(e.step, e.l, e.event) for e in result.summary.events])
             if result.frames:
                 rec.log_frames(result.frames)
+            for j, (l, p) in enumerate(result.plans):
+                from .planning.report import plan_points_3d
+
+                pts = plan_points_3d(p)
+                if j == 0:
+                    rec.log_planned_path("initial", pts)
+                rec.log_planned_path("current", pts, l=l)
     finally:  # what was computed stays in the file, whatever stopped the run
         if env is not None:
             env.close()
@@ -85,6 +94,27 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
                 for w in rec.close():
                     warn(w)
     return result
+
+
+def write_plans(out: Path, scenario, result: Result) -> None:
+    """A planar run's plans: plans.json (each plan with the l at which it starts) and
+    plane.png (the plans and the executed path in the insertion plane)."""
+    import json
+
+    from .planning import problem_for
+    from .planning.report import plan_json, plane_figure
+
+    data = [{"l": float(l), **plan_json(p)} for l, p in result.plans]
+    (Path(out) / "plans.json").write_text(json.dumps(data, indent=2) + "\n")
+    executed = []
+    if result.columns is not None:
+        executed = [("executed", np.column_stack([result["y"], result["z"]]))]
+    first = [("plan", result.plans[0][1].path)]
+    replans = [(f"replan at {l * 1e3:.0f} mm" if j == 1 else None, p.path)
+               for j, (l, p) in enumerate(result.plans[1:], 1)]  # fmt: skip
+    plane_figure(problem_for(scenario), first + [r for r in replans if r[0]][:1],
+                 Path(out) / "plane.png", title=f"{scenario['name']}: "
+                 f"{result.summary.stopped_reason}", executed=executed)  # fmt: skip
 
 
 class _Throttled:

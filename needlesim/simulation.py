@@ -168,6 +168,7 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
             settle_length=float(settle[i]),
             max_abs=tuple(float(v) for v in M.max_abs[i]),
             final_abs=tuple(float(abs(v)) for v in M.final[i, :3]),
+            rms=tuple(float(v) for v in np.sqrt(M.sumsq[i, :3] / max(M.sumsq[i, 3], 1.0))),
             final_kappa_hat=float(M.final[i, 3]),
             final_kappa_hat_std=float(o.kappa_std[i]),
             saturated_length=float(M.saturated[i]),
@@ -192,6 +193,6 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
 
 def _not_run(s: Scenario) -> Result:
     nan3 = (np.nan, np.nan, np.nan)
-    summary = Summary(np.nan, nan3, nan3, np.nan, np.nan, 0.0, True, "interrupted", 0.0,
+    summary = Summary(np.nan, nan3, nan3, nan3, np.nan, np.nan, 0.0, True, "interrupted", 0.0,
                       np.nan, np.nan)  # fmt: skip
     return Result(s, summary, None)

@@ -18,7 +18,7 @@ from needlesim.simulation import engines_for
 NAMES = list(needlesim.list_scenarios())
 SHORT = 0.03  # m of insertion: a few hundred control steps, seconds for the whole file
 SUMMARY_KEYS = {
-    "settle_length", "settle_rule", "max_abs", "final_abs", "final_kappa_hat",
+    "settle_length", "settle_rule", "max_abs", "final_abs", "rms", "final_kappa_hat",
     "final_kappa_hat_std", "saturated_length", "nan_free", "stopped_reason", "final_l",
     "target_error", "min_clearance", "events",
 }  # fmt: skip
@@ -81,7 +81,7 @@ def _row_of_single_run(spec, values, i):
 def _assert_rows_equal(table, spec, values):
     for i in range(spec.runs):
         want = _row_of_single_run(spec, values, i)
-        for k in sw.SUMMARY_COLUMNS:
+        for k in sw.summary_columns(spec):
             got = table[k][i]
             if isinstance(want[k], float) and math.isnan(want[k]):
                 assert math.isnan(got), k

@@ -41,6 +41,26 @@ TWO_PI = 2.0 * math.pi
 _EPS = 1e-12
 
 
+def plan_within(problem: PlanarProblem, planner: str, seed: int, budget: float):
+    """Plan with a time budget (s) for the planners that take one."""
+    opts = {}
+    try:
+        if "time_budget" in _planner_options(planner):
+            opts["time_budget"] = budget
+    except ImportError:  # e.g. the optional ompl: planning.plan says so in one line
+        pass
+    return plan(problem, planner, seed=seed, **opts)
+
+
+def _planner_options(name: str) -> list[str]:
+    import importlib
+    import inspect
+
+    mod = {"rrt": "rrt", "smr": "smr", "ompl": "ompl_planner"}[name]
+    fn = getattr(importlib.import_module(f"needlesim.planning.{mod}"), f"plan_{name}")
+    return list(inspect.signature(fn).parameters)
+
+
 class PlanFollowing:
     """The plan-following controller of one run (planar scenarios run alone)."""
 
@@ -74,8 +94,7 @@ class PlanFollowing:
         from dataclasses import replace
 
         prob = replace(self.problem, start=tuple(float(v) for v in start), kappa=float(kappa))
-        p = plan(prob, self.planner, seed=self.seed + len(self.plans),
-                 time_budget=self.budget)  # fmt: skip
+        p = plan_within(prob, self.planner, self.seed + len(self.plans), self.budget)
         if p.found or not self.plans:
             self.plans.append((l, p))
             self._l0 = l

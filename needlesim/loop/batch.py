@@ -56,7 +56,7 @@ Params = namedtuple(
 #: What a step advances, per run.
 State = namedtuple("State", ["quat", "pos", "q", "w_hat", "th", "zeta"])
 #: The streaming summary, per run (see :func:`needlesim.core.summarise`).
-Stats = namedtuple("Stats", ["max_abs", "final", "last_bad_l", "final_l", "saturated"])
+Stats = namedtuple("Stats", ["max_abs", "final", "last_bad_l", "final_l", "saturated", "sumsq"])
 
 
 def control_step(s) -> float:
@@ -237,6 +237,7 @@ class Batch:
             last_bad_l=np.full(n, -np.inf),
             final_l=np.zeros(n),
             saturated=np.zeros(n),
+            sumsq=np.zeros((n, 4)),
         )
 
     def settle_length(self, stats: Stats) -> np.ndarray:

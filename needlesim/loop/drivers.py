@@ -173,7 +173,7 @@ def _summarise_all(active, l, x, beta, gamma, th, u, h, P: Params, M: Stats):
         if active[i]:
             core.summarise(i, l, x[i], beta[i], gamma[i], th[i], u[i], h, P.settle_x_tol[i],
                            P.settle_angle_tol[i], P.u_sat[i], M.max_abs, M.final,
-                           M.last_bad_l, M.final_l, M.saturated)  # fmt: skip
+                           M.last_bad_l, M.final_l, M.saturated, M.sumsq)  # fmt: skip
 
 
 def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, chunk: int,

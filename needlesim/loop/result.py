@@ -40,8 +40,9 @@ class Summary:
     """One run's summary. The same fields whatever the driver; NaN where undefined.
 
     settle_length : m, first l after which the settle test holds to the end (NaN: never).
-    max_abs, final_abs : (|x| m, |beta| rad, |gamma| rad), maximum and at the last row;
-        gamma is measured from the bevel the controller holds (gamma - pi when flipped).
+    max_abs, final_abs, rms : (|x| m, |beta| rad, |gamma| rad), maximum, at the last
+        row, and root mean square over the rows; gamma is measured from the bevel the
+        controller holds (gamma - pi when flipped).
     final_kappa_hat : 1/m, the curvature the controller used on the last row.
     final_kappa_hat_std : 1/m, the EKF's own standard deviation of it (NaN otherwise).
     saturated_length : m run with |u| = u_max.
@@ -57,6 +58,7 @@ class Summary:
     settle_length: float
     max_abs: tuple[float, float, float]
     final_abs: tuple[float, float, float]
+    rms: tuple[float, float, float]
     final_kappa_hat: float
     final_kappa_hat_std: float
     saturated_length: float
@@ -78,6 +80,7 @@ class Summary:
             "settle_rule": SETTLE_RULE,
             "max_abs": dict(zip(STATE_KEYS, map(_num, self.max_abs), strict=True)),
             "final_abs": dict(zip(STATE_KEYS, map(_num, self.final_abs), strict=True)),
+            "rms": dict(zip(STATE_KEYS, map(_num, self.rms), strict=True)),
             "final_kappa_hat": _num(self.final_kappa_hat),
             "final_kappa_hat_std": _num(self.final_kappa_hat_std),
             "saturated_length": _num(self.saturated_length),

@@ -93,6 +93,7 @@ def plan_smr(
     reachable_fraction: float = 1.0,
     max_states_factor: int = 3,
     goal_bias: float = 0.2,
+    aim_range: float = 4.0,
     max_heading: float = 0.5 * math.pi,
     roadmap_spacing: float = 0.001,
     max_sweeps: int = 2000,
@@ -128,7 +129,11 @@ def plan_smr(
             break
         added, pts, _ = explorer.expand(i, rng)
         if added.size and not reached:
-            reached = bool(np.any(problem.target_distance(pts) <= tol))
+            reached = bool(np.any(problem.target_distance(pts) <= tol)) or any(
+                connection_segment(explorer.nodes[j], target, kappa, checker) is not None
+                for j in added
+                if problem.target_distance(explorer.nodes[j]) <= aim_range * step
+            )
     n_tree = explorer.n
     n_uniform = max(0, n_states + 1 - n_tree)
     pos = np.empty((0, 2))
@@ -153,6 +158,13 @@ def plan_smr(
         key = (int(explorer.seg[j, 1]), float(explorer.seg[j, 2]))
         child[int(explorer.parent[j]), controls.index(key)] = j
 
+    # The aiming action: the exact arc through the target, where it is short and clear.
+    aim_seg: dict[int, Segment] = {}
+    for i in np.flatnonzero(problem.target_distance(X) <= aim_range * step):
+        seg = connection_segment(X[i], target, kappa, checker)
+        if seg is not None:
+            aim_seg[int(i)] = seg
+
     # ---- 3-4. outcomes and transitions
     has_child = np.ones((N, A), dtype=bool)  # uniform states: every action offered
     has_child[:n_tree] = child[:n_tree] >= 0
@@ -173,13 +185,37 @@ def plan_smr(
                          embed, snap_radius, nominal_radius, SUCCESS, FAIL,
                          np.repeat(child[:, a], M))
         # At an explored state an action is offered only if its nominal arc is an edge
-        # of the exploration (or reaches the target): otherwise binning its outcomes to
-        # neighbouring states would let the policy take steps no plan can execute.
-        blocked = np.repeat(~has_child[:, a], M)
-        dest = np.where(blocked & (dest != SUCCESS), FAIL, dest)
+        # of the exploration or passes through the target region: otherwise binning its
+        # outcomes to neighbouring states would let the policy take steps no plan can
+        # execute.
+        blocked = np.repeat(~has_child[:, a] & ~_nominal_hits(X, ctrl_k[a], step, checker,
+                                                              target, tol), M)
+        dest = np.where(blocked, FAIL, dest)
         P_list.append(
             sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2))
         )
+
+    # Outcomes of aiming: the perturbed aimed arc, run 20 % past its nominal length (the
+    # insertion stops once the tip is in the region); success if it passes through the
+    # target region before any invalid sample, failure otherwise.
+    aim_rows = np.array(sorted(aim_seg), dtype=int)
+    dest = np.full(N * M, FAIL, dtype=int)
+    if aim_rows.size:
+        ka = np.array([aim_seg[i].curvature(kappa) for i in aim_rows])
+        sa = 1.2 * np.array([aim_seg[i].length for i in aim_rows])
+        e = rng.standard_normal((aim_rows.size, M, 3))
+        k = ka[:, None] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
+            SIGMA_CURVATURE_ABS * kappa * e[..., 1]
+        )
+        sl = sa[:, None] * (1 + SIGMA_LENGTH_REL * e[..., 2])
+        n_aim = max(2, int(math.ceil(float(sl.max()) / road.h)) + 1)
+        d_aim = _outcomes(np.repeat(aim_rows, M), k.ravel(), sl.ravel(), X, free_X, road,
+                          np.linspace(0.0, 1.0, n_aim), target, tol, kd, embed, snap_radius,
+                          nominal_radius, SUCCESS, FAIL, np.full(aim_rows.size * M, -1))
+        d_aim = np.where(d_aim == SUCCESS, SUCCESS, FAIL)
+        dest[(aim_rows[:, None] * M + np.arange(M)).ravel()] = d_aim
+    P_list.append(sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2)))
+    AIM = A
 
     # ---- 5. value iteration (tie-breaking discount), then policy evaluation
     V = np.zeros(N + 2)
@@ -213,6 +249,13 @@ def plan_smr(
     segments: list[Segment] = []
     for _ in range(N):
         a = int(policy[node])
+        if a == AIM:
+            segments.append(aim_seg[node])
+            return make_plan(
+                problem, "smr", merge_segments(segments), time.perf_counter() - t0,
+                success_probability=p_start,
+                message=f"policy success probability {p_start:.3f} ({info})",
+            )
         d, duty = controls[a]
         pts, ok = checker.arcs(X[node][None], ctrl_k[a : a + 1], np.array([step]))
         valid = checker.point_valid(pts, np.array([step]))[0]
@@ -285,6 +328,21 @@ def _outcomes(rows, k, s, X, free_X, road, frac, target, tol, kd, embed, snap_ra
         use_nom = d_nom <= nominal_radius
         dest[rest] = np.where(use_nom, nom, np.where(dist <= snap_radius, nearest, FAIL))
     return dest
+
+
+def _nominal_hits(X, k, step, checker, target, tol) -> np.ndarray:
+    """(N,) whether the nominal arc (curvature k, length step) from each state passes
+    within tol of the target before any invalid sample."""
+    out = np.zeros(X.shape[0], dtype=bool)
+    near = np.flatnonzero(np.hypot(X[:, 0] - target[0], X[:, 1] - target[1]) <= step + tol)
+    if near.size:
+        pts, _ = checker.arcs(X[near], np.full(near.size, k), np.full(near.size, step))
+        valid = checker.point_valid(pts, np.full(near.size, step))
+        valid[:, 0] = True
+        inside = np.cumprod(valid, axis=1).astype(bool)
+        hit = np.hypot(pts[..., 0] - target[0], pts[..., 1] - target[1]) <= tol
+        out[near] = np.any(inside & hit, axis=1)
+    return out
 
 
 def _policy_matrix(P_list, policy) -> sparse.csr_matrix:
