@@ -179,6 +179,101 @@ def _add_sweep_parser(sub) -> None:
 # ---------------------------------------------------------------- end sweep
 
 
+# ---------------------------------------------------------------- planning
+
+
+def cmd_plan(args) -> int:
+    from .planning import problem_for
+    from .planning.report import plan_points_3d, write_plan
+    from .scene_loop import environment_for
+
+    scen = _load(args.scenario, args.set)
+    out = runner.prepare_out(Path(args.out) if args.out else _default_out(args.scenario))
+    p = api.plan(scen, args.planner, args.seed)
+    env = environment_for(scen, 1)
+    problem = problem_for(scen, env.scene if scen["scene"]["model"] else None)
+    paths = write_plan(out, problem, p)
+    if not args.no_recording:
+        from . import recording
+
+        rec = recording.Recorder.from_args(args, out, recording_name=f"{scen['name']} plan")
+        for w in rec.warnings:
+            _warn(w)
+        rec.log_scene(env.scene.model, env.scene.data)
+        rec.log_planned_path("plan", plan_points_3d(p))
+        for w in rec.close():
+            _warn(w)
+    env.close()
+    what = "found" if p.found else f"not found ({p.reason}: {p.message})"
+    print(f"{paths['json']}: {p.planner} {what} in {p.planning_time_s * 1e3:.1f} ms, "
+          f"{len(p.segments)} segments, predicted target error "
+          f"{_fmt(p.predicted_target_error * 1e3, ' mm')}")  # fmt: skip
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from tqdm import tqdm
+
+    from .planning import compare
+
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    out = runner.prepare_out(Path(args.out) if args.out else Path("out") / "compare")
+    scens = [_load(name, args.set) for name in args.scenarios]
+    total = args.runs * len(planners) * len(scens)
+    with tqdm(total=total, unit="run", file=sys.stderr) as bar:
+        res = compare.run(scens, planners, args.runs, out, args.workers, args.scheduler,
+                          progress=bar.update)  # fmt: skip
+    print(compare.markdown(res["table"]))
+    print(f"{out}: runs.csv, table.md, table.csv, plots/, compare.rrd")
+    return 0
+
+
+def cmd_planar_random(args) -> int:
+    from .planning.defaults import EXECUTION_TOML
+    from .planning.random_scene import random_problem, to_toml
+
+    out = runner.prepare_out(Path(args.out))
+    for j in range(args.count):
+        seed = args.seed + j
+        name = f"random_{seed:04d}"
+        text = to_toml(random_problem(seed, n_obstacles=args.obstacles), name, seed=seed)
+        path = out / f"{name}.toml"
+        path.write_text(text.rstrip() + "\n\n" + EXECUTION_TOML)
+        scenario_check = _load(str(path), None)  # it loads (one-line error otherwise)
+        print(f"{path}: {len(scenario_check['planar']['obstacles'])} obstacles")
+    return 0
+
+
+def _add_planning_parsers(sub) -> None:
+    p = sub.add_parser("plan", help="plan a planar scenario: plan.json, path.csv, plan.png")
+    p.add_argument("scenario", help="a planar scenario (e.g. planar/target_behind)")
+    p.add_argument("--planner", choices=("rrt", "smr", "ompl"),
+                   help="default: the scenario's planning.planner")  # fmt: skip
+    p.add_argument("--seed", type=int, help="default: the scenario's seed")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
+    p.add_argument("--out", help="results folder (default: out/<scenario>)")
+    p.add_argument("--no-recording", action="store_true", help="write no Rerun recording")
+    recording_args(p)
+    p.set_defaults(func=cmd_plan)
+
+    c = sub.add_parser("compare", help="planners executed in 3D under the scenarios' uncertainty")
+    c.add_argument("scenarios", nargs="+", help="planar scenarios")
+    c.add_argument("--planners", default="rrt,smr", help="comma-separated: rrt, smr, ompl")
+    c.add_argument("--runs", type=int, default=20, help="runs per scenario and planner")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
+    c.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
+    c.add_argument("--out", help="results folder (default: out/compare)")
+    c.set_defaults(func=cmd_compare)
+
+    r = sub.add_parser("planar-random", help="random planar scenarios (TOML files)")
+    r.add_argument("--seed", type=int, default=0, help="first seed")
+    r.add_argument("--count", type=int, default=1, help="how many scenes")
+    r.add_argument("--obstacles", type=int, default=6, help="obstacles per scene")
+    r.add_argument("--out", default="out/planar_random", help="folder for the TOML files")
+    r.set_defaults(func=cmd_planar_random)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="needlesim", description="Image-guided bevel-tip needle steering in 3D."
@@ -215,6 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     # ---- end paper ----------------------------------------------------------
 
     _add_sweep_parser(sub)
+    _add_planning_parsers(sub)
     return parser
 
 

@@ -232,6 +232,10 @@ class EKFEstimator:
 
     @classmethod
     def from_batch(cls, batch):
+        """The prior mean of the angles is the scenario's initial pose, or for a planar
+        scenario the planned entry (alpha = -heading, beta = gamma = 0: an out-of-plane
+        start is a misaligned guide the filter does not know of), plus
+        observer.ekf_prior_error."""
         ekf = EKF.build(
             batch.n,
             *(batch.col(f"observer.ekf_{k}") for k in ("position_std", "kappa_walk", "angle_walk",
@@ -239,7 +243,10 @@ class EKFEstimator:
             batch.col("controller.kappa_min"),
             batch.col("controller.kappa_max"),
         )  # fmt: skip
-        prior = batch.q0[:, 3:6] + batch.col("observer.ekf_prior_error")
+        prior = batch.q0[:, 3:6].copy()
+        if batch.scenarios[0]["planar"]:  # the guide points along the planned entry
+            prior[:] = (-batch.scenarios[0]["planar"]["start"].get("heading", 0.0), 0.0, 0.0)
+        prior += batch.col("observer.ekf_prior_error")
         return cls(ekf, prior, batch.kappa_nominal)
 
     def initial(self, m) -> None:

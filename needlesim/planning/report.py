@@ -79,10 +79,11 @@ def plane_figure(problem: PlanarProblem, paths, png: Path | None = None, title: 
         if len(pts):
             ax.plot(pts[:, 0] * mm, pts[:, 1] * mm, "--", lw=1.2, color=colors[(j + 1) % 10],
                     label=label)  # fmt: skip
-    for label, pts in executed:
+    for j, (label, pts) in enumerate(executed):
         pts = np.asarray(pts, float)
+        color = "tab:red" if len(executed) == 1 else colors[(j + 1) % 10]
         if len(pts):
-            ax.plot(pts[:, 0] * mm, pts[:, 1] * mm, "-", lw=1.8, color="tab:red", label=label)
+            ax.plot(pts[:, 0] * mm, pts[:, 1] * mm, "-", lw=1.8, color=color, label=label)
     ax.set_xlim(lo[0] * mm, hi[0] * mm)
     ax.set_ylim(hi[1] * mm, lo[1] * mm)  # depth downward
     ax.set_aspect("equal")

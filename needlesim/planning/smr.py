@@ -175,6 +175,7 @@ def plan_smr(
     rows = np.repeat(np.arange(N), M)
     free_X = road.free_radius(X)  # arcs shorter than this from a state are valid
     P_list = []
+    nominal_hit = []  # per action: (N,) whether its nominal arc passes through the target
     for a in range(A):
         e = rng.standard_normal((N, M, 3))
         k = ctrl_k[a] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
@@ -188,8 +189,8 @@ def plan_smr(
         # of the exploration or passes through the target region: otherwise binning its
         # outcomes to neighbouring states would let the policy take steps no plan can
         # execute.
-        blocked = np.repeat(~has_child[:, a] & ~_nominal_hits(X, ctrl_k[a], step, checker,
-                                                              target, tol), M)
+        nominal_hit.append(_nominal_hits(X, ctrl_k[a], step, checker, target, tol))
+        blocked = np.repeat(~has_child[:, a] & ~nominal_hit[a], M)
         dest = np.where(blocked, FAIL, dest)
         P_list.append(
             sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2))
@@ -245,46 +246,44 @@ def plan_smr(
         )
 
     # ---- the most likely path: the nominal arcs of the policy, edge after edge
+    Q = np.array([P @ V for P in P_list])  # (A + 1, N)
     node = 0
     segments: list[Segment] = []
     for _ in range(N):
-        a = int(policy[node])
+        # What can run from this state: an edge to a state of some value, a nominal arc
+        # through the target region, or aiming. The policy's action if it is one of them,
+        # else the best of them (the policy may count on outcomes that bin to other
+        # states while its own nominal successor is a dead end).
+        runnable = {a: Q[a, node] for a in range(A)
+                    if nominal_hit[a][node] or (child[node, a] >= 0 and V[child[node, a]] > 0)}
+        if node in aim_seg:
+            runnable[AIM] = Q[AIM, node]
+        if not runnable:
+            break
+        a = int(policy[node]) if int(policy[node]) in runnable else max(runnable,
+                                                                         key=runnable.get)
         if a == AIM:
             segments.append(aim_seg[node])
-            return make_plan(
-                problem, "smr", merge_segments(segments), time.perf_counter() - t0,
-                success_probability=p_start,
-                message=f"policy success probability {p_start:.3f} ({info})",
-            )
+            break
         d, duty = controls[a]
-        pts, ok = checker.arcs(X[node][None], ctrl_k[a : a + 1], np.array([step]))
-        valid = checker.point_valid(pts, np.array([step]))[0]
-        valid[0] = True
-        dist = np.hypot(pts[0, :, 0] - target[0], pts[0, :, 1] - target[1])
-        reach = np.where(np.cumprod(valid).astype(bool) & (dist <= tol), dist, np.inf)
-        last = None
-        if np.isfinite(reach).any():
-            j = int(np.argmin(reach))
-            if j > 0:
-                last = Segment(step * j / (pts.shape[1] - 1), d, duty)
-        if last is None and float(problem.target_distance(X[node])) <= 2 * step:
-            # Terminal step: the policy's outcomes reach the region but its nominal arc
-            # grazes it; steer the last arc exactly through the target instead.
-            last = connection_segment(X[node], target, kappa, checker)
-        if last is not None:
-            segments.append(last)
-            return make_plan(
-                problem, "smr", merge_segments(segments), time.perf_counter() - t0,
-                success_probability=p_start,
-                message=f"policy success probability {p_start:.3f} ({info})",
-            )
-        if child[node, a] < 0 or not ok[0]:
+        if nominal_hit[a][node]:
+            pts, _ = checker.arcs(X[node][None], ctrl_k[a : a + 1], np.array([step]))
+            dist = np.hypot(pts[0, :, 0] - target[0], pts[0, :, 1] - target[1])
+            j = int(np.argmax(dist <= tol))  # the first sample in the region
+            segments.append(Segment(step * j / (pts.shape[1] - 1), d, duty))
             break
         segments.append(Segment(step, d, duty))
         node = int(child[node, a])
+    else:
+        node = -1
+    plan_ = make_plan(problem, "smr", merge_segments(segments), time.perf_counter() - t0,
+                      success_probability=p_start,
+                      message=f"policy success probability {p_start:.3f} ({info})")
+    if segments and plan_.predicted_target_error <= tol:
+        return plan_
     return failed_plan(
         problem, "smr", "no_path",
-        f"the policy's most likely path leaves the roadmap after {len(segments)} steps "
+        f"the policy's most likely path stops after {len(segments)} steps "
         f"(success probability {p_start:.3f}, {info})",
         time.perf_counter() - t0, success_probability=p_start,
     )
