@@ -2,6 +2,10 @@
 
 Every controller implements, over the N runs of a batch:
 
+``begin(k, l, measurement, estimator)``
+    the start of step k (the plan-following controller replans here);
+``bevel_sign()``
+    +1 to regulate gamma about 0, -1 about pi (the signed curvature's sign);
 ``kappa_value(kappa_hat)``
     the curvature value th the law uses this step, given the estimator's own
     estimate (None if it has none): the baseline's nominal value (or the estimator's
@@ -10,10 +14,15 @@ Every controller implements, over the N runs of a batch:
     at step 0, with the first estimate t (trigonometric form, N x 5);
 ``command(t, th)``
     the spin input u (N,), rad/m;
-``advance(t, th, u, h, active)``
-    the controller's own states over the step (the adaptive zeta and th);
+``pieces(l, h, u)``
+    [(length, u or None, spinning)]: how the step is applied; one piece (h, u) unless
+    the bevel spins over part of it (None: the law on the estimate at that point);
+``advance(t, th, u, h, active, spin)``
+    the controller's own states over a piece (the adaptive zeta and th);
 ``record()``
-    its internal states for the trajectory (zeta, NaN for others).
+    its internal states for the trajectory (zeta, NaN for others);
+``report()``
+    what it adds to the run's result (the plans).
 
 ``kernel_code`` is the compiled kernel's code for it (None: the per-step driver).
 """

@@ -184,8 +184,9 @@ class PlanFollowing:
         changes, the spinning part of each duty cycle. A started spin always completes
         (whole turns, or pi for a flip), whatever the plan does meanwhile, so the bevel
         ends where it should; a duty cycle starts only where its spin fits in the
-        segment. Held parts take the law's u, or 0 after a flip in the step (the law's
-        u was computed for the other bevel)."""
+        segment. The first held part takes the law's u of the step; a held part after a
+        spin takes None: the loop then applies the law to the estimate predicted to the
+        end of the spin (the step's u was computed for the bevel before it)."""
         out = []
         pos, end = l, l + h
         u_hold = u
@@ -195,11 +196,11 @@ class PlanFollowing:
                 out.append((piece, np.full(self.n, self.spin_now), True))
                 self.spin_left -= piece * self.spin_now
                 pos += piece
+                u_hold = None  # the law acts again on the state after the spin
                 if self.spin_left <= 1e-9 * self.spin_now:
                     self.spin_left = 0.0
                     if self.flip_to is not None:
                         self.sign, self.flip_to = self.flip_to, None
-                        u_hold = np.zeros(self.n)
                     self._phase0 = pos if self._phase_seg is None else self._phase0
                 continue
             seg, seg_l0, seg_l1, ident = self._segment_at(pos)
@@ -219,6 +220,7 @@ class PlanFollowing:
             turns = round(self.spin_rate * spin_len / TWO_PI) if math.isfinite(spin_len) else 0
             if d >= 1.0 and not math.isfinite(spin_len):  # past the plan's end: spin on
                 out.append((end - pos, np.full(self.n, self.spin_rate), True))
+                u_hold = None
                 break
             c = (pos - self._phase0) % self.cycle if d < 1.0 else 0.0
             if self.cycle - c < 1e-12:  # on a cycle boundary, up to rounding

@@ -262,6 +262,8 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         # and the controller advance piece by piece with the input applied).
         pieces = ctrl.pieces(l, h, u)
         for j, (hp, up, spin) in enumerate(pieces):
+            if up is None:  # the law again, on the estimate predicted to this point
+                up = ctrl.command(t, th_s)
             quat_new, pos_new = step(quat, pos, q.kappa, up, hp)
             quat = np.where(active[:, None], quat_new, quat)
             pos = np.where(active[:, None], pos_new, pos)

@@ -226,6 +226,8 @@ class Tree:
 
     def expand(self, i: int, rng) -> tuple[np.ndarray, np.ndarray, float]:
         """Expand node i: (indices of the new nodes, their arcs' samples (m, P, 3), length)."""
+        if self.full:
+            raise ValueError(f"tree full ({self.capacity} nodes)")
         L = rng.uniform(*self.length_range)
         pts, ok, free_end = self.checker.arcs(
             np.repeat(self.nodes[i][None], self.A, 0), self.k, np.full(self.A, L),

@@ -121,147 +121,183 @@ def plan_smr(
     n_reach = max(1, int(round(reachable_fraction * n_states)))
     explorer = Tree(problem, checker, duty_cycles, (step, step), 0.5 / kappa,
                     max_fails=3, capacity=max_states_factor * (n_reach + 1))
-    reached = False  # whether an explored arc has passed through the target region
-    while explorer.n < n_reach + 1 or (not reached and not explorer.full):
-        q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
-        i = explorer.nearest(q)
-        if i < 0:
-            break
-        added, pts, _ = explorer.expand(i, rng)
-        if added.size and not reached:
-            reached = bool(np.any(problem.target_distance(pts) <= tol)) or any(
-                connection_segment(explorer.nodes[j], target, kappa, checker) is not None
-                for j in added
-                if problem.target_distance(explorer.nodes[j]) <= aim_range * step
+
+    def explore(until: int) -> None:
+        # Grow to `until` nodes, and on until an arc has passed through the target region
+        # or a node can aim at the target (while there is room and a live node).
+        reached = False
+        while not explorer.full and (explorer.n < until or not reached):
+            q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
+            i = explorer.nearest(q)
+            if i < 0:
+                return
+            added, pts, _ = explorer.expand(i, rng)
+            if added.size and not reached:
+                reached = bool(np.any(problem.target_distance(pts) <= tol)) or any(
+                    connection_segment(explorer.nodes[j], target, kappa, checker) is not None
+                    for j in added
+                    if problem.target_distance(explorer.nodes[j]) <= aim_range * step
+                )
+
+    def roadmap():
+        # Steps 1 (uniform states) to 5 and the path's dynamic programme, on the tree so far.
+        n_tree = explorer.n
+        n_uniform = max(0, n_states + 1 - n_tree)
+        pos = np.empty((0, 2))
+        while pos.shape[0] < n_uniform:
+            cand = rng.uniform(lo, hi, size=(2 * n_uniform + 8, 2))
+            pos = np.concatenate([pos, cand[problem.clearance(cand) >= problem.margin]])
+        heading = rng.uniform(-max_heading, max_heading, size=n_uniform)
+        X = np.concatenate([explorer.nodes[:n_tree], np.column_stack([pos[:n_uniform], heading])])
+        N = X.shape[0]
+        w = float(heading_weight)
+
+        def embed(S):
+            return np.column_stack([S[:, 0], S[:, 1], w * np.cos(S[:, 2]), w * np.sin(S[:, 2])])
+
+        kd = cKDTree(embed(X))
+        # Children of the exploration: (node, action) -> the state its nominal arc ends on.
+        controls = list(zip(explorer.dir.tolist(), explorer.duty.tolist(), strict=True))
+        ctrl_k = explorer.k
+        A = len(controls)
+        child = np.full((N, A), -1, dtype=int)
+        for j in range(1, n_tree):
+            key = (int(explorer.seg[j, 1]), float(explorer.seg[j, 2]))
+            child[int(explorer.parent[j]), controls.index(key)] = j
+
+        # The aiming action: the exact arc through the target, where it is short and clear.
+        aim_seg: dict[int, Segment] = {}
+        for i in np.flatnonzero(problem.target_distance(X) <= aim_range * step):
+            seg = connection_segment(X[i], target, kappa, checker)
+            if seg is not None:
+                aim_seg[int(i)] = seg
+
+        # ---- 3-4. outcomes and transitions
+        has_child = np.ones((N, A), dtype=bool)  # uniform states: every action offered
+        has_child[:n_tree] = child[:n_tree] >= 0
+        n_pts = max(2, int(math.ceil(step * (1 + 4 * SIGMA_LENGTH_REL) / road.h)) + 1)
+        frac = np.linspace(0.0, 1.0, n_pts)
+        M = n_outcomes
+        SUCCESS, FAIL = N, N + 1
+        rows = np.repeat(np.arange(N), M)
+        free_X = road.free_radius(X)  # arcs shorter than this from a state are valid
+        P_list = []
+        nominal_hit = []  # per action: (N,) whether its nominal arc passes through the target
+        success_frac = []  # per action: (N,) share of outcomes reaching the target
+        stay_frac = []  # per action: (N,) share of outcomes binned to the nominal successor
+        for a in range(A):
+            e = rng.standard_normal((N, M, 3))
+            k = ctrl_k[a] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
+                SIGMA_CURVATURE_ABS * kappa * e[..., 1]
             )
-    n_tree = explorer.n
-    n_uniform = max(0, n_states + 1 - n_tree)
-    pos = np.empty((0, 2))
-    while pos.shape[0] < n_uniform:
-        cand = rng.uniform(lo, hi, size=(2 * n_uniform + 8, 2))
-        pos = np.concatenate([pos, cand[problem.clearance(cand) >= problem.margin]])
-    heading = rng.uniform(-max_heading, max_heading, size=n_uniform)
-    X = np.concatenate([explorer.nodes[:n_tree], np.column_stack([pos[:n_uniform], heading])])
-    N = X.shape[0]
-    w = float(heading_weight)
+            s = step * (1 + SIGMA_LENGTH_REL * e[..., 2])
+            dest = _outcomes(rows, k.ravel(), s.ravel(), X, free_X, road, frac, target, tol, kd,
+                             embed, snap_radius, nominal_radius, SUCCESS, FAIL,
+                             np.repeat(child[:, a], M))
+            # At an explored state an action is offered only if its nominal arc is an edge
+            # of the exploration or passes through the target region: otherwise binning its
+            # outcomes to neighbouring states would let the policy take steps no plan can
+            # execute.
+            nominal_hit.append(_nominal_hits(X, ctrl_k[a], step, checker, target, tol))
+            blocked = np.repeat(~has_child[:, a] & ~nominal_hit[a], M)
+            dest = np.where(blocked, FAIL, dest)
+            D = dest.reshape(N, M)
+            success_frac.append(np.mean(D == SUCCESS, axis=1))
+            stay_frac.append(np.mean(D == child[:, a, None], axis=1))
+            P_list.append(
+                sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2))
+            )
 
-    def embed(S):
-        return np.column_stack([S[:, 0], S[:, 1], w * np.cos(S[:, 2]), w * np.sin(S[:, 2])])
+        # Outcomes of aiming: the perturbed aimed arc, run 20 % past its nominal length (the
+        # insertion stops once the tip is in the region); success if it passes through the
+        # target region before any invalid sample, failure otherwise.
+        aim_rows = np.array(sorted(aim_seg), dtype=int)
+        dest = np.full(N * M, FAIL, dtype=int)
+        if aim_rows.size:
+            ka = np.array([aim_seg[i].curvature(kappa) for i in aim_rows])
+            sa = 1.2 * np.array([aim_seg[i].length for i in aim_rows])
+            e = rng.standard_normal((aim_rows.size, M, 3))
+            k = ka[:, None] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
+                SIGMA_CURVATURE_ABS * kappa * e[..., 1]
+            )
+            sl = sa[:, None] * (1 + SIGMA_LENGTH_REL * e[..., 2])
+            n_aim = max(2, int(math.ceil(float(sl.max()) / road.h)) + 1)
+            d_aim = _outcomes(np.repeat(aim_rows, M), k.ravel(), sl.ravel(), X, free_X, road,
+                              np.linspace(0.0, 1.0, n_aim), target, tol, kd, embed, snap_radius,
+                              nominal_radius, SUCCESS, FAIL, np.full(aim_rows.size * M, -1))
+            d_aim = np.where(d_aim == SUCCESS, SUCCESS, FAIL)
+            dest[(aim_rows[:, None] * M + np.arange(M)).ravel()] = d_aim
+        success_frac.append(np.mean(dest.reshape(N, M) == SUCCESS, axis=1))
+        P_list.append(sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2)))
+        AIM = A
 
-    kd = cKDTree(embed(X))
-    # Children of the exploration: (node, action) -> the state its nominal arc ends on.
-    controls = list(zip(explorer.dir.tolist(), explorer.duty.tolist(), strict=True))
-    ctrl_k = explorer.k
-    A = len(controls)
-    child = np.full((N, A), -1, dtype=int)
-    for j in range(1, n_tree):
-        key = (int(explorer.seg[j, 1]), float(explorer.seg[j, 2]))
-        child[int(explorer.parent[j]), controls.index(key)] = j
+        # ---- 5. value iteration (tie-breaking discount), then policy evaluation
+        V = np.zeros(N + 2)
+        V[SUCCESS] = 1.0
+        for _ in range(max_sweeps):
+            new = TIE_DISCOUNT * np.max([P @ V for P in P_list], axis=0)
+            delta = np.max(np.abs(new - V[:N]))
+            V[:N] = new
+            if delta < 1e-9:
+                break
+        policy = np.argmax([P @ V for P in P_list], axis=0)
+        P_pi = _policy_matrix(P_list, policy)
+        Vp = np.zeros(N + 2)
+        Vp[SUCCESS] = 1.0
+        for _ in range(max_sweeps):
+            new = P_pi @ Vp
+            delta = np.max(np.abs(new - Vp[:N]))
+            Vp[:N] = new
+            if delta < 1e-9:
+                break
+        p_start = float(Vp[0])
+        info = f"{N} states, {n_tree} explored"
+        # ---- the most likely executable path, by dynamic programming over the tree
+        # W[i]: the largest probability, over runs of nominal arcs from state i along the
+        # exploration's edges, of staying on the nominal successor at every step (outcomes
+        # binned to it) and then reaching the target (a nominal arc through the region, or
+        # aiming). Children come after their parents, so one backward sweep solves it.
+        W = np.zeros(n_tree)
+        choice = np.full(n_tree, -1)
+        for i in range(n_tree - 1, -1, -1):
+            best, arg = 0.0, -1
+            for a in range(A):
+                if nominal_hit[a][i]:
+                    w = success_frac[a][i]
+                elif child[i, a] >= 0:
+                    w = stay_frac[a][i] * W[child[i, a]]
+                else:
+                    continue
+                if w > best:
+                    best, arg = w, a
+            if i in aim_seg and success_frac[AIM][i] > best:
+                best, arg = success_frac[AIM][i], AIM
+            W[i], choice[i] = best, arg
+        return p_start, W, choice, X, child, aim_seg, nominal_hit, controls, ctrl_k, AIM, info
 
-    # The aiming action: the exact arc through the target, where it is short and clear.
-    aim_seg: dict[int, Segment] = {}
-    for i in np.flatnonzero(problem.target_distance(X) <= aim_range * step):
-        seg = connection_segment(X[i], target, kappa, checker)
-        if seg is not None:
-            aim_seg[int(i)] = seg
-
-    # ---- 3-4. outcomes and transitions
-    has_child = np.ones((N, A), dtype=bool)  # uniform states: every action offered
-    has_child[:n_tree] = child[:n_tree] >= 0
-    n_pts = max(2, int(math.ceil(step * (1 + 4 * SIGMA_LENGTH_REL) / road.h)) + 1)
-    frac = np.linspace(0.0, 1.0, n_pts)
-    M = n_outcomes
-    SUCCESS, FAIL = N, N + 1
-    rows = np.repeat(np.arange(N), M)
-    free_X = road.free_radius(X)  # arcs shorter than this from a state are valid
-    P_list = []
-    nominal_hit = []  # per action: (N,) whether its nominal arc passes through the target
-    for a in range(A):
-        e = rng.standard_normal((N, M, 3))
-        k = ctrl_k[a] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
-            SIGMA_CURVATURE_ABS * kappa * e[..., 1]
+    # A roadmap with no executable way to the target (its only routes too tight for
+    # the outcomes) is grown by another n_states states, while there is room.
+    until = n_reach + 1
+    while True:
+        explore(until)
+        p_start, W, choice, X, child, aim_seg, nominal_hit, controls, ctrl_k, AIM, info = (
+            roadmap()
         )
-        s = step * (1 + SIGMA_LENGTH_REL * e[..., 2])
-        dest = _outcomes(rows, k.ravel(), s.ravel(), X, free_X, road, frac, target, tol, kd,
-                         embed, snap_radius, nominal_radius, SUCCESS, FAIL,
-                         np.repeat(child[:, a], M))
-        # At an explored state an action is offered only if its nominal arc is an edge
-        # of the exploration or passes through the target region: otherwise binning its
-        # outcomes to neighbouring states would let the policy take steps no plan can
-        # execute.
-        nominal_hit.append(_nominal_hits(X, ctrl_k[a], step, checker, target, tol))
-        blocked = np.repeat(~has_child[:, a] & ~nominal_hit[a], M)
-        dest = np.where(blocked, FAIL, dest)
-        P_list.append(
-            sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2))
-        )
-
-    # Outcomes of aiming: the perturbed aimed arc, run 20 % past its nominal length (the
-    # insertion stops once the tip is in the region); success if it passes through the
-    # target region before any invalid sample, failure otherwise.
-    aim_rows = np.array(sorted(aim_seg), dtype=int)
-    dest = np.full(N * M, FAIL, dtype=int)
-    if aim_rows.size:
-        ka = np.array([aim_seg[i].curvature(kappa) for i in aim_rows])
-        sa = 1.2 * np.array([aim_seg[i].length for i in aim_rows])
-        e = rng.standard_normal((aim_rows.size, M, 3))
-        k = ka[:, None] * (1 + SIGMA_CURVATURE_REL * e[..., 0]) + (
-            SIGMA_CURVATURE_ABS * kappa * e[..., 1]
-        )
-        sl = sa[:, None] * (1 + SIGMA_LENGTH_REL * e[..., 2])
-        n_aim = max(2, int(math.ceil(float(sl.max()) / road.h)) + 1)
-        d_aim = _outcomes(np.repeat(aim_rows, M), k.ravel(), sl.ravel(), X, free_X, road,
-                          np.linspace(0.0, 1.0, n_aim), target, tol, kd, embed, snap_radius,
-                          nominal_radius, SUCCESS, FAIL, np.full(aim_rows.size * M, -1))
-        d_aim = np.where(d_aim == SUCCESS, SUCCESS, FAIL)
-        dest[(aim_rows[:, None] * M + np.arange(M)).ravel()] = d_aim
-    P_list.append(sparse.csr_matrix((np.full(N * M, 1.0 / M), (rows, dest)), shape=(N, N + 2)))
-    AIM = A
-
-    # ---- 5. value iteration (tie-breaking discount), then policy evaluation
-    V = np.zeros(N + 2)
-    V[SUCCESS] = 1.0
-    for _ in range(max_sweeps):
-        new = TIE_DISCOUNT * np.max([P @ V for P in P_list], axis=0)
-        delta = np.max(np.abs(new - V[:N]))
-        V[:N] = new
-        if delta < 1e-9:
+        if W[0] > 0.0 or explorer.full or explorer.nearest(target) < 0:
             break
-    policy = np.argmax([P @ V for P in P_list], axis=0)
-    P_pi = _policy_matrix(P_list, policy)
-    Vp = np.zeros(N + 2)
-    Vp[SUCCESS] = 1.0
-    for _ in range(max_sweeps):
-        new = P_pi @ Vp
-        delta = np.max(np.abs(new - Vp[:N]))
-        Vp[:N] = new
-        if delta < 1e-9:
-            break
-    p_start = float(Vp[0])
-    info = f"{N} states, {n_tree} explored"
-    if p_start <= 0.0:
+        until = explorer.n + n_reach
+
+    if W[0] <= 0.0:
         return failed_plan(
-            problem, "smr", "no_path", f"the roadmap ({info}) has no path to the target",
-            time.perf_counter() - t0, success_probability=0.0,
+            problem, "smr", "no_path",
+            f"the roadmap ({info}) has no executable path to the target "
+            f"(policy success probability {p_start:.3f})",
+            time.perf_counter() - t0, success_probability=p_start,
         )
-
-    # ---- the most likely path: the nominal arcs of the policy, edge after edge
-    Q = np.array([P @ V for P in P_list])  # (A + 1, N)
     node = 0
     segments: list[Segment] = []
-    for _ in range(N):
-        # What can run from this state: an edge to a state of some value, a nominal arc
-        # through the target region, or aiming. The policy's action if it is one of them,
-        # else the best of them (the policy may count on outcomes that bin to other
-        # states while its own nominal successor is a dead end).
-        runnable = {a: Q[a, node] for a in range(A)
-                    if nominal_hit[a][node] or (child[node, a] >= 0 and V[child[node, a]] > 0)}
-        if node in aim_seg:
-            runnable[AIM] = Q[AIM, node]
-        if not runnable:
-            break
-        a = int(policy[node]) if int(policy[node]) in runnable else max(runnable,
-                                                                         key=runnable.get)
+    while True:
+        a = int(choice[node])
         if a == AIM:
             segments.append(aim_seg[node])
             break
@@ -274,18 +310,10 @@ def plan_smr(
             break
         segments.append(Segment(step, d, duty))
         node = int(child[node, a])
-    else:
-        node = -1
-    plan_ = make_plan(problem, "smr", merge_segments(segments), time.perf_counter() - t0,
-                      success_probability=p_start,
-                      message=f"policy success probability {p_start:.3f} ({info})")
-    if segments and plan_.predicted_target_error <= tol:
-        return plan_
-    return failed_plan(
-        problem, "smr", "no_path",
-        f"the policy's most likely path stops after {len(segments)} steps "
-        f"(success probability {p_start:.3f}, {info})",
-        time.perf_counter() - t0, success_probability=p_start,
+    return make_plan(
+        problem, "smr", merge_segments(segments), time.perf_counter() - t0,
+        success_probability=p_start,
+        message=f"policy success probability {p_start:.3f}, nominal path {W[0]:.3f} ({info})",
     )
 
 
