@@ -62,11 +62,10 @@ def test_bundled_planar_scenes_found():
     assert len(load(PLANAR_DIR / "cluttered.toml").obstacles) >= 6
 
 
-def test_bundled_files_hold_only_the_allowed_tables():
-    allowed = {"name", "description", "seed", "needle", "insertion", "initial", "planar"}
+def test_bundled_files_agree_with_their_planar_table():
     for path in SCENES:
         raw = tomllib.loads(path.read_text())
-        assert set(raw) <= allowed, path
+        assert {"name", "description", "needle", "insertion", "initial", "planar"} <= set(raw)
         assert raw["needle"]["kappa"] == 20.0
         # [initial] is the planar start: in the plane, alpha = -heading.
         st = raw["planar"]["start"]

@@ -151,7 +151,7 @@ def connection_segment(state, target, kappa, checker: ArcChecker) -> Segment | N
         return None
     direction = 1 if k >= 0 else -1
     duty = min(max(1.0 - abs(k) / kappa, 0.0), 1.0)
-    return Segment(s, direction, duty)
+    return Segment(float(s), direction, float(duty))
 
 
 def controls_of(duty_cycles, kappa):
