@@ -9,12 +9,15 @@
    nodes of a Voronoi-biased forward exploration from the start (rrt.Tree, goal bias
    0.2) whose every edge is one nominal action of length ``step``; it goes on past
    ``n_states`` (up to ``max_states_factor`` times) until one of its arcs has passed
-   through the target region. ``reachable_fraction`` < 1 replaces that share of the
-   states by uniform samples (position uniform in the free workspace, heading uniform
-   in +-max_heading), as in the paper.
+   through the target region or one of its states can aim at the target (step 2).
+   ``reachable_fraction`` < 1 replaces that share of the states by uniform samples
+   (position uniform in the free workspace, heading uniform in +-max_heading), as in
+   the paper.
 2. Actions: an insertion of ``step`` metres with bevel direction +1 / -1 and a duty
    cycle from ``duty_cycles`` (duty 1 is one straight action): nominal signed
-   curvature direction * kappa * (1 - duty).
+   curvature direction * kappa * (1 - duty). Plus, at states within ``aim_range``
+   steps of the target, aiming: the exact arc tangent to the heading through the
+   target (rrt.connection_segment, a continuous duty cycle), if it is clear.
 3. Motion uncertainty: each of ``n_outcomes`` sampled outcomes of an action perturbs
    the curvature and the length with independent Gaussians,
 
@@ -44,18 +47,23 @@
    0.999 only breaks ties toward shorter plans); ``success_probability`` is the
    undiscounted probability of that policy from the start (policy evaluation).
 
-The plan is the policy's most likely path: the nominal outcome of the policy's
-action, which ends exactly on the next state (an edge), repeated until a nominal arc
-passes within the tolerance of the target (cut there, at its sample nearest the
-target). When the policy's outcomes reach the target but its nominal arc grazes the
-region, a last exact arc through the target (rrt.connection_segment, continuous duty
-cycle) ends the plan if the target is within two steps. Every arc is checked at
-spacing h with clearance >= margin + h/2.
+The plan is the most likely executable path to the target: among runs of nominal
+arcs along the exploration's edges (each ends exactly on the next state) ending in
+a nominal arc through the target region or in aiming, the one with the largest
+product of the probabilities of staying on the nominal successor at each step and of
+reaching the target at the end, by one backward dynamic programme over the tree
+(children come after their parents). It is the policy's most likely path where the
+policy's own nominal successors lead to the target; it differs where the policy
+counts on outcomes binned to other states. If the roadmap has no such path (its only
+routes too tight for the outcomes), the exploration grows by another ``n_states``
+states and the roadmap is rebuilt, up to ``max_states_factor`` times the states.
+Every arc is checked at spacing h with clearance >= margin + h/2.
 
-Limits. success_probability is the roadmap's estimate: it depends on the binning
-(radii above) and represents drift accumulated over many steps only as far as
-outcomes are binned away from the nominal successor. The planner does not check it
-by simulation. Deterministic per seed (numpy default_rng(seed)); nothing is cached.
+Limits. success_probability is the roadmap's estimate for its feedback policy: it
+depends on the binning (radii above) and represents drift accumulated over many
+steps only as far as outcomes are binned away from the nominal successor. The
+planner does not check it by simulation. Deterministic per seed (numpy
+default_rng(seed)); nothing is cached.
 """
 
 from __future__ import annotations
