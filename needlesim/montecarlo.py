@@ -108,6 +108,8 @@ PLANAR_COLUMNS = (
     "rms_x",
     "path_length",
 )
+#: Columns that measure wall time: the only ones a rerun of the same run may change.
+WALL_CLOCK_COLUMNS = ("planning_time_ms",)
 SUCCESS_RULE = (
     "completed the insertion or reached the scene's target (stopped_reason = completed "
     "or target_reached), nan_free, and settled "
@@ -677,7 +679,7 @@ def read_table(path: Path) -> dict[str, np.ndarray]:
     cols: dict[str, np.ndarray] = {}
     for j, name in enumerate(header):
         vals = [r[j] for r in body]
-        if name in ("settled", "nan_free", "success"):
+        if name in ("settled", "nan_free", "success", "plan_found"):
             cols[name] = np.array([v == "True" for v in vals], bool)
         elif name in ("run", "seed"):
             cols[name] = np.array([int(v) for v in vals], np.int64)

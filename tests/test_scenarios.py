@@ -82,6 +82,8 @@ def _assert_rows_equal(table, spec, values):
     for i in range(spec.runs):
         want = _row_of_single_run(spec, values, i)
         for k in sw.summary_columns(spec):
+            if k in sw.WALL_CLOCK_COLUMNS:  # the planner's wall time, not a result
+                continue
             got = table[k][i]
             if isinstance(want[k], float) and math.isnan(want[k]):
                 assert math.isnan(got), k

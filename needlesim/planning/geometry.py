@@ -161,9 +161,10 @@ def planning_spacing(margin: float) -> float:
 
 
 def wrap_angle(a) -> np.ndarray:
-    """Angle(s) wrapped to (-pi, pi]."""
-    a = np.asarray(a, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    """Angle(s) wrapped to (-pi, pi] (:func:`needlesim.kinematics.wrap`)."""
+    from needlesim.kinematics import wrap
+
+    return wrap(a)
 
 
 def as_points(points: Sequence | np.ndarray) -> np.ndarray:
