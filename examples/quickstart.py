@@ -18,8 +18,9 @@ rs = needlesim.simulate(scene)
 print(rs.summary.stopped_reason, "clearance", rs.summary.min_clearance, "m")
 
 # Monte Carlo: row i of the table is needlesim.simulate of run i.
-table = needlesim.sweep(s.replace(insertion={"length": 0.1}),
-                        {"needle.kappa": "uniform(4, 8)"}, runs=20)
+table = needlesim.sweep(
+    s.replace(insertion={"length": 0.1}), {"needle.kappa": "uniform(4, 8)"}, runs=20
+)
 print("success rate", table["success"].mean())
 
 r.save("out/quickstart")  # trajectory.csv and summary.json, as `needlesim run` writes

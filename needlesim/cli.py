@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 # Offscreen rendering on the CPU (Mesa EGL) unless the user chose another backend;

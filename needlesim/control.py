@@ -372,8 +372,17 @@ def adaptation_rates(
     """
     t = trig(p)
     n = t.shape[0]
-    return _adapt_all(t, _n(n, th), np.ascontiguousarray(zeta, dtype=float), _n(n, u),
-                      _n(n, ap.gamma), ap.lam, ap.P, _n(n, ap.kappa_min), _n(n, ap.kappa_max))  # fmt: skip
+    return _adapt_all(
+        t,
+        _n(n, th),
+        np.ascontiguousarray(zeta, dtype=float),
+        _n(n, u),
+        _n(n, ap.gamma),
+        ap.lam,
+        ap.P,
+        _n(n, ap.kappa_min),
+        _n(n, ap.kappa_max),
+    )
 
 
 def adaptive_step(t, th, zeta, u, ap: AdaptiveParams, h: float, active) -> np.ndarray:

@@ -77,9 +77,21 @@ def se3_step(qw, qx, qy, qz, px, py, pz, kappa, u, h):
     d0 = c * wx * wz * h
     d1 = -b * wx * h
     d2 = (1.0 - c * wx * wx) * h
-    px += (1 - 2 * (qy * qy + qz * qz)) * d0 + 2 * (qx * qy - qw * qz) * d1 + 2 * (qx * qz + qw * qy) * d2
-    py += 2 * (qx * qy + qw * qz) * d0 + (1 - 2 * (qx * qx + qz * qz)) * d1 + 2 * (qy * qz - qw * qx) * d2
-    pz += 2 * (qx * qz - qw * qy) * d0 + 2 * (qy * qz + qw * qx) * d1 + (1 - 2 * (qx * qx + qy * qy)) * d2
+    px += (
+        (1 - 2 * (qy * qy + qz * qz)) * d0
+        + 2 * (qx * qy - qw * qz) * d1
+        + 2 * (qx * qz + qw * qy) * d2
+    )
+    py += (
+        2 * (qx * qy + qw * qz) * d0
+        + (1 - 2 * (qx * qx + qz * qz)) * d1
+        + 2 * (qy * qz - qw * qx) * d2
+    )
+    pz += (
+        2 * (qx * qz - qw * qy) * d0
+        + 2 * (qy * qz + qw * qx) * d1
+        + (1 - 2 * (qx * qx + qy * qy)) * d2
+    )
     # q <- q * exp(phi / 2); the increment has no y part.
     bw, bx, bz = math.cos(0.5 * t), sh * wx, sh * wz
     nw = qw * bw - qx * bx - qz * bz

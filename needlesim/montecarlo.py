@@ -48,8 +48,9 @@ aggregates.json, aggregates.md   statistics (see :func:`aggregate`)
 plots/*.png      histograms and settle length against each varied key
 
 Success of a run: it completed the insertion (no stop), its state stayed finite
-(``nan_free``) and it settled (``settle_length`` defined, see :class:`needlesim.Summary`); in a scene, reaching
-the target (``target_reached``) counts as completing it.
+(``nan_free``) and it settled (``settle_length`` defined, see
+:class:`needlesim.Summary`); in a scene, reaching the target (``target_reached``)
+counts as completing it; a planar run succeeds when it reaches the target.
 """
 
 from __future__ import annotations
@@ -68,10 +69,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .loop.result import write_trajectory
-from .simulation import simulate
 from . import scenario as scn
 from .errors import NeedlesimError, ScenarioError
+from .loop.result import write_trajectory
+from .simulation import simulate
 
 DISTS = ("uniform", "normal", "grid", "choice")
 _DIST_RE = re.compile(r"^\s*([A-Za-z_]+)\s*\((.*)\)\s*$", re.S)
@@ -455,8 +456,9 @@ def summary_row(result) -> dict:
         times = [p.planning_time_s for p in plans]
         row.update(
             plan_found=bool(first.found),
-            plan_success_probability=(math.nan if first.success_probability is None
-                                      else float(first.success_probability)),  # fmt: skip
+            plan_success_probability=(
+                math.nan if first.success_probability is None else float(first.success_probability)
+            ),  # fmt: skip
             predicted_target_error=float(first.predicted_target_error),
             planning_time_ms=float(np.median(times) * 1e3),
             replans=len(plans) - 1,

@@ -340,10 +340,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=0.9,
         ),
         "x0": _f(0.0, "needlesim compare: out-of-plane start offset |x(0)|, m.", lo=0.0),
-        "beta0": _f(0.0, "needlesim compare: out-of-plane start angle |beta(0)|, rad.", lo=0.0,
-                    hi=1.0),
-        "gamma0": _f(0.0, "needlesim compare: bevel roll error |gamma(0)|, rad.", lo=0.0,
-                     hi=1.0),
+        "beta0": _f(
+            0.0, "needlesim compare: out-of-plane start angle |beta(0)|, rad.", lo=0.0, hi=1.0
+        ),
+        "gamma0": _f(0.0, "needlesim compare: bevel roll error |gamma(0)|, rad.", lo=0.0, hi=1.0),
     },
     "summary": {
         "settle_x_tol": _f(5e-4, "Settled when |x| stays below this, m ...", lo=0.0, lo_open=True),
@@ -584,9 +584,7 @@ def _check_range(v, field: Field, bad):
 def _cross_checks(s: Scenario, file: str):
     c, o, m = s["controller"], s["observer"], s["measurement"]
     if c["direction"] == 0:
-        raise ScenarioError(
-            "got 0; allowed: -1 or +1", file=file, field="controller.direction"
-        )
+        raise ScenarioError("got 0; allowed: -1 or +1", file=file, field="controller.direction")
     if c["kappa_min"] >= c["kappa_max"]:
         raise ScenarioError(
             f"kappa_min {c['kappa_min']:g} must be below kappa_max {c['kappa_max']:g}",
@@ -723,8 +721,10 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
                 raise ScenarioError(f"expected a [{key}] table", file=file, field=key)
             continue
         if key not in SCHEMA[""]:
-            sections = ", ".join(sorted([*(k for k in SCHEMA if k), *TABLES])) + ", " + ", ".join(
-                SCHEMA[""]
+            sections = (
+                ", ".join(sorted([*(k for k in SCHEMA if k), *TABLES]))
+                + ", "
+                + ", ".join(SCHEMA[""])
             )
             raise ScenarioError(f"unknown key; allowed: {sections}", file=file, field=key)
     for section, fields in SCHEMA.items():
@@ -807,9 +807,7 @@ def read_toml(path: str | Path) -> dict:
     return raw
 
 
-def load(
-    path: str | Path, overrides: list[str] | dict[str, Any] | None = None
-) -> Scenario:
+def load(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) -> Scenario:
     """Load, override and validate a scenario file.
 
     ``overrides``: ``{"controller.poles": [-20, -20, -20]}`` (Python values) or, from

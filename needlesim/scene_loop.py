@@ -55,8 +55,11 @@ class SceneEnvironment:
 
     def query(self, k, quat, pos, active) -> Query:
         if not active[0]:
-            return Query(np.full(1, np.nan), {"layer": np.full(1, -1.0),
-                                               "min_clearance": np.full(1, np.nan)}, [])  # fmt: skip
+            return Query(
+                np.full(1, np.nan),
+                {"layer": np.full(1, -1.0), "min_clearance": np.full(1, np.nan)},
+                [],
+            )
         p = pos[0]
         self.scene.set_tip_pose(quat[0], p)
         self._path.append(p.copy())
@@ -85,7 +88,10 @@ class SceneEnvironment:
         return self._imager.measure(p_delayed[0])[0][None, :]
 
     def summary(self) -> dict[str, np.ndarray]:
-        return {"min_clearance": self.min_clearance.copy(), "target_error": self.target_error.copy()}
+        return {
+            "min_clearance": self.min_clearance.copy(),
+            "target_error": self.target_error.copy(),
+        }
 
     def close(self) -> None:
         if self._imager is not None:

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from needlesim import cli, scenario
-from needlesim.loop.result import read_trajectory
 from needlesim.errors import ScenarioError
+from needlesim.loop.result import read_trajectory
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))

@@ -25,9 +25,16 @@ PLANAR = [n for n in needlesim.list_scenarios() if n.startswith("planar/")]
 
 
 def _flip_case(gamma0, direction, observer="high_gain"):
-    over = {"measurement.mode": "sampled", "measurement.noise": 0.0, "controller.type":
-            "kallem_cowan", "controller.kappa_nominal": 6.0, "initial.x": 1e-3,
-            "initial.beta": 0.05, "initial.gamma": gamma0, "controller.direction": direction}  # fmt: skip
+    over = {
+        "measurement.mode": "sampled",
+        "measurement.noise": 0.0,
+        "controller.type": "kallem_cowan",
+        "controller.kappa_nominal": 6.0,
+        "initial.x": 1e-3,
+        "initial.beta": 0.05,
+        "initial.gamma": gamma0,
+        "controller.direction": direction,
+    }
     if observer == "none":
         over.update({"measurement.type": "state", "observer.type": "none"})
     return needlesim.simulate(needlesim.load("paper_baseline", over))
@@ -136,7 +143,7 @@ def test_a_plan_executed_without_replanning_reaches_the_target(name, planner):
     # its tolerance, and the plan itself is valid.
     s = _ideal(name, planner)
     r = needlesim.simulate(s)
-    (l0, plan), = r.plans
+    ((l0, plan),) = r.plans
     assert l0 == 0.0 and plan.found and validate_plan(needlesim.planning.problem_for(s), plan) == []
     assert r.summary.stopped_reason == "target_reached", r.summary
     assert r.summary.target_error <= s.planar.target.tolerance
@@ -147,7 +154,7 @@ def test_replanning_under_the_scenario_uncertainty_reaches_the_target(tmp_path):
     # compare draws the scenario's uncertainty (20 % curvature error, 2 mm / 0.1 rad
     # off-plane start, 0.1 rad roll, 0.4 mm noise): 6 runs, all reach the target (the
     # benchmark measures the rate over many more); the table recomputes from runs.csv.
-    res = cmp.run(["planar/target_behind"], ["rrt"], 6, tmp_path)
+    cmp.run(["planar/target_behind"], ["rrt"], 6, tmp_path)
     rows = cmp.read_runs(tmp_path / "runs.csv")
     assert len(rows) == 6 and all(r["planner"] == "rrt" for r in rows)
     assert {r["controller.kappa_nominal"] for r in rows} == {16.0, 24.0}
@@ -195,8 +202,10 @@ def test_needlesim_plan_writes_its_files(tmp_path, capsys):
     "table, field",
     [
         ('{ shape = "circle", center = [0.03, 0.13], radius = 0.01 }', "planar.target"),
-        ('{ shape = "circle", center = [0.07, 0.07], radius = -0.01 }',
-         "planar.obstacles[0].radius"),
+        (
+            '{ shape = "circle", center = [0.07, 0.07], radius = -0.01 }',
+            "planar.obstacles[0].radius",
+        ),
         ('{ shape = "rect", min = [0.05, 0.08], max = [0.04, 0.09] }', "planar.obstacles[0].max"),
     ],
 )
@@ -215,6 +224,8 @@ def test_a_bad_planar_scene_is_a_one_line_error(tmp_path, table, field):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"bad.toml: {field}:" in lines[0] and "allowed" in lines[0]
     # and the start outside the workspace (a scene valid otherwise)
-    f.write_text(f.read_text().replace(table, "").replace("start = { y = 0.03", "start = { y = 0.3"))
+    f.write_text(
+        f.read_text().replace(table, "").replace("start = { y = 0.03", "start = { y = 0.3")
+    )
     with pytest.raises(needlesim.ScenarioError, match=r"planar.start: .*allowed: inside"):
         needlesim.load(f)

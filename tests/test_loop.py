@@ -196,8 +196,10 @@ def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, mode, step
     # mid-run; record=False keeps memory small. The kernel sees it between segments,
     # the per-step driver between steps.
     rate = 1e-3 / step  # sampled: the control step is speed / rate
-    scens = [s.replace(measurement={"step": step, "rate": rate}) for s in
-             _varied("paper_adaptive", mode, 2, 0.3 if mode == "continuous" else 3.0, False)]  # fmt: skip
+    scens = [
+        s.replace(measurement={"step": step, "rate": rate})
+        for s in _varied("paper_adaptive", mode, 2, 0.3 if mode == "continuous" else 3.0, False)
+    ]
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     try:

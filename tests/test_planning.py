@@ -35,8 +35,14 @@ from needlesim.scene import Scene
 PLANAR_DIR = Path(__file__).resolve().parent.parent / "scenarios" / "planar"
 SCENES = sorted(PLANAR_DIR.glob("*.toml"))
 HAVE_OMPL = __import__("importlib").util.find_spec("ompl") is not None
-ALL_PLANNERS = ["rrt", "smr", pytest.param("ompl", marks=pytest.mark.skipif(
-    not HAVE_OMPL, reason="ompl not installed (pip install ompl)"))]
+ALL_PLANNERS = [
+    "rrt",
+    "smr",
+    pytest.param(
+        "ompl",
+        marks=pytest.mark.skipif(not HAVE_OMPL, reason="ompl not installed (pip install ompl)"),
+    ),
+]
 
 
 def budget(planner: str) -> dict:
@@ -70,7 +76,10 @@ def test_bundled_files_agree_with_their_planar_table():
         # [initial] is the planar start: in the plane, alpha = -heading.
         st = raw["planar"]["start"]
         assert (raw["initial"]["x"], raw["initial"]["y"], raw["initial"]["z"]) == (
-            0.0, st["y"], st["z"])
+            0.0,
+            st["y"],
+            st["z"],
+        )
         assert raw["initial"].get("alpha", 0.0) == -st.get("heading", 0.0)
 
 
@@ -189,8 +198,17 @@ def test_time_budget_failure(problems):
 def test_to_dict_keys(problems):
     r = plan(problems["open_central"], "rrt", 0)
     d = json.loads(json.dumps(r.to_dict()))
-    assert {"planner", "found", "reason", "planning_time_s", "kappa", "segments",
-            "predicted_target_error", "min_clearance", "success_probability"} <= set(d)
+    assert {
+        "planner",
+        "found",
+        "reason",
+        "planning_time_s",
+        "kappa",
+        "segments",
+        "predicted_target_error",
+        "min_clearance",
+        "success_probability",
+    } <= set(d)
     assert d["segments"][0].keys() == {"length", "direction", "duty_cycle"}
     assert math.isclose(sum(s["length"] for s in d["segments"]), r.length)
 
@@ -221,42 +239,81 @@ def edited(path: str, value):
 
 def test_table_parses():
     p = PlanarProblem.from_table(TABLE, 20.0, "s.toml")
-    assert p.obstacles == (Circle((0.075, 0.075), 0.02), Rect((0.0, 0.072), (0.067, 0.078)),
-                           Circle((0.12, 0.04), 0.01))
+    assert p.obstacles == (
+        Circle((0.075, 0.075), 0.02),
+        Rect((0.0, 0.072), (0.067, 0.078)),
+        Circle((0.12, 0.04), 0.01),
+    )
     assert p.start == (0.03, 0.02, 0.0) and p.target == (0.03, 0.13) and p.kappa == 20.0
 
 
 @pytest.mark.parametrize(
     "path, value, pattern",
     [
-        (("target",), {"y": 0.075, "z": 0.075, "tolerance": 0.003}, r"^s\.toml: planar\.target: "
-         r"got \[0\.075, 0\.075\]; allowed: at least the margin 0\.002 m from every obstacle "
-         r"\(inside obstacle planar\.obstacles\[0\]\)$"),
-        (("target",), {"y": 0.075, "z": 0.096, "tolerance": 0.003}, r"^s\.toml: planar\.target: "
-         r"got .*; allowed: at least the margin .*"
-         r"\(0\.001 m from obstacle planar\.obstacles\[0\]\)"),
-        (("start", "y"), -0.01, r"^s\.toml: planar\.start: got \[-0\.01, 0\.02\]; allowed: "
-         r"inside the workspace"),
+        (
+            ("target",),
+            {"y": 0.075, "z": 0.075, "tolerance": 0.003},
+            r"^s\.toml: planar\.target: "
+            r"got \[0\.075, 0\.075\]; allowed: at least the margin 0\.002 m from every obstacle "
+            r"\(inside obstacle planar\.obstacles\[0\]\)$",
+        ),
+        (
+            ("target",),
+            {"y": 0.075, "z": 0.096, "tolerance": 0.003},
+            r"^s\.toml: planar\.target: "
+            r"got .*; allowed: at least the margin .*"
+            r"\(0\.001 m from obstacle planar\.obstacles\[0\]\)",
+        ),
+        (
+            ("start", "y"),
+            -0.01,
+            r"^s\.toml: planar\.start: got \[-0\.01, 0\.02\]; allowed: "
+            r"inside the workspace",
+        ),
         (("target", "z"), 0.2, r"^s\.toml: planar\.target: got .*; allowed: inside the workspace"),
-        (("obstacles", 2, "radius"), -0.01, r"^s\.toml: planar\.obstacles\[2\]\.radius: got "
-         r"-0\.01; allowed: > 0"),
+        (
+            ("obstacles", 2, "radius"),
+            -0.01,
+            r"^s\.toml: planar\.obstacles\[2\]\.radius: got "
+            r"-0\.01; allowed: > 0",
+        ),
         (("obstacles", 2, "radius"), 0, r"planar\.obstacles\[2\]\.radius: got 0; allowed: > 0"),
-        (("obstacles", 1, "max"), [0.067, 0.07], r"^s\.toml: planar\.obstacles\[1\]\.max: got "
-         r"\[0\.067, 0\.07\]; allowed: max z >= min z = 0\.072"),
-        (("obstacles", 1, "min"), [0.07, 0.072], r"planar\.obstacles\[1\]\.max: got .*; allowed: "
-         r"max y >= min y = 0\.07"),
-        (("obstacles", 0, "colour"), "red", r"planar\.obstacles\[0\]\.colour: got 'colour'; "
-         r"allowed: keys center, name, radius, shape"),
+        (
+            ("obstacles", 1, "max"),
+            [0.067, 0.07],
+            r"^s\.toml: planar\.obstacles\[1\]\.max: got "
+            r"\[0\.067, 0\.07\]; allowed: max z >= min z = 0\.072",
+        ),
+        (
+            ("obstacles", 1, "min"),
+            [0.07, 0.072],
+            r"planar\.obstacles\[1\]\.max: got .*; allowed: "
+            r"max y >= min y = 0\.07",
+        ),
+        (
+            ("obstacles", 0, "colour"),
+            "red",
+            r"planar\.obstacles\[0\]\.colour: got 'colour'; "
+            r"allowed: keys center, name, radius, shape",
+        ),
         (("obstacles", 0, "shape"), "star", r"planar\.obstacles\[0\]\.shape: got 'star'; allowed"),
         (("obstacles", 0, "radius"), "big", r"planar\.obstacles\[0\]\.radius: got 'big'; allowed"),
-        (("obstacles", 0, "center"), [0.1], r"planar\.obstacles\[0\]\.center: got \[0\.1\]; "
-         r"allowed: \[y, z\]"),
+        (
+            ("obstacles", 0, "center"),
+            [0.1],
+            r"planar\.obstacles\[0\]\.center: got \[0\.1\]; "
+            r"allowed: \[y, z\]",
+        ),
         (("target", "tolerance"), 0.0, r"planar\.target\.tolerance: got 0\.0; allowed: > 0"),
         (("margin",), -0.001, r"planar\.margin: got -0\.001; allowed: >= 0"),
         (("speed",), 1.0, r"^s\.toml: planar\.speed: got 'speed'; allowed: keys"),
         (("start", "heading"), True, r"planar\.start\.heading: got True; allowed"),
-        (("start",), {"y": 0.03, "z": 0.071}, r"planar\.start: got \[0\.03, 0\.071\]; allowed: at "
-         r"least the margin .*\(0\.001 m from obstacle planar\.obstacles\[1\]\)"),
+        (
+            ("start",),
+            {"y": 0.03, "z": 0.071},
+            r"planar\.start: got \[0\.03, 0\.071\]; allowed: at "
+            r"least the margin .*\(0\.001 m from obstacle planar\.obstacles\[1\]\)",
+        ),
     ],
 )
 def test_bad_table_is_a_one_line_error(path, value, pattern):
@@ -281,8 +338,7 @@ def test_arc_end_matches_the_planar_ode(k):
     def rhs(_, x):
         return [math.sin(x[2]), math.cos(x[2]), k]
 
-    sol = solve_ivp(rhs, (0, s), start, method="DOP853", rtol=1e-13, atol=1e-15,
-                    dense_output=True)
+    sol = solve_ivp(rhs, (0, s), start, method="DOP853", rtol=1e-13, atol=1e-15, dense_output=True)
     for si in (0.0, 0.01, 0.13, s):
         # 1e-9 m / rad: far above DOP853's error at these tolerances (~1e-13), far below
         # any planning scale (the collision spacing is 5e-4 m).
@@ -301,8 +357,10 @@ def test_sample_path_rows_and_ends():
 
 def test_signed_distances():
     pts = np.array([[0.0, 0.0], [0.3, 0.0], [1.0, 1.0], [0.05, 0.1]])
-    np.testing.assert_allclose(geo.circle_distance(pts, [[0.0, 0.0]], [0.1])[:, 0],
-                               [-0.1, 0.2, math.sqrt(2) - 0.1, math.hypot(0.05, 0.1) - 0.1])
+    np.testing.assert_allclose(
+        geo.circle_distance(pts, [[0.0, 0.0]], [0.1])[:, 0],
+        [-0.1, 0.2, math.sqrt(2) - 0.1, math.hypot(0.05, 0.1) - 0.1],
+    )
     d = geo.rect_distance(pts, [[-0.1, -0.2]], [[0.1, 0.2]])[:, 0]
     np.testing.assert_allclose(d, [-0.1, 0.2, math.hypot(0.9, 0.8), -0.05])
 
@@ -329,8 +387,9 @@ def test_mjcf_round_trip_through_mujoco(problems):
         va = np.r_[a.center, a.radius] if isinstance(a, Circle) else np.r_[a.min, a.max]
         vb = np.r_[b.center, b.radius] if isinstance(b, Circle) else np.r_[b.min, b.max]
         np.testing.assert_allclose(va, vb, rtol=0, atol=1e-9)
-    np.testing.assert_allclose([*q.workspace_min, *q.workspace_max],
-                               [*p.workspace_min, *p.workspace_max], atol=1e-9)
+    np.testing.assert_allclose(
+        [*q.workspace_min, *q.workspace_max], [*p.workspace_min, *p.workspace_max], atol=1e-9
+    )
     assert q.kappa == p.kappa and q.tolerance == p.tolerance
     np.testing.assert_allclose(q.target, p.target, atol=1e-12)
     # The scene's own clearance query agrees with the planar distance at a few points.

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import needlesim
-from needlesim import scenario as scn
 from needlesim import montecarlo as sw
+from needlesim import scenario as scn
 from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 from needlesim.simulation import engines_for
 
@@ -118,7 +118,9 @@ def test_a_latency_varied_sweep_groups_runs_and_each_row_equals_its_run(tmp_path
     assert set(values["imaging.latency"]) == {0, 0.4}
     _assert_rows_equal(table, spec, values)
     # And without a scene: the homogeneous paper case batched by latency.
-    h = needlesim.load("paper_adaptive", measurement={"mode": "sampled"}, insertion={"length": 0.03})
+    h = needlesim.load(
+        "paper_adaptive", measurement={"mode": "sampled"}, insertion={"length": 0.03}
+    )
     table = needlesim.sweep(h, vary, runs=4, out=tmp_path / "lat2")
     spec = sw.SweepSpec.build(h, [], vary, 4)
     _assert_rows_equal(table, spec, sw.sample(spec.varies, spec.runs, spec.seed))

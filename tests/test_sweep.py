@@ -16,8 +16,8 @@ import pytest
 import needlesim
 from needlesim import cli
 from needlesim import montecarlo as sweep
-from needlesim.loop.result import read_trajectory
 from needlesim.errors import NeedlesimError, ScenarioError
+from needlesim.loop.result import read_trajectory
 
 # Short sampled runs: 0.01 m at 7.5 Hz and 1 mm/s is 75 control steps.
 BASE_SET = ["measurement.mode=sampled", "insertion.length=0.01", "measurement.noise=1e-7"]

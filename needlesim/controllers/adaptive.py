@@ -43,8 +43,14 @@ class AdaptiveController(KallemCowan):
         ap = self.ap
         if np.any(th_s < 0):
             f = th_s < 0
-            ap = AdaptiveParams(ap.gamma, ap.lam, None, ap.P, np.where(f, -ap.kappa_max,
-                                ap.kappa_min), np.where(f, -ap.kappa_min, ap.kappa_max))  # fmt: skip
+            ap = AdaptiveParams(
+                ap.gamma,
+                ap.lam,
+                None,
+                ap.P,
+                np.where(f, -ap.kappa_max, ap.kappa_min),
+                np.where(f, -ap.kappa_min, ap.kappa_max),
+            )
         th_s_new = adaptive_step(regulation_frame(t, th_s), th_s, self.zeta, u, ap, h, active)
         self.th = np.abs(th_s_new)
 

@@ -160,8 +160,12 @@ class Batch:
             return np.array([s.get_field(dotted) for s in scenarios], dtype=float)
 
         dl = control_step(s0)
-        q0 = np.column_stack([col(f"initial.{k}") for k in ("x", "y", "z", "alpha", "beta", "gamma")])
-        beta_max, gamma_max, u_max = (col(f"controller.{k}") for k in ("beta_max", "gamma_max", "u_max"))
+        q0 = np.column_stack(
+            [col(f"initial.{k}") for k in ("x", "y", "z", "alpha", "beta", "gamma")]
+        )
+        beta_max, gamma_max, u_max = (
+            col(f"controller.{k}") for k in ("beta_max", "gamma_max", "u_max")
+        )
         ap = ctl.AdaptiveParams.build(
             col("controller.adaptation_gain"), col("controller.lambda_poles"), col("controller.q"),
             col("controller.kappa_min"), col("controller.kappa_max"),

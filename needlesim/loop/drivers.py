@@ -12,8 +12,8 @@ Both call the parts in the same fixed order at every control step k:
    an event stops the run there (its rows so far are kept);
 6. the plant (the exact SE(3) step), the estimator and the controller advance over
    [l_k, l_k+1] with u held, or piece by piece where the controller spins the bevel
-   over part of the step (duty cycling, a bevel flip). Stopped runs keep their state, so a run's numbers never
-   depend on the batch it is in.
+   over part of the step (duty cycling, a bevel flip). Stopped runs keep their state,
+   so a run's numbers never depend on the batch it is in.
 
 :func:`run_kernel` does this in compiled code (:mod:`needlesim.loop.kernel`) when every
 part has a kernel code and the tissue is homogeneous; :func:`run_steps` is a Python
@@ -247,8 +247,10 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
             stop_index[active] = k
             active[:] = False
         done = k == K or not active.any()
-        if on_rows is not None and record.size and (
-            k + 1 - flushed >= chunk or done or not active[record[0]]
+        if (
+            on_rows is not None
+            and record.size
+            and (k + 1 - flushed >= chunk or done or not active[record[0]])
         ):
             if flushed <= k:
                 rows = _rows(rec, record, flushed, k + 1)
@@ -274,4 +276,3 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
                 t = est.estimate(th_s)
     return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,
                   est.kappa_std(), env.summary(), ctrl.report())  # fmt: skip
-

@@ -58,9 +58,7 @@ def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options)
     without running the planner. Unknown planners or options raise NeedlesimError.
     """
     if planner not in PLANNERS:
-        raise NeedlesimError(
-            f"got {planner!r}; allowed: {', '.join(PLANNERS)}", field="planner"
-        )
+        raise NeedlesimError(f"got {planner!r}; allowed: {', '.join(PLANNERS)}", field="planner")
     allowed = _option_names(planner)
     for k in options:
         if k not in allowed:

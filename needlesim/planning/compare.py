@@ -177,8 +177,10 @@ def _parse(v: str):
 
 
 def markdown(table: list[dict]) -> str:
-    head = ("| scenario | planner | runs | plan ok | 3D ok | target err median / p90 (mm) | "
-            "max / RMS x (mm) | min clearance (mm) | length (m) | plan time (ms) | replans |")  # fmt: skip
+    head = (
+        "| scenario | planner | runs | plan ok | 3D ok | target err median / p90 (mm) | "
+        "max / RMS x (mm) | min clearance (mm) | length (m) | plan time (ms) | replans |"
+    )
     lines = [head, "|" + "---|" * 11]
     for t in table:
         lines.append(

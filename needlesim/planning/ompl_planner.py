@@ -106,11 +106,13 @@ def _dubins_candidates(q0, q1, rho: float):
             else:
                 tangents = []
             for psi, ell in tangents:
-                out.append([
-                    (s0, rho * _mod2pi(s0 * (psi - th0))),
-                    (0, ell),
-                    (s1, rho * _mod2pi(s1 * (th1 - psi))),
-                ])
+                out.append(
+                    [
+                        (s0, rho * _mod2pi(s0 * (psi - th0))),
+                        (0, ell),
+                        (s1, rho * _mod2pi(s1 * (th1 - psi))),
+                    ]
+                )
             # C C C (same outer turns, the middle one opposite).
             if s0 == s1 and 1e-12 < D < 4 * rho:
                 h = math.sqrt(max(4 * rho * rho - 0.25 * D * D, 0.0))
@@ -122,11 +124,13 @@ def _dubins_candidates(q0, q1, rho: float):
                     n2 = (c2 - c1) / (2 * rho * -s1)
                     psi1 = math.atan2(-n1[1], n1[0])
                     psi2 = math.atan2(-n2[1], n2[0])
-                    out.append([
-                        (s0, rho * _mod2pi(s0 * (psi1 - th0))),
-                        (-s0, rho * _mod2pi(-s0 * (psi2 - psi1))),
-                        (s1, rho * _mod2pi(s1 * (th1 - psi2))),
-                    ])
+                    out.append(
+                        [
+                            (s0, rho * _mod2pi(s0 * (psi1 - th0))),
+                            (-s0, rho * _mod2pi(-s0 * (psi2 - psi1))),
+                            (s1, rho * _mod2pi(s1 * (th1 - psi2))),
+                        ]
+                    )
     return out
 
 
@@ -145,8 +149,9 @@ def dubins_segments(q0, q1, kappa: float, tol: float = 1e-7) -> list[Segment]:
             if length > 0
         ]
         end = geo.path_end(q0, segs, kappa)
-        err = max(abs(end[0] - q1[0]), abs(end[1] - q1[1]),
-                  abs(float(geo.wrap_angle(end[2] - q1[2]))))
+        err = max(
+            abs(end[0] - q1[0]), abs(end[1] - q1[1]), abs(float(geo.wrap_angle(end[2] - q1[2])))
+        )
         total = sum(length for _, length in word)
         if err <= tol and total < best_len - 1e-12:
             best, best_len = segs, total
@@ -180,13 +185,14 @@ def plan_ompl(
     level = ou.getLogLevel()
     ou.setLogLevel(ou.LogLevel.LOG_NONE)  # planners return data, they do not log
     try:
-        result = _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, range,
-                        simplify)
+        result = _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, range, simplify)
     finally:
         ou.setLogLevel(level)
     if result is None:
         return failed_plan(
-            problem, "ompl", "time_budget",
+            problem,
+            "ompl",
+            "time_budget",
             f"OMPL {planner} found no exact solution within {time_budget} s",
             time.perf_counter() - t0,
         )
@@ -197,7 +203,9 @@ def plan_ompl(
         ours = sum(s.length for s in piece)
         if abs(ours - length) > 1e-9 + 1e-7 * length:
             return failed_plan(
-                problem, "ompl", "no_path",
+                problem,
+                "ompl",
+                "no_path",
                 f"a Dubins curve converted to {ours:.9g} m where OMPL has {length:.9g} m",
                 time.perf_counter() - t0,
             )
@@ -206,17 +214,25 @@ def plan_ompl(
     checker = ArcChecker(problem)
     state = np.asarray(problem.start, float)
     for s in segments:
-        _, ok = checker.arcs(state[None], np.array([s.curvature(problem.kappa)]),
-                             np.array([s.length]))
+        _, ok = checker.arcs(
+            state[None], np.array([s.curvature(problem.kappa)]), np.array([s.length])
+        )
         if not ok[0]:
             return failed_plan(
-                problem, "ompl", "no_path",
+                problem,
+                "ompl",
+                "no_path",
                 "OMPL's solution fails our own arc check after conversion to segments",
                 time.perf_counter() - t0,
             )
         state = geo.arc_end(state, s.curvature(problem.kappa), s.length)
-    return make_plan(problem, "ompl", segments, time.perf_counter() - t0,
-                     message=f"OMPL {planner}: {len(path)} waypoints")
+    return make_plan(
+        problem,
+        "ompl",
+        segments,
+        time.perf_counter() - t0,
+        message=f"OMPL {planner}: {len(path)} waypoints",
+    )
 
 
 def _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, rng_range, simplify):
@@ -225,8 +241,9 @@ def _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, rng_range
     kappa = problem.kappa
     checker = ArcChecker(problem)
     lo, hi, guard = checker.lo, checker.hi, checker.guard
-    circles = [(o.center[0], o.center[1], o.radius) for o in problem.obstacles
-               if isinstance(o, Circle)]
+    circles = [
+        (o.center[0], o.center[1], o.radius) for o in problem.obstacles if isinstance(o, Circle)
+    ]
     rects = [(*o.min, *o.max) for o in problem.obstacles if not isinstance(o, Circle)]
 
     def valid(state) -> bool:

@@ -211,20 +211,22 @@ def validate_plan(problem: PlanarProblem, plan: Plan, spacing: float | None = No
         jump = np.abs(step[:, 2]) - k * ds * (1 + (k * ds) ** 2 / 10) - 1e-12
         if np.any(jump > 0):
             i = int(np.argmax(jump))
-            out.append(f"discontinuous heading: row {i} to {i + 1} turns {step[i, 2]:.4g} rad "
-                       f"over {ds[i]:.4g} m")
+            out.append(
+                f"discontinuous heading: row {i} to {i + 1} turns {step[i, 2]:.4g} rad "
+                f"over {ds[i]:.4g} m"
+            )
     predicted = geo.sample_path(problem.start, plan.segments, k, PATH_SPACING)
-    if plan.found and (
-        predicted.shape != path.shape or np.max(np.abs(predicted - path)) > 1e-9
-    ):
+    if plan.found and (predicted.shape != path.shape or np.max(np.abs(predicted - path)) > 1e-9):
         out.append("path differs from the path its segments predict")
     h = spacing or min(problem.margin / 8, 1e-4) or 1e-4
     fine = geo.sample_path(problem.start, plan.segments, k, h)
     c = problem.clearance(fine)
     if np.any(c < problem.margin - 1e-12):
         i = int(np.argmin(c))
-        out.append(f"collision within margin: clearance {c[i]:.4g} m < {problem.margin} m at "
-                   f"(y, z) = ({fine[i, 0]:.4g}, {fine[i, 1]:.4g})")
+        out.append(
+            f"collision within margin: clearance {c[i]:.4g} m < {problem.margin} m at "
+            f"(y, z) = ({fine[i, 0]:.4g}, {fine[i, 1]:.4g})"
+        )
     inside = problem.in_workspace(fine, inset=-1e-12)
     if not np.all(inside):
         i = int(np.argmin(inside))

@@ -268,8 +268,12 @@ class _TableParser:
 
     def parse(self, t: Any, kappa: Any) -> PlanarProblem:
         f = "planar"
-        t = self.table(t, f, {"obstacles", "workspace", "start", "target", "margin"},
-                       {"workspace", "start", "target"})
+        t = self.table(
+            t,
+            f,
+            {"obstacles", "workspace", "start", "target", "margin"},
+            {"workspace", "start", "target"},
+        )
         k = self.number(kappa, "needle.kappa", "> 0 (1/m)")
         if k <= 0:
             self.fail("needle.kappa", kappa, "> 0 (1/m)")
@@ -291,8 +295,7 @@ class _TableParser:
                 self.fail(of, o, 'a table {shape = "circle" | "rect", ...}')
             shape = o.get("shape")
             if shape == "circle":
-                o = self.table(o, of, {"shape", "center", "radius", "name"},
-                               {"center", "radius"})
+                o = self.table(o, of, {"shape", "center", "radius", "name"}, {"center", "radius"})
                 c = self.pair(o["center"], f"{of}.center")
                 r = self.number(o["radius"], f"{of}.radius", "> 0 (m)")
                 if r <= 0:
@@ -315,8 +318,9 @@ class _TableParser:
             self.number(st["z"], f"{f}.start.z"),
             self.number(st.get("heading", 0.0), f"{f}.start.heading", "a finite angle (rad)"),
         )
-        tg = self.table(t["target"], f"{f}.target", {"y", "z", "tolerance"},
-                        {"y", "z", "tolerance"})
+        tg = self.table(
+            t["target"], f"{f}.target", {"y", "z", "tolerance"}, {"y", "z", "tolerance"}
+        )
         target = (self.number(tg["y"], f"{f}.target.y"), self.number(tg["z"], f"{f}.target.z"))
         tol = self.number(tg["tolerance"], f"{f}.target.tolerance", "> 0 (m)")
         if tol <= 0:
@@ -336,9 +340,12 @@ class _TableParser:
             if d.size and d.min() < margin:
                 j = int(np.argmin(d))
                 where = "inside" if d[j] < 0 else f"{d[j]:.4g} m from"
-                self.fail(field_, list(pt),
-                          f"at least the margin {margin} m from every obstacle "
-                          f"({where} obstacle {_label(p, j)})")
+                self.fail(
+                    field_,
+                    list(pt),
+                    f"at least the margin {margin} m from every obstacle "
+                    f"({where} obstacle {_label(p, j)})",
+                )
         return p
 
     def name(self, o: dict, field: str) -> str:
@@ -355,4 +362,3 @@ def _label(p: PlanarProblem, column: int) -> str:
     i = (circles + rects)[column]
     nm = p.obstacles[i].name
     return f"planar.obstacles[{i}]" + (f" '{nm}'" if nm else "")
-

@@ -54,8 +54,14 @@ def random_problem(
         start = (_mm(y0 + rng.uniform(0.2, 0.8) * W), z0 + 0.005, 0.0)
         target = (_mm(y0 + rng.uniform(0.2, 0.8) * W), _mm(z1 - rng.uniform(0.01, 0.025)))
         p = PlanarProblem(
-            obstacles=tuple(obstacles), workspace_min=(y0, z0), workspace_max=(y1, z1),
-            start=start, target=target, tolerance=tolerance, margin=margin, kappa=kappa,
+            obstacles=tuple(obstacles),
+            workspace_min=(y0, z0),
+            workspace_max=(y1, z1),
+            start=start,
+            target=target,
+            tolerance=tolerance,
+            margin=margin,
+            kappa=kappa,
         )
         if p.infeasibility() is not None:
             continue
@@ -114,8 +120,10 @@ def to_toml(problem: PlanarProblem, name: str, description: str = "", seed: int 
     for o in problem.obstacles:
         nm = f", name = {_quote(o.name)}" if o.name else ""
         if isinstance(o, Circle):
-            lines.append(f'  {{ shape = "circle", center = {_pair(o.center)}, '
-                         f"radius = {_num(o.radius)}{nm} }},")
+            lines.append(
+                f'  {{ shape = "circle", center = {_pair(o.center)}, '
+                f"radius = {_num(o.radius)}{nm} }},"
+            )
         else:
             lines.append(f'  {{ shape = "rect", min = {_pair(o.min)}, max = {_pair(o.max)}{nm} }},')
     lines += [

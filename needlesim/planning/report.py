@@ -63,8 +63,9 @@ def plane_figure(problem: PlanarProblem, paths, png: Path | None = None, title: 
         else:
             a, b = np.asarray(o.min), np.asarray(o.max)
             ax.add_patch(plt.Rectangle(a * mm, *(b - a) * mm, color="0.35"))
-            ax.add_patch(plt.Rectangle((a - problem.margin) * mm, *(b - a + 2 * problem.margin) * mm,
-                                       fill=False, ls="--", color="0.6"))  # fmt: skip
+            grown = (b - a + 2 * problem.margin) * mm
+            ax.add_patch(plt.Rectangle((a - problem.margin) * mm, *grown, fill=False, ls="--",
+                                       color="0.6"))  # fmt: skip
     ty, tz = problem.target
     ax.add_patch(plt.Circle((ty * mm, tz * mm), problem.tolerance * mm, color="tab:green",
                             alpha=0.5))  # fmt: skip

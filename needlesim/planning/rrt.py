@@ -177,8 +177,9 @@ class Tree:
     dropped from the search (it is pressed against an obstacle or the workspace edge).
     """
 
-    def __init__(self, problem, checker, duty_cycles, length_range, heading_weight,
-                 max_fails, capacity):
+    def __init__(
+        self, problem, checker, duty_cycles, length_range, heading_weight, max_fails, capacity
+    ):
         self.problem = problem
         self.checker = checker
         self.dir, self.duty, self.k = controls_of(duty_cycles, problem.kappa)
@@ -230,8 +231,11 @@ class Tree:
             raise ValueError(f"tree full ({self.capacity} nodes)")
         L = rng.uniform(*self.length_range)
         pts, ok, free_end = self.checker.arcs(
-            np.repeat(self.nodes[i][None], self.A, 0), self.k, np.full(self.A, L),
-            free0=np.full(self.A, self.free[i]), with_free=True,
+            np.repeat(self.nodes[i][None], self.A, 0),
+            self.k,
+            np.full(self.A, L),
+            free0=np.full(self.A, self.free[i]),
+            with_free=True,
         )
         if not ok.any():
             self.fails[i] += 1
@@ -284,13 +288,23 @@ def plan_rrt(
     w = 0.5 / kappa if heading_weight is None else float(heading_weight)
     lo = np.asarray(problem.workspace_min, float)
     hi = np.asarray(problem.workspace_max, float)
-    tree = Tree(problem, checker, duty_cycles, length_range, w, max_fails,
-                capacity=min(max_iterations * 6, 1 << 20))
+    tree = Tree(
+        problem,
+        checker,
+        duty_cycles,
+        length_range,
+        w,
+        max_fails,
+        capacity=min(max_iterations * 6, 1 << 20),
+    )
 
     def finish(segments: list[Segment], iters: int) -> Plan:
         segments = shortcut(problem, segments, checker) if goal_connect else segments
         return make_plan(
-            problem, "rrt", merge_segments(segments), time.perf_counter() - t0,
+            problem,
+            "rrt",
+            merge_segments(segments),
+            time.perf_counter() - t0,
             message=f"found after {iters} iterations, {tree.n} nodes",
         )
 
@@ -316,8 +330,9 @@ def plan_rrt(
         b, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
         if dist[b, j] <= tol and j > 0:
             node = added[b]
-            last = Segment(L * j / (pts.shape[1] - 1), int(tree.seg[node, 1]),
-                           float(tree.seg[node, 2]))
+            last = Segment(
+                L * j / (pts.shape[1] - 1), int(tree.seg[node, 1]), float(tree.seg[node, 2])
+            )
             return finish(tree.branch(i) + [last], it)
         if goal_connect:
             for node in added:
@@ -326,7 +341,9 @@ def plan_rrt(
                     return finish(tree.branch(node) + [cs], it)
 
     return failed_plan(
-        problem, "rrt", "time_budget",
+        problem,
+        "rrt",
+        "time_budget",
         f"no path within the search budget ({time_budget} s or {max_iterations} iterations; "
         f"{tree.n} nodes)",
         time.perf_counter() - t0,

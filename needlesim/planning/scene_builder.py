@@ -99,8 +99,9 @@ def _section_ellipsoid(c, R, a, name):
     if abs(lam[1] - lam[0]) <= 1e-12 * lam[1]:
         return Circle(center, math.sqrt(rhs / lam[0]), name)
     half = np.sqrt(rhs * np.diag(Minv))
-    return Rect((center[0] - half[0], center[1] - half[1]),
-                (center[0] + half[0], center[1] + half[1]), name)
+    return Rect(
+        (center[0] - half[0], center[1] - half[1]), (center[0] + half[0], center[1] + half[1]), name
+    )
 
 
 def _section_round(capsule, c, R, r, h, name):
@@ -157,8 +158,7 @@ def _capsule_bbox(p0, p1, r, name):
                 if t_lo <= t <= t_hi:
                     ts.append(t)
             best = max(
-                s * (p0[j] + d[j] * t) + math.sqrt(max(r * r - (x0 + dx * t) ** 2, 0.0))
-                for t in ts
+                s * (p0[j] + d[j] * t) + math.sqrt(max(r * r - (x0 + dx * t) ** 2, 0.0)) for t in ts
             )
             bounds.append(s * best)
     (yhi, ylo), (zhi, zlo) = bounds[:2], bounds[2:]
@@ -197,14 +197,18 @@ def _named_geoms(model, prefix):
     for g in range(model.ngeom):
         n = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
         if n.startswith(prefix):
-            out.append((g, n[len(prefix):]))
+            out.append((g, n[len(prefix) :]))
     return out
 
 
 def _section_of(model, data, g, name):
     return section_geom(
-        model.geom_type[g], data.geom_xpos[g], data.geom_xmat[g], model.geom_size[g],
-        model.geom_aabb[g], name,
+        model.geom_type[g],
+        data.geom_xpos[g],
+        data.geom_xmat[g],
+        model.geom_size[g],
+        model.geom_aabb[g],
+        name,
     )
 
 
@@ -227,8 +231,10 @@ def scene_sections(model, data, start, target, tolerance, margin, kappa, workspa
             layers.append((s, k))
     if workspace is None:
         if not layers:
-            raise ModelError("no tissue layer crosses the plane x = 0; allowed: a tissue_* geom "
-                             "there, or pass workspace")
+            raise ModelError(
+                "no tissue layer crosses the plane x = 0; allowed: a tissue_* geom "
+                "there, or pass workspace"
+            )
         lo = np.min([_bbox(s)[0] for s, _ in layers], axis=0)
         hi = np.max([_bbox(s)[1] for s, _ in layers], axis=0)
         workspace = (tuple(lo), tuple(hi))
@@ -315,7 +321,7 @@ def mjcf_from_problem(
         if isinstance(o, Circle):
             y, z = o.center
             lines.append(
-                f"    <geom name={quoteattr(OBSTACLE_PREFIX + name)} class=\"obstacle\" "
+                f'    <geom name={quoteattr(OBSTACLE_PREFIX + name)} class="obstacle" '
                 f'type="cylinder" fromto="{_v(-t, y, z, t, y, z)}" size="{_f(o.radius)}" '
                 'material="vessel"/>'
             )
@@ -323,7 +329,7 @@ def mjcf_from_problem(
             c = 0.5 * (np.array(o.min) + np.array(o.max))
             h = 0.5 * (np.array(o.max) - np.array(o.min))
             lines.append(
-                f"    <geom name={quoteattr(OBSTACLE_PREFIX + name)} class=\"obstacle\" "
+                f'    <geom name={quoteattr(OBSTACLE_PREFIX + name)} class="obstacle" '
                 f'type="box" pos="{_v(0, *c)}" size="{_v(t, *h)}" material="bone"/>'
             )
     ty, tz = problem.target

@@ -127,8 +127,15 @@ def plan_smr(
     # roadmap trusts is an arc the plan can run (spacing h, clearance >= margin + h/2).
     checker = road = ArcChecker(problem, roadmap_spacing)
     n_reach = max(1, int(round(reachable_fraction * n_states)))
-    explorer = Tree(problem, checker, duty_cycles, (step, step), 0.5 / kappa,
-                    max_fails=3, capacity=max_states_factor * (n_reach + 1))
+    explorer = Tree(
+        problem,
+        checker,
+        duty_cycles,
+        (step, step),
+        0.5 / kappa,
+        max_fails=3,
+        capacity=max_states_factor * (n_reach + 1),
+    )
 
     def explore(until: int) -> None:
         # Grow to `until` nodes, and on until an arc has passed through the target region
@@ -199,9 +206,24 @@ def plan_smr(
                 SIGMA_CURVATURE_ABS * kappa * e[..., 1]
             )
             s = step * (1 + SIGMA_LENGTH_REL * e[..., 2])
-            dest = _outcomes(rows, k.ravel(), s.ravel(), X, free_X, road, frac, target, tol, kd,
-                             embed, snap_radius, nominal_radius, SUCCESS, FAIL,
-                             np.repeat(child[:, a], M))
+            dest = _outcomes(
+                rows,
+                k.ravel(),
+                s.ravel(),
+                X,
+                free_X,
+                road,
+                frac,
+                target,
+                tol,
+                kd,
+                embed,
+                snap_radius,
+                nominal_radius,
+                SUCCESS,
+                FAIL,
+                np.repeat(child[:, a], M),
+            )
             # At an explored state an action is offered only if its nominal arc is an edge
             # of the exploration or passes through the target region: otherwise binning its
             # outcomes to neighbouring states would let the policy take steps no plan can
@@ -230,9 +252,24 @@ def plan_smr(
             )
             sl = sa[:, None] * (1 + SIGMA_LENGTH_REL * e[..., 2])
             n_aim = max(2, int(math.ceil(float(sl.max()) / road.h)) + 1)
-            d_aim = _outcomes(np.repeat(aim_rows, M), k.ravel(), sl.ravel(), X, free_X, road,
-                              np.linspace(0.0, 1.0, n_aim), target, tol, kd, embed, snap_radius,
-                              nominal_radius, SUCCESS, FAIL, np.full(aim_rows.size * M, -1))
+            d_aim = _outcomes(
+                np.repeat(aim_rows, M),
+                k.ravel(),
+                sl.ravel(),
+                X,
+                free_X,
+                road,
+                np.linspace(0.0, 1.0, n_aim),
+                target,
+                tol,
+                kd,
+                embed,
+                snap_radius,
+                nominal_radius,
+                SUCCESS,
+                FAIL,
+                np.full(aim_rows.size * M, -1),
+            )
             d_aim = np.where(d_aim == SUCCESS, SUCCESS, FAIL)
             dest[(aim_rows[:, None] * M + np.arange(M)).ravel()] = d_aim
         success_frac.append(np.mean(dest.reshape(N, M) == SUCCESS, axis=1))
@@ -288,19 +325,20 @@ def plan_smr(
     until = n_reach + 1
     while True:
         explore(until)
-        p_start, W, choice, X, child, aim_seg, nominal_hit, controls, ctrl_k, AIM, info = (
-            roadmap()
-        )
+        p_start, W, choice, X, child, aim_seg, nominal_hit, controls, ctrl_k, AIM, info = roadmap()
         if W[0] > 0.0 or explorer.full or explorer.nearest(target) < 0:
             break
         until = explorer.n + n_reach
 
     if W[0] <= 0.0:
         return failed_plan(
-            problem, "smr", "no_path",
+            problem,
+            "smr",
+            "no_path",
             f"the roadmap ({info}) has no executable path to the target "
             f"(policy success probability {p_start:.3f})",
-            time.perf_counter() - t0, success_probability=p_start,
+            time.perf_counter() - t0,
+            success_probability=p_start,
         )
     node = 0
     segments: list[Segment] = []
@@ -319,14 +357,33 @@ def plan_smr(
         segments.append(Segment(step, d, duty))
         node = int(child[node, a])
     return make_plan(
-        problem, "smr", merge_segments(segments), time.perf_counter() - t0,
+        problem,
+        "smr",
+        merge_segments(segments),
+        time.perf_counter() - t0,
         success_probability=p_start,
         message=f"policy success probability {p_start:.3f}, nominal path {W[0]:.3f} ({info})",
     )
 
 
-def _outcomes(rows, k, s, X, free_X, road, frac, target, tol, kd, embed, snap_radius,
-              nominal_radius, SUCCESS, FAIL, nominal):
+def _outcomes(
+    rows,
+    k,
+    s,
+    X,
+    free_X,
+    road,
+    frac,
+    target,
+    tol,
+    kd,
+    embed,
+    snap_radius,
+    nominal_radius,
+    SUCCESS,
+    FAIL,
+    nominal,
+):
     """Destination of each outcome arc: SUCCESS, FAIL or a state index.
 
     Outcome b is the arc of curvature k[b] and length s[b] from state X[rows[b]].
