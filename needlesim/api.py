@@ -75,7 +75,8 @@ def plan(scenario, planner: str | None = None, seed: int | None = None):
     """Plan a planar scenario (one with a ``[planar]`` table) from its start, with the
     curvature its controller assumes (controller.kappa_nominal); returns a
     :class:`needlesim.planning.Plan`. ``planner`` defaults to planning.planner,
-    ``seed`` to the scenario's seed; the time budget is planning.time_budget."""
+    ``seed`` to the scenario's seed; the time budget is planning.time_budget, and the
+    plan aims within planning.goal_tolerance of the target (as executed plans do)."""
     from .controllers.plan_following import plan_within
     from .planning import problem_for
 
@@ -98,4 +99,4 @@ def plan(scenario, planner: str | None = None, seed: int | None = None):
             file="--planner",
         )
     return plan_within(problem_for(s, scene), name, s["seed"] if seed is None else seed,
-                       s["planning"]["time_budget"])  # fmt: skip
+                       s["planning"]["time_budget"], s["planning"]["goal_tolerance"])  # fmt: skip

@@ -223,7 +223,7 @@ def cmd_compare(args) -> int:
         res = compare.run(scens, planners, args.runs, out, args.workers, args.scheduler,
                           progress=bar.update)  # fmt: skip
     print(compare.markdown(res["table"]))
-    print(f"{out}: runs.csv, table.md, table.csv, plots/, compare.rrd")
+    print(f"{out}: runs.csv, table.md, table.csv, plots/, recordings/")
     return 0
 
 

@@ -317,6 +317,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
         ),
         "time_budget": _f(0.5, "Planning time budget per plan, s.", lo=0.0, lo_open=True),
+        "goal_tolerance": _f(
+            0.001,
+            "A plan aims within this of the target, m (the target's own tolerance if no "
+            "plan reaches that): room for the execution's errors.",
+            lo=0.0,
+            lo_open=True,
+        ),
         "cycle_length": _f(
             0.002,
             "Duty-cycled insertion: length of one cycle, m (Minhas et al. 2007).",

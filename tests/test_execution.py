@@ -127,9 +127,15 @@ def test_a_full_duty_cycle_goes_straight():
 # ------------------------------------------------------------------ execution
 
 
+# Planners stop at a wall-clock budget; the tests give them one far beyond what they
+# need (~0.1 s) so that a loaded machine cannot change a result (the RRT and the SMR
+# are deterministic for a seed once they finish).
+BUDGET = {"planning.time_budget": 10.0}
+
+
 def _ideal(name, planner):
     """The planar scenario with the true kappa, no noise, no replanning."""
-    s = needlesim.load(name)
+    s = needlesim.load(name, BUDGET)
     return s.replace({"planning.planner": planner, "planning.replan_interval": 0.0,
                       "measurement.noise": 0.0,
                       "controller.kappa_nominal": s.needle.kappa})  # fmt: skip
@@ -154,7 +160,7 @@ def test_replanning_under_the_scenario_uncertainty_reaches_the_target(tmp_path):
     # compare draws the scenario's uncertainty (20 % curvature error, 2 mm / 0.1 rad
     # off-plane start, 0.1 rad roll, 0.4 mm noise): 6 runs, all reach the target (the
     # benchmark measures the rate over many more); the table recomputes from runs.csv.
-    cmp.run(["planar/target_behind"], ["rrt"], 6, tmp_path)
+    cmp.run([needlesim.load("planar/target_behind", BUDGET)], ["rrt"], 6, tmp_path)
     rows = cmp.read_runs(tmp_path / "runs.csv")
     assert len(rows) == 6 and all(r["planner"] == "rrt" for r in rows)
     assert {r["controller.kappa_nominal"] for r in rows} == {16.0, 24.0}
@@ -172,13 +178,14 @@ def test_replanning_under_the_scenario_uncertainty_reaches_the_target(tmp_path):
             assert str(want) == v, k
     assert table[0]["execution_success_rate"] == 1.0
     assert (tmp_path / "plots" / "planar_target_behind.png").read_bytes()[:4] == b"\x89PNG"
-    assert (tmp_path / "compare.rrd").stat().st_size > 10_000
+    assert (tmp_path / "recordings" / "planar_target_behind.rrd").stat().st_size > 10_000
 
 
 def test_needlesim_plan_writes_its_files(tmp_path, capsys):
     out = tmp_path / "p"
+    budget = ["--set", "planning.time_budget=10"]
     assert cli.main(["plan", "planar/target_behind", "--planner", "rrt", "--seed", "3",
-                     "--out", str(out), "--no-recording"]) == 0  # fmt: skip
+                     "--out", str(out), "--no-recording", *budget]) == 0  # fmt: skip
     d = json.loads((out / "plan.json").read_text())
     for k in ("planner", "found", "reason", "planning_time_s", "kappa", "segments",
               "predicted_target_error", "min_clearance"):  # fmt: skip
@@ -192,7 +199,7 @@ def test_needlesim_plan_writes_its_files(tmp_path, capsys):
     assert (out / "plan.png").read_bytes()[:4] == b"\x89PNG"
     # the same seed, the same plan
     assert cli.main(["plan", "planar/target_behind", "--planner", "rrt", "--seed", "3",
-                     "--out", str(tmp_path / "q"), "--no-recording"]) == 0  # fmt: skip
+                     "--out", str(tmp_path / "q"), "--no-recording", *budget]) == 0  # fmt: skip
     again = json.loads((tmp_path / "q" / "plan.json").read_text())
     del again["planning_time_s"], d["planning_time_s"]  # wall time: the only difference
     assert again == d

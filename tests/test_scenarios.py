@@ -26,7 +26,10 @@ SUMMARY_KEYS = {
 
 def _short(name):
     s = needlesim.load(name)
-    return s.replace(insertion={"length": min(SHORT, s.insertion.length)})
+    s = s.replace(insertion={"length": min(SHORT, s.insertion.length)})
+    if s.planar:  # a planner's wall-clock budget far beyond its need: load-proof results
+        s = s.replace(planning={"time_budget": 10.0})
+    return s
 
 
 def test_every_bundled_scenario_is_listed_and_valid():

@@ -21,7 +21,9 @@ The bevel, per plan segment:
   The spinning itself is simulated (the plant steps along the real helix); d = 1
   spins throughout (a straight path).
 
-The estimate of the planar pose (y, z, heading) at a replan: the estimator's own pose
+Every plan aims within ``planning.goal_tolerance`` of the target (1 mm; the target's own
+tolerance if nothing reaches that), so the execution's errors stay inside the target's
+tolerance. The estimate of the planar pose (y, z, heading) at a replan: the estimator's own pose
 when it has one (the EKF); otherwise the measured tip position and a heading from
 the plan corrected by the measured chord since the last replan (the chord of an arc
 points along its middle, so heading = planned heading + measured chord angle -
@@ -41,8 +43,18 @@ TWO_PI = 2.0 * math.pi
 _EPS = 1e-12
 
 
-def plan_within(problem: PlanarProblem, planner: str, seed: int, budget: float):
-    """Plan with a time budget (s) for the planners that take one."""
+def plan_within(problem: PlanarProblem, planner: str, seed: int, budget: float,
+                goal_tolerance: float | None = None):  # fmt: skip
+    """Plan with a time budget (s) for the planners that take one, aiming within
+    ``goal_tolerance`` (m) of the target when given (it keeps the execution's own
+    errors inside the target's tolerance), and within the target's tolerance if no
+    plan reaches that."""
+    from dataclasses import replace
+
+    if goal_tolerance is not None and goal_tolerance < problem.tolerance:
+        tight = plan_within(replace(problem, tolerance=goal_tolerance), planner, seed, budget)
+        if tight.found:
+            return tight
     opts = {}
     try:
         if "time_budget" in _planner_options(planner):
@@ -72,6 +84,7 @@ class PlanFollowing:
         self.planner = cfg["planner"]
         self.interval = cfg["replan_interval"]
         self.budget = cfg["time_budget"]
+        self.goal_tolerance = cfg["goal_tolerance"]
         self.cycle = cfg["cycle_length"]
         self.spin_rate = cfg["spin_rate"]
         self.seed = int(seed)
@@ -94,7 +107,8 @@ class PlanFollowing:
         from dataclasses import replace
 
         prob = replace(self.problem, start=tuple(float(v) for v in start), kappa=float(kappa))
-        p = plan_within(prob, self.planner, self.seed + len(self.plans), self.budget)
+        p = plan_within(prob, self.planner, self.seed + len(self.plans), self.budget,
+                        self.goal_tolerance)  # fmt: skip
         if p.found or not self.plans:
             self.plans.append((l, p))
             self._l0 = l
@@ -204,9 +218,14 @@ class PlanFollowing:
                     self._phase0 = pos if self._phase_seg is None else self._phase0
                 continue
             seg, seg_l0, seg_l1, ident = self._segment_at(pos)
-            if seg is None:
-                out.append((end - pos, u_hold, False))
-                break
+            if seg is None or not self._current().found or (
+                seg.duty_cycle >= 1.0 and not math.isfinite(seg_l1)
+            ):
+                # No plan yet (or straight past the plan's end): go straight, spinning
+                # whole turns cycle by cycle, until a replan finds one.
+                turns = max(1, round(self.spin_rate * self.cycle / TWO_PI))
+                self.spin_left, self.spin_now = TWO_PI * turns, TWO_PI * turns / self.cycle
+                continue
             if ident != self._phase_seg:  # a new segment (or plan): cycles start here
                 self._phase_seg, self._phase0 = ident, pos
             want = -1.0 if seg.direction > 0 else 1.0
@@ -218,10 +237,6 @@ class PlanFollowing:
             stop = min(end, seg_l1)
             spin_len = (seg_l1 - pos if d >= 1.0 else d * self.cycle) if d > 0 else 0.0
             turns = round(self.spin_rate * spin_len / TWO_PI) if math.isfinite(spin_len) else 0
-            if d >= 1.0 and not math.isfinite(spin_len):  # past the plan's end: spin on
-                out.append((end - pos, np.full(self.n, self.spin_rate), True))
-                u_hold = None
-                break
             c = (pos - self._phase0) % self.cycle if d < 1.0 else 0.0
             if self.cycle - c < 1e-12:  # on a cycle boundary, up to rounding
                 c = 0.0

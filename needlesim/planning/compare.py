@@ -10,8 +10,9 @@ angle beta(0), and of the bevel roll error gamma(0); the image noise is
 
 Files (in ``out``): runs.csv (one row per run, with ``scenario`` and ``planner``),
 table.md and table.csv (per scenario and planner, :func:`aggregate`), plots/*.png (the
-plans and executed paths of run 0 of each planner, in the plane), compare.rrd (the
-same in 3D), and sweeps/<scenario>/<planner>/ (each sweep's own files).
+plans and executed paths of run 0 of each planner, in the plane),
+recordings/<scenario>.rrd (the same in 3D, the planners overlaid), and
+sweeps/<scenario>/<planner>/ (each sweep's own files).
 """
 
 from __future__ import annotations
@@ -196,43 +197,53 @@ def markdown(table: list[dict]) -> str:
 
 def _pictures(out: Path, scens, planners, runs, vary_of) -> dict[str, Path]:
     """Run 0 of each planner again (the same numbers as its row): its plans and
-    executed path in the plane (plots/<scenario>.png) and in 3D (compare.rrd)."""
+    executed path in the plane (plots/<scenario>.png) and in 3D, the planners overlaid
+    (recordings/<scenario>.rrd)."""
     import argparse
 
     from .. import recording
+    from ..recording.blueprint import make_blueprint
+    from ..recording.sinks import open_stream
     from ..scene_loop import environment_for
     from ..simulation import simulate
     from . import problem_for
     from .report import plan_points_3d, plane_figure
 
     (out / "plots").mkdir(parents=True, exist_ok=True)
+    (out / "recordings").mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
-    rrd = Path(out) / "compare.rrd"
-    rec = recording.Recorder.from_args(argparse.Namespace(save=str(rrd), headless=True), out,
-                                       recording_name="needlesim compare")  # fmt: skip
     colors = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)]
-    try:
-        for s in scens:
-            planned, executed = [], []
+    for s in scens:
+        rrd = out / "recordings" / f"{_name(s)}.rrd"
+        prefixes = [f"runs/{p}" for p in planners]
+        stream, _, _ = open_stream(argparse.Namespace(save=str(rrd), headless=True), None,
+                                   blueprint=make_blueprint(prefixes, with_clearance=True))  # fmt: skip
+        stream.send_recording_name(f"needlesim compare: {_name(s)}")
+        planned, executed = [], []
+        try:
             for j, planner in enumerate(planners):
                 spec = mc.SweepSpec.build(s, [f"planning.planner={planner}"], vary_of(s), runs)
                 (s0,), _ = mc.build_scenarios(spec, [0])
                 r = simulate(s0)
                 planned.append((f"{planner}: plan", r.plans[0][1].path))
                 executed.append((f"{planner}: executed", np.column_stack([r["y"], r["z"]])))
-                sub = recording.Recorder(rec.stream, prefix=f"runs/{_name(s)}/{planner}",
-                                         color=colors[j % 4], name=planner)  # fmt: skip
+                sub = recording.Recorder(stream, prefix=prefixes[j], color=colors[j % 4],
+                                         name=planner)  # fmt: skip
                 if j == 0:
                     env = environment_for(s0, 1)
-                    sub.log_scene(env.scene.model, env.scene.data)
+                    recording.Recorder(stream).log_scene(env.scene.model, env.scene.data)
                     env.close()
-                sub.log_result(r.columns)
-                sub.log_planned_path("initial", plan_points_3d(r.plans[0][1]))
-            png = out / "plots" / f"{_name(s)}.png"
-            plane_figure(problem_for(s), planned, png, title=f"{_name(s)}: run 0",
-                         executed=executed)  # fmt: skip
-            paths[f"plot_{_name(s)}"] = png
-    finally:
-        rec.close()
-    paths["recording"] = rrd
+                sub.log_result(r.columns, events=[(e.step, e.l, e.event) for e in
+                                                  r.summary.events])  # fmt: skip
+                for k, (l, p) in enumerate(r.plans):
+                    if k == 0:
+                        sub.log_planned_path("initial", plan_points_3d(p))
+                    sub.log_planned_path("current", plan_points_3d(p), l=l)
+        finally:
+            recording.close_stream(stream)
+        png = out / "plots" / f"{_name(s)}.png"
+        plane_figure(problem_for(s), planned, png, title=f"{_name(s)}: run 0",
+                     executed=executed)  # fmt: skip
+        paths[f"plot_{_name(s)}"] = png
+        paths[f"recording_{_name(s)}"] = rrd
     return paths
