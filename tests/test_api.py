@@ -1,0 +1,101 @@
+"""The public Python API: load, Scenario.replace, simulate, Result, sweep, plan."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import needlesim
+from needlesim.loop.columns import COLUMNS, UNITS
+
+
+def test_load_takes_python_values_and_the_scenario_is_frozen():
+    s = needlesim.load("paper_adaptive", {"observer.eps": 0.003}, seed=4,
+                       controller={"poles": [-10, -20, -30], "adaptation_gain": 7.0})  # fmt: skip
+    assert s.observer.eps == 0.003 and s["seed"] == 4
+    assert s.controller.poles == (-10.0, -20.0, -30.0)  # lists become tuples
+    assert s.get_field("controller.adaptation_gain") == 7.0
+    with pytest.raises(AttributeError, match="frozen"):
+        s.seed = 5
+    with pytest.raises(TypeError):
+        s["controller"]["poles"] = (1, 2, 3)  # a Section has no item assignment
+    t = s.replace(seed=5)
+    assert t.seed == 5 and s.seed == 4 and t.observer.eps == 0.003
+    assert t != s and s.replace(seed=4) == s and hash(s.replace(seed=4)) == hash(s)
+    # replace validates like a file: one line naming the file, the field, what is allowed
+    with pytest.raises(needlesim.ScenarioError) as exc:
+        s.replace(controller={"u_max": -1.0})
+    msg = str(exc.value)
+    assert "\n" not in msg and "paper_adaptive.toml: controller.u_max: got -1.0" in msg
+    assert "allowed: a number in (0, inf]" in msg
+    with pytest.raises(needlesim.ScenarioError, match="controller.gian: unknown key"):
+        needlesim.load("paper_adaptive", controller={"gian": 1.0})
+    with pytest.raises(needlesim.ScenarioError, match="no_such: no such scenario"):
+        needlesim.load("no_such")
+
+
+def test_simulate_returns_results_with_units_and_one_summary_schema(tmp_path):
+    scens = [needlesim.load("paper_adaptive", {"insertion.length": 0.02}),
+             needlesim.load("obstacles_offplane", {"insertion.length": 0.02})]  # fmt: skip
+    a, b = needlesim.simulate(scens)
+    assert isinstance(a, needlesim.Result) and a.scenario == scens[0]
+    assert a.units["x"] == "m" and a.units["u"] == "rad/m" and a.units["kappa"] == "1/m"
+    assert list(a.columns) == list(COLUMNS)
+    assert set(b.columns) == set(COLUMNS) | {"layer", "min_clearance"}
+    assert all(UNITS[k] == b.units[k] for k in b.columns)
+    # the same Summary fields for the kernel run and the scene run
+    da, db = a.summary.to_dict(), b.summary.to_dict()
+    assert da.keys() == db.keys()
+    assert da["target_error"] is None and db["target_error"] > 0  # no target vs the scene's
+    assert a.summary.final_l == pytest.approx(0.02) and a["l"][-1] == a.summary.final_l
+    # save writes what `needlesim run` writes
+    data = a.save(tmp_path / "a")
+    assert json.loads((tmp_path / "a" / "summary.json").read_text()) == json.loads(json.dumps(data))
+    header = (tmp_path / "a" / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header == list(COLUMNS)
+    # the standard figure
+    fig = a.plot(tmp_path / "a.png")
+    assert len(fig.axes) == 5 and (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_to_pandas_keeps_the_columns_and_their_units():
+    pd = pytest.importorskip("pandas")
+    r = needlesim.simulate(needlesim.load("paper_adaptive", {"insertion.length": 0.01}))
+    df = r.to_pandas()
+    assert isinstance(df, pd.DataFrame) and list(df.columns) == list(r.columns)
+    np.testing.assert_array_equal(df["x"].to_numpy(), r["x"])
+    assert df.attrs["units"]["x"] == "m"
+
+
+def test_a_summary_only_run_has_no_columns():
+    (r,) = needlesim.simulate([needlesim.load("paper_adaptive")], record=False)
+    assert r.columns is None and math.isfinite(r.summary.final_kappa_hat)
+    with pytest.raises(KeyError, match="record=False"):
+        r["x"]
+
+
+def test_sweep_returns_the_table_and_row_i_is_run_i(tmp_path):
+    s = needlesim.load("paper_adaptive", {"insertion.length": 0.02})
+    table = needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=3)
+    assert table["run"].tolist() == [0, 1, 2] and np.all(
+        (table["kappa"] >= 4) & (table["kappa"] <= 8)
+    )
+    for i in range(3):
+        one = needlesim.simulate(s.replace({"needle.kappa": float(table["kappa"][i]),
+                                            "seed": int(table["seed"][i])}))  # fmt: skip
+        assert one.summary.final_kappa_hat == table["final_kappa_hat"][i]
+
+
+def test_plan_of_a_planar_scenario_and_the_error_for_another():
+    s = needlesim.load("planar/target_behind", planning={"time_budget": 10.0})
+    p = needlesim.plan(s, "rrt", seed=1)
+    assert p.found and p.planner == "rrt" and p.kappa == s.controller.kappa_nominal
+    # planning.goal_tolerance: the plan aims within 1 mm of the target
+    assert p.predicted_target_error <= s.planning.goal_tolerance
+    with pytest.raises(needlesim.ScenarioError, match=r"planar: has no \[planar\] table"):
+        needlesim.plan("paper_adaptive")
+    with pytest.raises(needlesim.ScenarioError, match="--planner: got 'astar'"):
+        needlesim.plan(s, "astar")
