@@ -32,12 +32,22 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else _default_out(args.scenario)
     sinks = None if args.no_recording else args
     scen = _load(args.scenario, args.set)
-    summary = runner.run(scen, out, sinks=sinks, warn=_warn).summary.to_dict()
-    print(
-        f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
-        f"settled {_fmt(summary['settle_length'], ' m', 'never')}, "
-        f"final kappa_hat {_fmt(summary['final_kappa_hat'], ' 1/m')}"
-    )
+    result = runner.run(scen, out, sinks=sinks, warn=_warn)
+    summary = result.summary.to_dict()
+    if result.plans:  # a planar run: how the plan went
+        err, clear = summary["target_error"], summary["min_clearance"]
+        print(
+            f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
+            f"target error {_fmt(None if err is None else err * 1e3, ' mm')}, "
+            f"min clearance {_fmt(None if clear is None else clear * 1e3, ' mm')}, "
+            f"{len(result.plans) - 1} replans, max |x| {summary['max_abs']['x'] * 1e3:.3g} mm"
+        )
+    else:
+        print(
+            f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
+            f"settled {_fmt(summary['settle_length'], ' m', 'never')}, "
+            f"final kappa_hat {_fmt(summary['final_kappa_hat'], ' 1/m')}"
+        )
     if summary["stopped_reason"] == "interrupted":
         print(f"needlesim: interrupted; the rows computed so far are in {out}", file=sys.stderr)
         return 130
