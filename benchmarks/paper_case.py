@@ -1,128 +1,209 @@
-"""Benchmark: the paper's adaptive case, needlesim against scipy solve_ivp.
+"""Benchmark: the paper's adaptive case, needlesim against scipy solve_ivp at matched accuracy.
 
-Runs in one process:
-- needlesim continuous mode (fixed-step RK4) at the scenario's step and coarser steps;
-- needlesim sampled mode at 7.5 Hz (a different, sampled-data loop: its error against
-  the continuous reference is a modelling difference, not an integration error);
-- scipy solve_ivp (RK45, rtol 1e-8, atol 1e-10, dense output) on the same continuous
-  closed loop, the right-hand side being needlesim's own sim._closed_loop_rates.
+Everything in one run, so the ratios hold on a noisy machine:
 
-Accuracy: max over the needlesim l grid of max(|dx|, |dbeta|, |dgamma|) against the
-reference's dense output (m and rad mixed, as the issue defines max|dp|; gamma
-differences wrapped to (-pi, pi]). Time: wall clock, best of --repeat runs.
+- reference: solve_ivp DOP853 at rtol 1e-12 (checked against RK45 at rtol 1e-10);
+- needlesim continuous mode (fixed-step RK4) at the scenario's step and coarser ones,
+  timed as a user calls it (``needlesim.simulate``, batch building included) and the
+  compiled kernel alone (``needlesim.loop.drivers.run_kernel``);
+- the competitor (``competitor.py``): a scalar right-hand side in plain Python floats
+  and one solve_ivp call (RK45 and DOP853) at rtol 1e-3 .. 1e-10, atol = rtol / 100;
+- sampled mode at 7.5 Hz (a different, sampled-data loop) against the competitor's
+  plain-float loop of the same sampled equations;
+- whole-process times (a fresh ``python``, imports included) of both, at the matched
+  settings.
 
-    python benchmarks/paper_case.py [--repeat 3]
+Accuracy: max over a run's own grid of max(|dx|, |dbeta|, |dgamma|) against the
+reference's dense output (m and rad mixed, as the issue defines max|dp|; angle
+differences wrapped). Speed-up: the fastest competitor setting that reaches a given
+max|dp| against the fastest needlesim setting that reaches it.
+
+    python benchmarks/paper_case.py [--repeat 5] [--process-repeat 5]
 """
 
 from __future__ import annotations
 
 import argparse
-import time
+import tempfile
+from pathlib import Path
 
+import competitor as cp
 import numpy as np
-from scipy.integrate import solve_ivp
+from _common import best_of, check_competitor, machine, whole_process, wrap, write_json
 
-from needlesim import control as ctl
-from needlesim import scenario, sim
+import needlesim
+from needlesim import controllers, estimators
+from needlesim.loop.batch import Batch
+from needlesim.loop.drivers import StopFlag, run_kernel
 
-
-def load(overrides=()):
-    return scenario.load(scenario.resolve("paper_adaptive"), list(overrides))
-
-
-def run_needlesim(overrides=()):
-    b = sim.Batch.from_scenarios([load(overrides)])
-    t = time.perf_counter()
-    r = sim.simulate(b)
-    return r.run_columns(0), time.perf_counter() - t
+STEPS = (2.5e-5, 5e-5, 1e-4, 1.25e-4, 1.6e-4, 2e-4, 5e-4, 1e-3, 2e-3, 4e-3)
+RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 
 
-def run_reference(rtol=1e-8, atol=1e-10, method="RK45"):
-    """solve_ivp of the continuous closed loop, initial state as needlesim's."""
-    b = sim.Batch.from_scenarios([load()])
-    q0 = b.q0.copy()
-    th0 = b.kappa_nominal.copy()
-    w0 = np.zeros((1, 3))
-    w0[0, 0] = q0[0, 0]  # observer starts at the first measurement (sim.simulate)
-    zeta0 = ctl.W(ctl.W_inverse(w0, th0, b.params), th0)  # e(0) = 0
-    y0 = np.concatenate([q0[0], w0[0], th0, zeta0[0]])
-    adaptive = b.controller == "adaptive"
-
-    def rhs(_l, y):
-        q, w, th, zeta = y[None, :6], y[None, 6:9], y[6 + 3 : 10], y[None, 10:13]
-        dq, dw, dth, dzeta = sim._closed_loop_rates(b, q, w, th, zeta, b.kappa, adaptive)
-        return np.concatenate([dq[0], dw[0], dth, dzeta[0]])
-
-    t = time.perf_counter()
-    sol = solve_ivp(
-        rhs, (0.0, b.length), y0, method=method, rtol=rtol, atol=atol, dense_output=True
-    )
-    return sol, time.perf_counter() - t
-
-
-def max_dp(cols, sol):
-    y = sol.sol(cols["l"])
-    ref = np.vstack([y[0], y[4], y[5]])
-    got = np.vstack([cols["x"], cols["beta"], cols["gamma"]])
-    d = got - ref
-    d[2] = sim.wrap_angle(d[2])
+def max_dp(l, x, beta, gamma, ref) -> float:
+    y = ref.sol(l)
+    d = np.vstack([x - y[0], wrap(beta - y[4]), wrap(gamma - y[5])])
     return float(np.nanmax(np.abs(d)))
 
 
-def best_of(fn, repeat):
-    best, out = np.inf, None
-    for _ in range(repeat):
-        out, t = fn()
-        best = min(best, t)
-    return out, best
+def kernel_time(s, repeat: int) -> float:
+    b = Batch.from_scenarios([s])
+    est = estimators.REGISTRY[b.observer].kernel_code
+    ctrl = controllers.REGISTRY[b.controller].kernel_code
+    return best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, 1, StopFlag(False)), repeat)[0]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--process-repeat", type=int, default=5)
     args = ap.parse_args(argv)
+    print(machine())
+    base = needlesim.load("paper_adaptive")
+    d = base.to_dict()
+    print(
+        f"competitor's rates vs the kernel's, 20 random states: max rel. diff "
+        f"{check_competitor(base):.1e}"
+    )
+    ref = cp.solve(d, 1e-12, 1e-14, "DOP853", dense=True)
+    chk = cp.solve(d, 1e-10, 1e-12, "RK45", dense=True)
+    lg = np.linspace(0.0, base.insertion.length, 4001)
+    yc = chk.sol(lg)
+    print(
+        f"reference: DOP853 rtol 1e-12 ({ref.nfev} RHS evaluations); against RK45 rtol "
+        f"1e-10: max|dp| {max_dp(lg, yc[0], yc[4], yc[5], ref):.1e}"
+    )
+    print(
+        f"scenario paper_adaptive: length {base.insertion.length} m, default step "
+        f"{base.measurement.step:g} m\n"
+    )
 
-    sol, t_ref = best_of(run_reference, 1)
-    print(
-        f"solve_ivp RK45 rtol 1e-8 atol 1e-10: {t_ref:.2f} s, {sol.nfev} RHS evaluations, "
-        f"status {sol.status}"
-    )
-    tight, _ = run_reference(1e-11, 1e-13, "DOP853")
-    lg = np.linspace(0.0, float(sol.t[-1]), 4001)
-    dref = np.abs(sol.sol(lg)[[0, 4, 5]] - tight.sol(lg)[[0, 4, 5]]).max()
-    print(f"reference check: max|dp| RK45(1e-8) vs DOP853(rtol 1e-11) = {dref:.1e}")
-    base = load()
-    print(
-        f"scenario paper_adaptive: length {base['insertion']['length']} m, "
-        f"default step {base['measurement']['step']:g} m"
-    )
-    print(f"{'mode':34s} {'time (s)':>9s} {'max|dp|':>10s} {'ref/needlesim':>14s}")
-    rows = []
-    for step in (1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 4e-3):
-        (cols, t) = best_of(lambda s=step: run_needlesim([f"measurement.step={s}"]), args.repeat)
-        err = max_dp(cols, sol)
-        rows.append((step, t, err))
+    needlesim.simulate(base)  # load the compiled kernel
+    print("| who | setting | in-process ms | kernel alone ms | max\\|dp\\| |")
+    print("| --- | --- | --- | --- | --- |")
+    ours = []
+    for step in STEPS:
+        s = base.replace({"measurement.step": step})
+        t, r = best_of(lambda s=s: needlesim.simulate(s), args.repeat)
+        tk = kernel_time(s, args.repeat)
+        err = max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref)
+        ours.append((step, t, err))
         print(
-            f"{'continuous RK4 step ' + format(step, 'g') + ' m':34s} {t:9.3f} "
-            f"{err:10.2e} {t_ref / t:14.2f}"
+            f"| needlesim | continuous RK4, step {step:g} m | {t * 1e3:.2f} | {tk * 1e3:.2f} "
+            f"| {err:.2e} |"
         )
-    cols, t = best_of(
-        lambda: run_needlesim(["measurement.mode=sampled", "measurement.rate=7.5"]), args.repeat
-    )
-    print(
-        f"{'sampled 7.5 Hz (dl 0.133 mm)':34s} {t:9.3f} {max_dp(cols, sol):10.2e} "
-        f"{t_ref / t:14.2f}   (different loop: ZOH, not an integration error)"
-    )
-    ok = [r for r in rows if r[2] <= 1e-3]
-    if ok:
-        step, t, err = min(ok, key=lambda r: r[1])
-        verdict = "meets" if t_ref / t >= 10 else "does NOT meet"
+    theirs = []
+    for method in ("RK45", "DOP853"):
+        for rtol in RTOLS:
+            t, sol = best_of(lambda m=method, r=rtol: cp.solve(d, r, method=m), args.repeat)
+            err = max_dp(sol.t, sol.y[0], sol.y[4], sol.y[5], ref)
+            theirs.append((method, rtol, t, err))
+            print(
+                f"| solve_ivp | {method} rtol {rtol:g} ({sol.nfev} RHS evaluations) | "
+                f"{t * 1e3:.2f} | - | {err:.2e} |"
+            )
+
+    print("\nmatched accuracy: the fastest setting of each that reaches max|dp| <= target")
+    matched = {}
+    default = next(o for o in ours if o[0] == base.measurement.step)
+    for target in (1e-3, default[2], 1e-5):
+        a = [o for o in ours if o[2] <= target]
+        b = [o for o in theirs if o[3] <= target]
+        if not a or not b:
+            who = "needlesim step" if not a else "solve_ivp setting"
+            print(f"  max|dp| <= {target:.2e}: no {who} tried reaches it")
+            continue
+        o, c = min(a, key=lambda v: v[1]), min(b, key=lambda v: v[2])
+        matched[target] = (o, c)
         print(
-            f"fastest continuous step with max|dp| <= 1e-3: {step:g} m, {t:.3f} s, "
-            f"{t_ref / t:.2f}x faster than solve_ivp: {verdict} the 10x target"
+            f"  max|dp| <= {target:.2e}: needlesim step {o[0]:g} m {o[1] * 1e3:.2f} ms "
+            f"(max|dp| {o[2]:.1e}); solve_ivp {c[0]} rtol {c[1]:g} {c[2] * 1e3:.2f} ms "
+            f"(max|dp| {c[3]:.1e}): needlesim {c[2] / o[1]:.1f}x faster"
+            f"{'  [the 10x target]' if target == 1e-3 else ''}"
         )
-    else:
-        print("no continuous step tried reaches max|dp| <= 1e-3")
+
+    # sampled mode: needlesim against the competitor's plain-float loop of the same equations
+    ss = base.replace({"measurement.mode": "sampled"})
+    t_s, r_s = best_of(lambda: needlesim.simulate(ss), args.repeat)
+    tk_s = kernel_time(ss, args.repeat)
+
+    def competitor_sampled():  # one run: its observer's expm included, like needlesim's
+        cp._zoh_cached.cache_clear()
+        return cp.sampled_loop(ss.to_dict(), rows=True)
+
+    t_c, rows = best_of(competitor_sampled, args.repeat)
+    rows = np.array(rows)
+    agree = max(np.abs(rows[:, j] - r_s[k]).max() for j, k in ((1, "x"), (2, "beta"), (3, "gamma")))
+    print(
+        f"\nsampled 7.5 Hz ({len(rows) - 1} steps): needlesim {t_s * 1e3:.2f} ms (kernel alone "
+        f"{tk_s * 1e3:.2f} ms), plain-float Python loop {t_c * 1e3:.1f} ms: "
+        f"{t_c / t_s:.0f}x; the two agree to max|dp| {agree:.1e}; against the continuous "
+        f"reference max|dp| {max_dp(r_s['l'], r_s['x'], r_s['beta'], r_s['gamma'], ref):.1e} "
+        "(a different loop: ZOH, not an integration error)"
+    )
+
+    # the two paper scenarios as single runs, on each engine that runs them
+    print("\nsingle runs (needlesim.simulate, best of --repeat):")
+    print(
+        "| scenario | mode | steps | kernel ms | steps engine ms | settle_length m | "
+        "final kappa_hat |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name in ("paper_adaptive", "paper_baseline"):
+        for mode in ("continuous", "sampled"):
+            s = needlesim.load(name, {"measurement.mode": mode})
+            t_k, r = best_of(lambda s=s: needlesim.simulate(s, engine="kernel"), args.repeat)
+            if mode == "sampled":
+                t_st, r2 = best_of(lambda s=s: needlesim.simulate(s, engine="steps"), args.repeat)
+                same = all(np.array_equal(r[k], r2[k], equal_nan=True) for k in r.columns)
+                st = f"{t_st * 1e3:.1f} ({'bit-identical' if same else 'DIFFERENT'})"
+            else:
+                st = "- (kernel only)"
+            sm = r.summary
+            print(
+                f"| {name} | {mode} | {len(r['l']) - 1} | {t_k * 1e3:.2f} | {st} | "
+                f"{sm.settle_length:.4f} | {sm.final_kappa_hat:.10f} |"
+            )
+
+    # whole process: a fresh python, imports included
+    print(f"\nwhole process (fresh python, imports included; best of {args.process_repeat})")
+    with tempfile.TemporaryDirectory() as tmp:
+        cases = []
+        if 1e-3 in matched:
+            o, c = matched[1e-3]
+            cases.append(
+                (
+                    f"max|dp| <= 1e-3: needlesim step {o[0]:g} m / solve_ivp {c[0]} rtol {c[1]:g}",
+                    {"measurement.step": o[0]},
+                    base,
+                    ["--rtol", repr(c[1]), "--method", c[0]],
+                )
+            )
+        cases.append(
+            (
+                "sampled 7.5 Hz: needlesim / plain-float loop",
+                {"measurement.mode": "sampled"},
+                ss,
+                [],
+            )
+        )
+        t_imp = whole_process(["-c", "import needlesim"], args.process_repeat)
+        t_imp_sc = whole_process(
+            ["-c", "import scipy.integrate, scipy.linalg"], args.process_repeat
+        )
+        print(
+            f"  import needlesim alone {t_imp:.2f} s; import scipy.integrate, scipy.linalg "
+            f"alone {t_imp_sc:.2f} s"
+        )
+        for what, ov, s, flags in cases:
+            code = (
+                f"import needlesim; r = needlesim.simulate(needlesim.load('paper_adaptive', "
+                f"{ov!r})); print(r.summary.final_abs)"
+            )
+            t_n = whole_process(["-c", code], args.process_repeat)
+            js = write_json([s], Path(tmp) / "s.json")
+            t_p = whole_process(["competitor.py", str(js), *flags], args.process_repeat)
+            print(f"  {what}: {t_n:.2f} s / {t_p:.2f} s (competitor / needlesim {t_p / t_n:.2f}x)")
 
 
 if __name__ == "__main__":

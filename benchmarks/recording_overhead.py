@@ -8,32 +8,37 @@ Three timings, each the best of ``--repeat`` (to a .rrd in a temporary folder):
 * produce: a closed-loop stand-in that does per step what a run does per step: one
   closed-form SE(3) step of the needle (the exponential written out below), a
   Euler-angle read-back and a feedback law, in a Python loop over N steps (N = 3000:
-  the paper case at dl = 1e-4 m over 0.3 m). When the core's ``needlesim.sim`` is
-  importable, the real closed loop on the bundled ``paper_adaptive`` scenario is timed
-  too and its own columns are recorded.
+  the paper case at dl = 1e-4 m over 0.3 m); and the real closed loop
+  (``needlesim.simulate`` on the bundled ``paper_adaptive`` scenario, 4,000 RK4 steps),
+  whose own columns are then recorded the same ways.
 * record, send_columns: ``Recorder.log_result`` (batched, one send_columns per entity),
   and the same in chunks of ``--chunk`` steps (the live runner's pattern).
 * record, rr.log per step: ``Recorder(batched=False)``, one rr.log per entity and step.
 
+Then what a user pays: ``needlesim run`` (``needlesim.runner.run``: load, simulate, write
+CSV and JSON) with the recording on (``--headless``: OUT/run.rrd) against off, in this
+process and as a whole process (``python -m needlesim.cli run ...``, imports included).
+
 Prints seconds and the overhead ratios recording / producing. Target: < 30 %.
+The baseline of the send_columns figures is what a user would write without
+needlesim's recorder: one ``rr.log`` per entity and step.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+import needlesim
+from needlesim import runner
 from needlesim.recording import Recorder, open_stream
-
-try:  # the core's closed loop: the real cost of a run, once merged
-    from needlesim import scenario as _scenario
-    from needlesim import sim as _sim
-except ImportError:
-    _sim = _scenario = None
 
 
 def _step_standin(R, p, kappa, u, dl):
@@ -88,13 +93,12 @@ def produce(n: int, dl: float = 1e-4, kappa: float = 6.0) -> dict[str, np.ndarra
 
 
 def produce_core(name: str = "paper_adaptive"):
-    """(seconds, columns, events) of the core's closed loop on a bundled scenario."""
-    scen = _scenario.load(_scenario.resolve(name))
-    batch = _sim.Batch.from_scenarios([scen])
+    """(seconds, columns) of the real closed loop on a bundled scenario."""
+    scen = needlesim.load(name)
     t0 = time.perf_counter()
-    result = _sim.simulate(batch)
+    result = needlesim.simulate(scen)
     seconds = time.perf_counter() - t0
-    return seconds, result.run_columns(0), result.events[0] if result.events else []
+    return seconds, {k: result[k] for k in result.columns}
 
 
 def record(cols, folder: Path, *, batched: bool, chunk: int | None) -> float:
@@ -115,9 +119,9 @@ def best(f, repeat: int) -> float:
     return min(f() for _ in range(repeat))
 
 
-def _timed(fn, *a) -> float:
+def _timed(fn, *a, **kw) -> float:
     t = time.perf_counter()
-    fn(*a)
+    fn(*a, **kw)
     return time.perf_counter() - t
 
 
@@ -157,6 +161,28 @@ def main(argv: list[str] | None = None) -> int:
         f"overhead {t_rows / t_produce:6.1%}"
     )
     print(f"  send_columns is {t_rows / t_cols:.1f}x faster than rr.log; file {size / 1e6:.2f} MB")
+    # The real closed loop, and its own columns recorded the same ways.
+    produce_core()  # load the compiled kernel
+    t_core = min(produce_core()[0] for _ in range(args.repeat))
+    _, core_cols = produce_core()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        c_cols = best(lambda: record(core_cols, tmp / "a", batched=True, chunk=None), args.repeat)
+        c_chunks = best(
+            lambda: record(core_cols, tmp / "b", batched=True, chunk=args.chunk), args.repeat
+        )
+        c_rows = best(lambda: record(core_cols, tmp / "c", batched=False, chunk=None), args.repeat)
+    nc = len(core_cols["step"])
+    print(f"the real closed loop: needlesim.simulate(paper_adaptive), {nc} rows")
+    print(f"  produce the run               {t_core * 1e3:8.1f} ms")
+    for what, t in (
+        ("record, send_columns (whole) ", c_cols),
+        (f"record, send_columns (K={args.chunk:<4d})", c_chunks),
+        ("record, rr.log per step      ", c_rows),
+    ):
+        print(f"  {what} {t * 1e3:8.1f} ms   overhead {t / t_core:8.0%}")
+    print(f"  send_columns is {c_rows / c_cols:.1f}x faster than rr.log per step")
+
     # What a user pays: `needlesim run` (load, simulate, write CSV and JSON) with the
     # recording on (--headless: OUT/run.rrd) against off (--no-recording).
     from needlesim import cli
@@ -164,21 +190,37 @@ def main(argv: list[str] | None = None) -> int:
     sink_parser = argparse.ArgumentParser()
     cli.recording_args(sink_parser)
     sinks = sink_parser.parse_args(["--headless"])
+
+    def run(name, out, sinks):
+        runner.run(needlesim.load(name), out, sinks=sinks)
+
     print("needlesim run, recording on (run.rrd) against off; best of", args.repeat)
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for name in ("paper_adaptive", "scene_paper_homogeneous"):
-            cli.run_scenario(name, [], tmp / "warm", sinks)  # imports, numba cache
-            off = best(
-                lambda n=name: _timed(cli.run_scenario, n, [], tmp / "off", None), args.repeat
-            )
-            on = best(
-                lambda n=name: _timed(cli.run_scenario, n, [], tmp / "on", sinks), args.repeat
-            )
+            run(name, tmp / "warm", sinks)  # imports, numba cache
+            off = best(lambda n=name: _timed(run, n, tmp / "off", None), args.repeat)
+            on = best(lambda n=name: _timed(run, n, tmp / "on", sinks), args.repeat)
             verdict = "meets" if on / off - 1 < 0.30 else "misses"
             print(
                 f"  {name:26s} off {off * 1e3:8.1f} ms   on {on * 1e3:8.1f} ms   "
                 f"overhead {on / off - 1:7.1%}  ({verdict} the 30 % aim)"
+            )
+            cmd = [sys.executable, "-m", "needlesim.cli", "run", name, "--out", str(tmp / "p")]
+            p_off = best(
+                lambda c=cmd: _timed(subprocess.run, [*c, "--no-recording"], check=True,
+                                     env=env, stdout=subprocess.DEVNULL),
+                args.repeat,
+            )  # fmt: skip
+            p_on = best(
+                lambda c=cmd: _timed(subprocess.run, [*c, "--headless"], check=True, env=env,
+                                     stdout=subprocess.DEVNULL),
+                args.repeat,
+            )  # fmt: skip
+            print(
+                f"  {'':26s} whole process (python -m needlesim.cli run): off {p_off:6.2f} s   "
+                f"on {p_on:6.2f} s   overhead {p_on / p_off - 1:7.1%}"
             )
     return 0
 

@@ -5,8 +5,9 @@ Run: MUJOCO_GL=egl .venv/bin/python benchmarks/scene_step.py [--repeat R]
 Everything is measured in this one run, so the ratios hold on a noisy machine:
 - baseline: the core closed loop (``needlesim.simulate``, the compiled kernel) on the
   obstacle scenario with no scene (homogeneous tissue, position + Gaussian noise), per
-  control step; and the same on the per-step driver (``engine="steps"``), which is
-  what runs the parts that are Python code;
+  control step (batch building included, as a user calls it), the compiled kernel
+  alone on a prebuilt batch (``run_kernel``), and the same on the per-step driver
+  (``engine="steps"``), which is what runs the parts that are Python code;
 - the same scenario inside the MuJoCo scene (mocap write, layer lookup, clearances,
   events) without imaging, then with analytic imaging;
 - the pieces alone: one kinematics step, Scene.set_tip_pose + Scene.probe,
@@ -24,8 +25,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 import needlesim  # noqa: E402
+from needlesim import controllers, estimators  # noqa: E402
 from needlesim import kinematics as kin  # noqa: E402
 from needlesim.imaging import Imager  # noqa: E402
+from needlesim.loop.batch import Batch  # noqa: E402
+from needlesim.loop.drivers import StopFlag, run_kernel  # noqa: E402
 from needlesim.scene import MODELS_DIR, Scene  # noqa: E402
 
 SCEN = "obstacles_offplane"
@@ -50,6 +54,14 @@ def loop_cost(overrides: dict, repeat: int, engine: str = "auto") -> tuple[float
     return best_of(go, repeat) / rows, rows
 
 
+def kernel_cost(overrides: dict, repeat: int) -> float:
+    b = Batch.from_scenarios([needlesim.load(SCEN, overrides)])
+    est = estimators.REGISTRY[b.observer].kernel_code
+    ctrl = controllers.REGISTRY[b.controller].kernel_code
+    return best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, 1, StopFlag(False)),
+                   repeat) / (b.steps + 1)  # fmt: skip
+
+
 def per_call(fn, n: int) -> float:
     fn(0)
     t = time.perf_counter()
@@ -66,6 +78,7 @@ def main() -> None:
     plain = {"scene.model": "", "imaging.mode": "none", "imaging.save_frames": 0,
              "measurement.noise": 3e-4}  # fmt: skip
     base, steps = loop_cost(plain, args.repeat)
+    kernel = kernel_cost(plain, args.repeat)
     stepper, _ = loop_cost(plain, args.repeat, engine="steps")
     scene_only, _ = loop_cost(
         {"imaging.mode": "none", "imaging.save_frames": 0, "measurement.noise": 3e-4}, args.repeat
@@ -98,6 +111,7 @@ def main() -> None:
     print(f"{'what':58s} {'per step':>12s} {'x core loop':>12s}")
     rows = [
         ("core closed loop, no scene (baseline, kernel)", base),
+        ("core closed loop, no scene, kernel alone (prebuilt batch)", kernel),
         ("core closed loop, no scene, per-step driver", stepper),
         ("closed loop in the MuJoCo scene, no imaging", scene_only),
         ("closed loop in the scene, analytic imaging", scene_img),

@@ -11,7 +11,10 @@ aggregates, plots):
 - tracemalloc peak of this process (Python and numpy allocations), from a second
   pass (tracing slows the Python parts, so it is not timed),
 
-and, for scale, what keeping every trajectory would take.
+and, for scale, what keeping every trajectory would take. The baseline is what a user
+would write instead: a Python loop calling the competitor's plain-float sampled loop
+(``competitor.py``) once per run and keeping its final state; it is timed on
+--competitor-runs runs in this process and scaled to --runs (independent calls).
 
     python benchmarks/sweep_memory.py [--runs 10000] [--workers 1]
 """
@@ -23,10 +26,15 @@ import resource
 import tempfile
 import time
 import tracemalloc
+from pathlib import Path
 
+import competitor as cp
 from _common import machine
 
-from needlesim import sim, sweep
+import needlesim
+from needlesim import montecarlo
+from needlesim.loop.batch import Batch
+from needlesim.loop.columns import COLUMNS
 
 
 def main():
@@ -34,6 +42,7 @@ def main():
     ap.add_argument("--runs", type=int, default=10_000)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--competitor-runs", type=int, default=20)
     a = ap.parse_args()
     print(machine())
     dl = 1e-3 / 7.5
@@ -47,26 +56,26 @@ def main():
         "controller.kappa_nominal=uniform(3, 7)",
         "initial.beta=uniform(-0.3, 0.3)",
     ]
-    spec = sweep.SweepSpec.build("paper_adaptive", sets, vary, a.runs, 200)
-    steps = sim.Batch.from_scenarios([spec.base]).steps
+    spec = montecarlo.SweepSpec.build("paper_adaptive", sets, vary, a.runs, 200)
+    steps = Batch.from_scenarios([spec.base]).steps
     assert steps == a.steps, steps
-    sim.simulate(sim.Batch.from_scenarios([spec.base]), record=[])  # load the kernel
+    needlesim.simulate(spec.base, record=False)  # load the kernel
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     # pass 1, untraced: time and resident memory
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        res = sweep.run_sweep(spec, tmp, workers=a.workers)
+        res = montecarlo.run_sweep(spec, tmp, workers=a.workers)
         dt = time.perf_counter() - t
-        size = sum(p.stat().st_size for p in sweep.Path(tmp).rglob("*") if p.is_file())
+        size = sum(p.stat().st_size for p in Path(tmp).rglob("*") if p.is_file())
     # pass 2, traced: tracemalloc's peak of Python and numpy allocations (slower)
     tracemalloc.start()
     with tempfile.TemporaryDirectory() as tmp:
-        sweep.run_sweep(spec, tmp, workers=a.workers)
+        montecarlo.run_sweep(spec, tmp, workers=a.workers)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rss_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    full = a.runs * (steps + 1) * len(sim.COLUMNS) * 8 / 2**20
+    full = a.runs * (steps + 1) * len(COLUMNS) * 8 / 2**20
     print(f"{a.runs} runs x {steps} steps, {a.workers} worker(s): {dt:.1f} s "
           f"({dt / (a.runs * steps) * 1e6:.2f} us per run-step), success rate "
           f"{res.aggregates['success_rate']:.3f}")  # fmt: skip
@@ -79,6 +88,16 @@ def main():
         print(f"ru_maxrss largest worker process: {rss_child:.0f} MiB")
     print(
         f"files written: {size / 2**20:.1f} MiB; all trajectories in memory would be {full:.0f} MiB"
+    )
+    # the baseline: a user's loop over runs (plain-float sampled loop, final state kept)
+    comp, _ = montecarlo.build_scenarios(spec, range(a.competitor_runs))
+    t = time.perf_counter()
+    for s in comp:
+        cp.sampled_loop(s.to_dict(), seed=s["seed"])
+    t_comp = (time.perf_counter() - t) / len(comp) * a.runs
+    print(
+        f"competitor (a Python loop over runs of the plain-float sampled loop), timed on "
+        f"{len(comp)} runs and scaled to {a.runs}: {t_comp:.0f} s, {t_comp / dt:.0f}x the sweep"
     )
 
 
