@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 from numba import njit
+from threadpoolctl import threadpool_limits
 
 from . import core
 
@@ -309,7 +310,10 @@ class HighGainObserver:
         M[:, :3, :3] = self.A_o()
         M[:, :3, 3] = self.H
         M[:, 2, 4] = 1.0
-        E = scipy.linalg.expm(M * dl)
+        # 5x5 products: BLAS threads only add their start-up and, with the other core
+        # busy, their spin-waits (measured: 7.9 ms against 0.28 ms on one thread).
+        with threadpool_limits(limits=1, user_api="blas"):
+            E = scipy.linalg.expm(M * dl)
         return E[:, :3, :3], E[:, :3, 3], E[:, :3, 4]
 
 
