@@ -36,8 +36,10 @@ def main() -> None:
     print(machine())
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, over in (("replanning every 10 mm", {}),
-                            ("no replanning (baseline)", {"planning.replan_interval": 0.0})):
+        for label, over in (
+            ("replanning every 10 mm", {}),
+            ("no replanning (baseline)", {"planning.replan_interval": 0.0}),
+        ):
             scens = [needlesim.load(n, over) for n in SCENES]
             t = time.perf_counter()
             res = compare.run(scens, planners, args.runs, Path(tmp) / label[:2],

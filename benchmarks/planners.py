@@ -52,8 +52,9 @@ def measure(planner: str, cases) -> dict:
         "success": ok / len(cases),
         "length": float(np.median([e[0] for e in extra])) if extra else float("nan"),
         "segments": float(np.median([e[1] for e in extra])) if extra else float("nan"),
-        "p_smr": (float(np.median([e[2] for e in extra]))
-                  if extra and extra[0][2] is not None else None),
+        "p_smr": (
+            float(np.median([e[2] for e in extra])) if extra and extra[0][2] is not None else None
+        ),
     }
 
 
@@ -72,18 +73,24 @@ def main() -> None:
         if args.random:
             cases = [(random_problem(s), 0) for s in range(args.random)]
             rows.append((planner, f"random x{args.random}", measure(planner, cases)))
-    print(f"Planar planners, {args.seeds} seeds per scene; Python {platform.python_version()}, "
-          f"{platform.machine()}. Targets: median < {TARGET_MEDIAN_S} s, success >= "
-          f"{TARGET_SUCCESS:.0%}.\n")
-    print("| planner | scene | median time (s) | p90 time (s) | success | meets targets "
-          "| median length (m) | median segments | median SMR probability |")
+    print(
+        f"Planar planners, {args.seeds} seeds per scene; Python {platform.python_version()}, "
+        f"{platform.machine()}. Targets: median < {TARGET_MEDIAN_S} s, success >= "
+        f"{TARGET_SUCCESS:.0%}.\n"
+    )
+    print(
+        "| planner | scene | median time (s) | p90 time (s) | success | meets targets "
+        "| median length (m) | median segments | median SMR probability |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for planner, name, m in rows:
         meets = m["median"] < TARGET_MEDIAN_S and m["success"] >= TARGET_SUCCESS
         p = "" if m["p_smr"] is None else f"{m['p_smr']:.2f}"
-        print(f"| {planner} | {name} | {m['median']:.3f} | {m['p90']:.3f} | "
-              f"{m['success']:.0%} ({round(m['success'] * m['n'])}/{m['n']}) | "
-              f"{'yes' if meets else 'NO'} | {m['length']:.3f} | {m['segments']:.0f} | {p} |")
+        print(
+            f"| {planner} | {name} | {m['median']:.3f} | {m['p90']:.3f} | "
+            f"{m['success']:.0%} ({round(m['success'] * m['n'])}/{m['n']}) | "
+            f"{'yes' if meets else 'NO'} | {m['length']:.3f} | {m['segments']:.0f} | {p} |"
+        )
 
 
 if __name__ == "__main__":
