@@ -216,8 +216,9 @@ def _pictures(out: Path, scens, planners, runs, vary_of) -> dict[str, Path]:
     for s in scens:
         rrd = out / "recordings" / f"{_name(s)}.rrd"
         prefixes = [f"runs/{p}" for p in planners]
-        stream, _, _ = open_stream(argparse.Namespace(save=str(rrd), headless=True), None,
-                                   blueprint=make_blueprint(prefixes, with_clearance=True))  # fmt: skip
+        sinks = argparse.Namespace(save=str(rrd), headless=True)
+        bp = make_blueprint(prefixes, with_clearance=True)
+        stream, _, _ = open_stream(sinks, None, blueprint=bp)
         stream.send_recording_name(f"needlesim compare: {_name(s)}")
         planned, executed = [], []
         try:
