@@ -35,12 +35,13 @@ def cmd_run(args) -> int:
     result = runner.run(scen, out, sinks=sinks, warn=_warn)
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
-        err, clear = summary["target_error"], summary["min_clearance"]
+        err, clear, xm = summary["target_error"], summary["min_clearance"], summary["max_abs"]["x"]
         print(
             f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
             f"target error {_fmt(None if err is None else err * 1e3, ' mm')}, "
             f"min clearance {_fmt(None if clear is None else clear * 1e3, ' mm')}, "
-            f"{len(result.plans) - 1} replans, max |x| {summary['max_abs']['x'] * 1e3:.3g} mm"
+            f"{len(result.plans) - 1} replans, "
+            f"max |x| {_fmt(None if xm is None else xm * 1e3, ' mm')}"
         )
     else:
         print(
@@ -245,7 +246,12 @@ def cmd_planar_random(args) -> int:
     for j in range(args.count):
         seed = args.seed + j
         name = f"random_{seed:04d}"
-        text = to_toml(random_problem(seed, n_obstacles=args.obstacles), name, seed=seed)
+        try:
+            problem = random_problem(seed, n_obstacles=args.obstacles)
+        except ValueError as exc:  # no feasible scene with these settings
+            raise NeedlesimError(f"{exc}; allowed: fewer obstacles or another seed",
+                                 field="--obstacles") from None  # fmt: skip
+        text = to_toml(problem, name, seed=seed)
         path = out / f"{name}.toml"
         path.write_text(text.rstrip() + "\n\n" + EXECUTION_TOML)
         scenario_check = _load(str(path), None)  # it loads (one-line error otherwise)

@@ -2,7 +2,7 @@
 
 Everything here is batched over N needles (arrays of shape (N,) or (N, 3)) and
 stateless: functions take the controller state and return rates or new values.
-The closed-loop runner (:mod:`needlesim.sim`) owns the state and the integration.
+The drivers (:mod:`needlesim.loop.drivers`) own the state and the integration.
 
 Notation (model.md sections 2-3): reduced state p = (x, beta, gamma), curvature
 estimate th, spin input u (rad/m), derivatives with respect to insertion length l.

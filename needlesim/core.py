@@ -1,7 +1,7 @@
 """The closed loop's equations, each written once, as compiled scalar functions.
 
 Every driver calls these: the batch kernel (:mod:`needlesim.loop.kernel`, all steps of
-many runs in compiled code), the per-step driver (:mod:`needlesim.loop.stepper`, for
+many runs in compiled code), the per-step driver (:mod:`needlesim.loop.drivers`, for
 parts that are Python code: a MuJoCo scene, imaging, the EKF) and the numpy wrappers
 that analysis code and the tests use (:mod:`needlesim.kinematics`,
 :mod:`needlesim.control`). They take and return plain floats (numba ``@njit``), so a

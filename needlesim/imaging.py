@@ -26,7 +26,7 @@ Modes:
 
 Both add the same i.i.d. Gaussian pixel noise (std ``pixel_noise_px``) to u and v before
 triangulating. In ``needlesim run`` frames come at the control rate and the closed loop
-(:mod:`needlesim.sim`) applies the latency itself; :class:`FrameSchedule` is for a loop
+(:mod:`needlesim.sensors`) applies the latency itself; :class:`FrameSchedule` is for a loop
 of one's own whose control runs faster than its frames.
 
 A tip outside a camera's image, or not found by segmentation, gives NaN pixels for that

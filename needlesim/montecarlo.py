@@ -104,8 +104,9 @@ PLANAR_COLUMNS = (
     "plan_found",
     "plan_success_probability",
     "predicted_target_error",
-    "planning_time_ms",
+    "planning_time_ms",  # median over every planning attempt of the run
     "replans",
+    "failed_plans",
     "rms_x",
     "path_length",
 )
@@ -435,6 +436,7 @@ def summary_row(result) -> dict:
     """One run's row of runs.csv (the columns of :func:`summary_columns`)."""
     sm = result.summary
     plans = [p for _, p in result.plans]
+    attempts = result.plan_attempts
     kappa = float(result.scenario["needle"]["kappa"])
     row = dict(
         settle_length=sm.settle_length,
@@ -453,7 +455,7 @@ def summary_row(result) -> dict:
     )
     if plans:
         first = plans[0]
-        times = [p.planning_time_s for p in plans]
+        times = [t for _, _, t in attempts] or [p.planning_time_s for p in plans]
         row.update(
             plan_found=bool(first.found),
             plan_success_probability=(
@@ -462,6 +464,7 @@ def summary_row(result) -> dict:
             predicted_target_error=float(first.predicted_target_error),
             planning_time_ms=float(np.median(times) * 1e3),
             replans=len(plans) - 1,
+            failed_plans=sum(not ok for _, ok, _ in attempts),
             rms_x=sm.rms[0],
             path_length=sm.final_l,
         )

@@ -16,16 +16,16 @@ arithmetic (a 32x32-bit product fits exactly in 64 bits). Key = (low, high) 32 b
 of the run's seed; counter = (draw, 0, coordinate, 0). The four output words give two
 53-bit uniforms u1 in (0, 1] and u2 in [0, 1), and one standard normal by Box-Muller,
 sqrt(-2 ln u1) cos(2 pi u2). The known-answer vectors of Random123 are checked in
-tests/test_batch.py.
+tests/test_loop.py.
 
 Two implementations of the same stream: :func:`standard_normal` in plain numpy (the
 readable reference, checked against the known answers) and :func:`_normal_block`,
 the same arithmetic compiled with numba, which :class:`NoiseStream` uses for both
 engines (numpy's Philox needs ~100 array temporaries per block and was a fifth of a
 noisy sweep's time). Their uint32 words are identical; their normals agree to a few
-ulp (numpy's and libm's log and cos may round differently), tests/test_batch.py.
+ulp (numpy's and libm's log and cos may round differently), tests/test_loop.py.
 
-Draw numbering in the closed loop (:func:`needlesim.sim.simulate`): draw k + 1 is the
+Draw numbering in the closed loop (:mod:`needlesim.loop`): draw k + 1 is the
 measurement at control step k (the observer starts at step 0's measurement); coordinate
 0 is the x noise, coordinates 1 and 2 the y and z noise of a position measurement.
 """

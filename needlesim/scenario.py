@@ -653,6 +653,17 @@ def _cross_checks(s: Scenario, file: str):
             field="measurement.noise",
         )
     im = s["imaging"]
+    if s["planar"]:  # the plant starts where the planner plans from (x, beta, gamma free)
+        st, ini = s["planar"]["start"], s["initial"]
+        want = {"y": st["y"], "z": st["z"], "alpha": -st.get("heading", 0.0)}
+        for key, v in want.items():
+            if abs(ini[key] - v) > 1e-9:
+                raise ScenarioError(
+                    f"got {ini[key]!r}; allowed: {v!r}, the [planar] start (alpha = -heading; "
+                    "an out-of-plane start is initial.x, beta, gamma)",
+                    file=file,
+                    field=f"initial.{key}",
+                )
     scene = s["scene"]["model"] or s["planar"]  # a planar scenario builds its scene
     if (im["mode"] != "none" or im["save_frames"] > 0) and not scene:
         raise ScenarioError(

@@ -187,7 +187,8 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
             cols.update({nm: v[j, :end].copy() for nm, v in o.extra.items()})
         path = env.path if (i == 0 and getattr(env, "path", None) is not None) else None
         results.append(Result(s, summary, cols, list(env.frames) if i == 0 else [], path,
-                              plans=o.report.get("plans", [])))  # fmt: skip
+                              plans=o.report.get("plans", []),
+                              plan_attempts=o.report.get("plan_attempts", [])))  # fmt: skip
     return results
 
 

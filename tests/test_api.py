@@ -90,7 +90,7 @@ def test_sweep_returns_the_table_and_row_i_is_run_i(tmp_path):
 
 
 def test_plan_of_a_planar_scenario_and_the_error_for_another():
-    s = needlesim.load("planar/target_behind", planning={"time_budget": 10.0})
+    s = needlesim.load("planar/target_behind", planning={"time_budget": 2.0})
     p = needlesim.plan(s, "rrt", seed=1)
     assert p.found and p.planner == "rrt" and p.kappa == s.controller.kappa_nominal
     # planning.goal_tolerance: the plan aims within 1 mm of the target

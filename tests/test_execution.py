@@ -81,14 +81,14 @@ def _duty_path(d: float, kappa=20.0, length=0.05, step=1e-3, cycle=2e-3, spin=25
     segment of duty cycle d, u = 0 while holding (no plane control): the tip's path."""
     pf = PlanFollowing.__new__(PlanFollowing)
     pf.base, pf.cycle, pf.spin_rate = _Holder(), cycle, spin
-    pf.sign, pf.spin_left, pf.spin_now, pf.flip_to = 1.0, 0.0, 0.0, None
+    pf.sign, pf._gen_sign, pf.spin_left, pf.spin_now, pf.flip_to = 1.0, 1.0, 0.0, 0.0, None
     pf._phase_seg, pf._phase0, pf._l0 = None, 0.0, 0.0
     seg = Segment(length, -1, d)
     pf.plans = [(0.0, Plan("test", True, None, 0.0, kappa, (seg,)))]
     quat, pos = kinematics.pose_from_coordinates([0, 0, 0, 0, 0, 0])
     pts = [pos[0].copy()]
     for k in range(round(length / step)):
-        for h, u, _ in pf.pieces(k * step, step, np.zeros(1)):
+        for h, u, _, _ in pf.pieces(k * step, step, np.zeros(1)):
             u = np.zeros(1) if u is None else u  # no plane control here
             quat, pos = kinematics.step(quat, pos, kappa, u, h)
         pts.append(pos[0].copy())
@@ -127,10 +127,11 @@ def test_a_full_duty_cycle_goes_straight():
 # ------------------------------------------------------------------ execution
 
 
-# Planners stop at a wall-clock budget; the tests give them one far beyond what they
-# need (~0.1 s) so that a loaded machine cannot change a result (the RRT and the SMR
+# Planners stop at a wall-clock budget; the tests give them one well beyond what they
+# need (~0.1 s; 2 s, split between the 1 mm goal and the tolerance) so that a loaded
+# machine cannot change a result (the RRT and the SMR
 # are deterministic for a seed once they finish).
-BUDGET = {"planning.time_budget": 10.0}
+BUDGET = {"planning.time_budget": 2.0}
 
 
 def _ideal(name, planner):
@@ -183,7 +184,7 @@ def test_replanning_under_the_scenario_uncertainty_reaches_the_target(tmp_path):
 
 def test_needlesim_plan_writes_its_files(tmp_path, capsys):
     out = tmp_path / "p"
-    budget = ["--set", "planning.time_budget=10"]
+    budget = ["--set", "planning.time_budget=2"]
     assert cli.main(["plan", "planar/target_behind", "--planner", "rrt", "--seed", "3",
                      "--out", str(out), "--no-recording", *budget]) == 0  # fmt: skip
     d = json.loads((out / "plan.json").read_text())
@@ -236,3 +237,19 @@ def test_a_bad_planar_scene_is_a_one_line_error(tmp_path, table, field):
     )
     with pytest.raises(needlesim.ScenarioError, match=r"planar.start: .*allowed: inside"):
         needlesim.load(f)
+
+
+@pytest.mark.parametrize("controller", ["kallem_cowan", "adaptive"])
+def test_flips_and_duty_cycles_in_the_loop_with_the_x_only_observer(controller):
+    # The paper's observer measures x only; a physical bevel flip negates its w3 (and
+    # the adaptive zeta3) in the new regulation frame. Noise-free, true kappa: the plan
+    # round the disc (flips included) is followed within 0.1 mm of the plane and the
+    # target is reached well inside its 3 mm tolerance.
+    s = needlesim.load("planar/target_behind", BUDGET, observer={"type": "high_gain",
+                       "eps": 0.005}, measurement={"type": "x", "noise": 0.0},
+                       controller={"type": controller})  # fmt: skip
+    r = needlesim.simulate(s)
+    directions = {sg.direction for _, p in r.plans for sg in p.segments}
+    assert directions == {-1, 1}  # the plans flip the bevel
+    assert r.summary.stopped_reason == "target_reached"
+    assert r.summary.target_error < 1e-3 and r.summary.max_abs[0] < 1e-4

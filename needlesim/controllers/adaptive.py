@@ -54,5 +54,10 @@ class AdaptiveController(KallemCowan):
         th_s_new = adaptive_step(regulation_frame(t, th_s), th_s, self.zeta, u, ap, h, active)
         self.th = np.abs(th_s_new)
 
+    def flip(self, mask) -> None:
+        """After a physical flip the regulation-frame state is the same but th_s changed
+        sign, so zeta3 (an estimate of th_s cos b sin g) changes sign."""
+        self.zeta[mask, 2] = -self.zeta[mask, 2]
+
     def record(self) -> np.ndarray:
         return self.zeta

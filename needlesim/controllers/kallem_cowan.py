@@ -55,8 +55,11 @@ class KallemCowan:
         return law(regulation_frame(t, th_s), th_s, p.gains, p.c_min, p.u_max)
 
     def pieces(self, l: float, h: float, u: np.ndarray) -> list:
-        """[(length m, u rad/m, spinning)]: u held over the whole step."""
-        return [(h, u, False)]
+        """[(length m, u rad/m, spinning, a bevel flip ends here)]: u held over the step."""
+        return [(h, u, False, False)]
+
+    def flip(self, mask) -> None:
+        """A bevel flip just completed on the runs of ``mask`` (nothing to do here)."""
 
     def advance(self, t, th_s, u, h, active, spin=False) -> None:
         pass

@@ -5,7 +5,9 @@ bevel direction and the duty cycle; the scenario's plane controller (Kallem-Cowa
 adaptive, or the law fed by the EKF) regulates the out-of-plane state about that
 bevel, every control step (1 mm by default in the planar scenarios). Every
 ``planning.replan_interval`` of insertion the planner plans again from the current
-estimate of the tip's planar pose and with the curvature the controller uses.
+estimate of the tip's planar pose and with the curvature the controller uses, except
+over the plan's last interval (its final approach, where a new plan could only be a
+detour); a failed replan is retried every step.
 
 The bevel, per plan segment:
 
@@ -52,6 +54,8 @@ def plan_within(problem: PlanarProblem, planner: str, seed: int, budget: float,
     from dataclasses import replace
 
     if goal_tolerance is not None and goal_tolerance < problem.tolerance:
+        # half the budget each, so one call stays within it
+        budget /= 2.0
         tight = plan_within(replace(problem, tolerance=goal_tolerance), planner, seed, budget)
         if tight.found:
             return tight
@@ -89,7 +93,9 @@ class PlanFollowing:
         self.spin_rate = cfg["spin_rate"]
         self.seed = int(seed)
         self.plans: list[tuple[float, object]] = []  # (l at which it starts, Plan)
+        self.attempts: list[tuple[float, bool, float]] = []  # (l, found, planning time s)
         self.sign = 1.0  # the bevel held: +1 gamma about 0, -1 about pi
+        self._gen_sign = 1.0  # the same, as far as the pieces generated so far go
         self.spin_left = 0.0  # rad still to spin of the spin in progress
         self.spin_now = 0.0  # its rate, rad/m
         self.flip_to = None  # the bevel sign a flip in progress ends in
@@ -107,14 +113,22 @@ class PlanFollowing:
         from dataclasses import replace
 
         prob = replace(self.problem, start=tuple(float(v) for v in start), kappa=float(kappa))
-        p = plan_within(prob, self.planner, self.seed + len(self.plans), self.budget,
+        p = plan_within(prob, self.planner, self.seed + len(self.attempts), self.budget,
                         self.goal_tolerance)  # fmt: skip
+        self.attempts.append((l, p.found, p.planning_time_s))
         if p.found or not self.plans:
             self.plans.append((l, p))
             self._l0 = l
 
     def _current(self):
         return self.plans[-1][1]
+
+    def _remaining(self, l: float) -> float:
+        """Length of the current plan still ahead at l (inf without a found plan)."""
+        p = self._current()
+        if not p.found:
+            return math.inf
+        return self._l0 + sum(sg.length for sg in p.segments) - l
 
     def _segment_at(self, l: float):
         """(segment, its start l, its end l, (plan, index)) of the current plan at
@@ -157,6 +171,8 @@ class PlanFollowing:
             return np.array([y, z, plan_now[2]])
         _, y0, z0, py0, pz0 = self._anchor
         chord_meas = math.atan2(y - y0, z - z0)
+        if not self._current().found:  # no plan: the needle went straight
+            return np.array([y, z, chord_meas])
         chord_plan = math.atan2(plan_now[0] - py0, plan_now[1] - pz0)
         return np.array([y, z, plan_now[2] + chord_meas - chord_plan])
 
@@ -165,7 +181,11 @@ class PlanFollowing:
         kappa = float(np.asarray(self.kappa_value(est.kappa_hat()))[0])
         if k == 0:
             self._plan_from(l, self.problem.start, kappa)
-        elif self.interval > 0 and l - self.plans[-1][0] >= self.interval - 1e-9:
+        elif (
+            self.interval > 0
+            and l - self.plans[-1][0] >= self.interval - 1e-9
+            and self._remaining(l) >= self.interval
+        ):  # the last interval of a plan is its final approach: no replan there
             self._plan_from(l, self._estimated_pose(l, m, est), kappa)
         else:
             return
@@ -191,7 +211,7 @@ class PlanFollowing:
         return self.base.record()
 
     def report(self) -> dict:
-        return {"plans": list(self.plans)}
+        return {"plans": list(self.plans), "plan_attempts": list(self.attempts)}
 
     def pieces(self, l: float, h: float, u: np.ndarray) -> list:
         """Split [l, l + h] where the bevel spins: a flip when the plan's direction
@@ -207,19 +227,23 @@ class PlanFollowing:
         while pos < end - _EPS:
             if self.spin_left > 0:  # finish the spin in progress
                 piece = min(end - pos, self.spin_left / self.spin_now)
-                out.append((piece, np.full(self.n, self.spin_now), True))
                 self.spin_left -= piece * self.spin_now
                 pos += piece
                 u_hold = None  # the law acts again on the state after the spin
-                if self.spin_left <= 1e-9 * self.spin_now:
+                done = self.spin_left <= 1e-9 * self.spin_now
+                flips = done and self.flip_to is not None
+                out.append((piece, np.full(self.n, self.spin_now), True, flips))
+                if done:
                     self.spin_left = 0.0
-                    if self.flip_to is not None:
-                        self.sign, self.flip_to = self.flip_to, None
+                    if flips:  # the loop calls flip() after this piece
+                        self._gen_sign, self.flip_to = self.flip_to, None
                     self._phase0 = pos if self._phase_seg is None else self._phase0
                 continue
             seg, seg_l0, seg_l1, ident = self._segment_at(pos)
-            if seg is None or not self._current().found or (
-                seg.duty_cycle >= 1.0 and not math.isfinite(seg_l1)
+            if (
+                seg is None
+                or not self._current().found
+                or (seg.duty_cycle >= 1.0 and not math.isfinite(seg_l1))
             ):
                 # No plan yet (or straight past the plan's end): go straight, spinning
                 # whole turns cycle by cycle, until a replan finds one.
@@ -229,7 +253,7 @@ class PlanFollowing:
             if ident != self._phase_seg:  # a new segment (or plan): cycles start here
                 self._phase_seg, self._phase0 = ident, pos
             want = -1.0 if seg.direction > 0 else 1.0
-            if want != self.sign:  # bevel flip: spin by pi, then hold the other bevel
+            if want != self._gen_sign:  # bevel flip: spin by pi, then hold the other bevel
                 self.spin_left, self.spin_now, self.flip_to = math.pi, self.spin_rate, want
                 self._phase_seg = None  # the cycles start after the flip
                 continue
@@ -247,6 +271,11 @@ class PlanFollowing:
             # than half a turn at spin_rate (turns = 0) is not made, d is quantised.
             if 0.0 < d < 1.0:
                 stop = min(stop, pos + self.cycle - c)
-            out.append((stop - pos, u_hold, False))
+            out.append((stop - pos, u_hold, False, False))
             pos = max(stop, pos + _EPS)
-        return out or [(h, u, False)]
+        return out or [(h, u, False, False)]
+
+    def flip(self, mask) -> None:
+        """A bevel flip just completed: hold the other bevel from now on."""
+        self.sign = -self.sign
+        self.base.flip(mask)

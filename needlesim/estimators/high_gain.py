@@ -76,13 +76,18 @@ class HighGainEstimator:
         return self._disc[key]
 
     def predict(self, u, h, active, spin=False) -> None:
-        """The exact ZOH over h with y and phi0 held. While the bevel spins whole turns
-        (or flips, with the frame) w3 returns to its value, so the nominal input phi0
-        is taken as 0 over a spinning piece."""
+        """The exact ZOH over h with y and phi0 held. While the bevel spins the spin's
+        share of phi0, th cos b cos g u, integrates to zero over whole turns (a flip's
+        pi is handled by :meth:`flip`), so over a spinning piece phi0 keeps only its
+        -th^2 sin b part."""
         Ad, by, bphi = self._discretisation(h)
         u = np.zeros(self.n) if spin else np.asarray(u, float)
-        th = np.zeros(self.n) if spin else self._th
-        _zoh_all(self.w, self.y, self._t, th, u, Ad, by, bphi, active)
+        _zoh_all(self.w, self.y, self._t, self._th, u, Ad, by, bphi, active)
+
+    def flip(self, mask) -> None:
+        """After a physical bevel flip (gamma -> gamma + pi, the law's th_s -> -th_s) the
+        state in the regulation frame is unchanged, so w3 = th_s cos b sin g changes sign."""
+        self.w[mask, 2] = -self.w[mask, 2]
 
     def pose(self):
         return None

@@ -171,7 +171,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
 def _summarise_all(active, l, x, beta, gamma, th, u, h, P: Params, M: Stats):
     for i in range(active.shape[0]):
         if active[i]:
-            core.summarise(i, l, x[i], beta[i], gamma[i], th[i], u[i], h, P.settle_x_tol[i],
+            core.summarise(i, l, x[i], beta[i], gamma[i], th[i], u[i], h[i], P.settle_x_tol[i],
                            P.settle_angle_tol[i], P.u_sat[i], M.max_abs, M.final,
                            M.last_bad_l, M.final_l, M.saturated, M.sumsq)  # fmt: skip
 
@@ -220,12 +220,6 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         for name, v in q.columns.items():
             extra[name][keep, k] = np.asarray(v, float)[record[keep]]
         h = lengths[k + 1] - l if k < K else 0.0
-        # The settle test and max |gamma| are about the bevel the controller holds
-        # (gamma - pi after a flip).
-        sign = ctrl.bevel_sign()
-        g_reg = ang[:, 2] if np.all(sign > 0) else np.where(sign > 0, ang[:, 2],
-                                                            wrap(ang[:, 2] - np.pi))  # fmt: skip
-        _summarise_all(active, l, pos[:, 0], ang[:, 1], g_reg, th, u, h, b.params, M)
         finite = np.isfinite(pos).all(1) & np.isfinite(ang).all(1) & np.isfinite(u)
         finite &= np.isfinite(th)
         for i in np.flatnonzero(active & ~finite):
@@ -237,15 +231,21 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
                 if reasons[i] == "completed":
                     reasons[i] = text
         stopping = active & np.array([r != "completed" for r in reasons])
+        # Row k is complete (recorded) and nothing has advanced yet: the one place a
+        # Ctrl-C in "stop" mode ends the runs, consistently.
+        if stop.raised:
+            for i in np.flatnonzero(active & ~stopping):
+                reasons[i] = "interrupted"
+            stopping = active.copy()
+        # The settle test and max |gamma| are about the bevel the controller holds
+        # (gamma - pi after a flip); a stopping run takes no next step (h = 0).
+        sign = ctrl.bevel_sign()
+        g_reg = ang[:, 2] if np.all(sign > 0) else np.where(sign > 0, ang[:, 2],
+                                                            wrap(ang[:, 2] - np.pi))  # fmt: skip
+        h_run = np.where(stopping, 0.0, h)
+        _summarise_all(active, l, pos[:, 0], ang[:, 1], g_reg, th, u, h_run, b.params, M)
         stop_index[stopping] = k
         active &= ~stopping
-        # Row k is complete (recorded and summarised) and nothing has advanced yet:
-        # the one place a Ctrl-C in "stop" mode ends the runs, consistently.
-        if stop.raised:
-            for i in np.flatnonzero(active):
-                reasons[i] = "interrupted"
-            stop_index[active] = k
-            active[:] = False
         done = k == K or not active.any()
         if (
             on_rows is not None
@@ -263,7 +263,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         # (a duty-cycled or flipping bevel spins over parts of the step; the estimator
         # and the controller advance piece by piece with the input applied).
         pieces = ctrl.pieces(l, h, u)
-        for j, (hp, up, spin) in enumerate(pieces):
+        for j, (hp, up, spin, flips) in enumerate(pieces):
             if up is None:  # the law again, on the estimate predicted to this point
                 up = ctrl.command(t, th_s)
             quat_new, pos_new = step(quat, pos, q.kappa, up, hp)
@@ -271,7 +271,11 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
             pos = np.where(active[:, None], pos_new, pos)
             est.predict(up, hp, active, spin)
             ctrl.advance(t, th_s, up, hp, active, spin)
+            if flips:  # the bevel now points the other way: the parts change frame
+                est.flip(active)
+                ctrl.flip(active)
             if j + 1 < len(pieces):
+                th = np.array(ctrl.kappa_value(est.kappa_hat()), float)
                 th_s = ctrl.bevel_sign() * th
                 t = est.estimate(th_s)
     return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,

@@ -152,30 +152,16 @@ def _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d
             for r in range(3):
                 rec[_C_W + r, slot, k] = w[r]
                 rec[_C_Z1 + r, slot, k] = zeta[r]
-        h = lengths[k + 1] - l if k < K else 0.0
-        core.summarise(
-            i,
-            l,
-            x,
-            beta,
-            gamma,
-            th,
-            u,
-            h,
-            P.settle_x_tol[i],
-            P.settle_angle_tol[i],
-            P.u_sat[i],
-            M.max_abs,
-            M.final,
-            M.last_bad_l,
-            M.final_l,
-            M.saturated,
-            M.sumsq,
-        )
         finite = (
             math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
             and math.isfinite(alpha) and math.isfinite(beta) and math.isfinite(gamma)
             and math.isfinite(u) and math.isfinite(th)
+        )  # fmt: skip
+        # h: the step this row's u drives (none on the last row or a stopping one)
+        h = lengths[k + 1] - l if (k < K and finite) else 0.0
+        core.summarise(
+            i, l, x, beta, gamma, th, u, h, P.settle_x_tol[i], P.settle_angle_tol[i],
+            P.u_sat[i], M.max_abs, M.final, M.last_bad_l, M.final_l, M.saturated, M.sumsq,
         )  # fmt: skip
         if not finite:
             non_finite[i] = True

@@ -49,8 +49,8 @@ class Summary:
     nan_free : the state stayed finite.
     stopped_reason : "completed", an event, "non_finite" or "interrupted".
     final_l : m, insertion length of the last row.
-    target_error : m, distance from the last tip position to the scene's target (NaN
-        without a target).
+    target_error : m, the tip's closest approach to the scene's target (NaN without
+        a target).
     min_clearance : m, smallest tip-to-obstacle distance over the run (inf without
         obstacles, NaN without a scene).
     """
@@ -108,6 +108,7 @@ class Result:
     frames: list = field(default_factory=list)
     path: np.ndarray | None = None  # (M, 3) inserted tip path of a scene run, m
     plans: list = field(default_factory=list)  # planar runs: [(l at which it starts, Plan)]
+    plan_attempts: list = field(default_factory=list)  # [(l, found, planning time s)]
 
     @property
     def units(self) -> dict[str, str]:
