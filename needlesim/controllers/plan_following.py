@@ -59,22 +59,10 @@ def plan_within(problem: PlanarProblem, planner: str, seed: int, budget: float,
         tight = plan_within(replace(problem, tolerance=goal_tolerance), planner, seed, budget)
         if tight.found:
             return tight
-    opts = {}
-    try:
-        if "time_budget" in _planner_options(planner):
-            opts["time_budget"] = budget
-    except ImportError:  # e.g. the optional ompl: planning.plan says so in one line
-        pass
+    from ..planning import option_names
+
+    opts = {"time_budget": budget} if "time_budget" in option_names(planner) else {}
     return plan(problem, planner, seed=seed, **opts)
-
-
-def _planner_options(name: str) -> list[str]:
-    import importlib
-    import inspect
-
-    mod = {"rrt": "rrt", "smr": "smr", "ompl": "ompl_planner"}[name]
-    fn = getattr(importlib.import_module(f"needlesim.planning.{mod}"), f"plan_{name}")
-    return list(inspect.signature(fn).parameters)
 
 
 class PlanFollowing:

@@ -40,7 +40,8 @@ def _ompl(problem, seed, **options):
 PLANNERS = {"rrt": _rrt, "smr": _smr, "ompl": _ompl}
 
 
-def _option_names(name: str) -> list[str]:
+def option_names(name: str) -> list[str]:
+    """The options a planner takes (its keyword arguments besides problem and seed)."""
     if name == "rrt":
         from needlesim.planning.rrt import plan_rrt as fn
     elif name == "smr":
@@ -59,7 +60,7 @@ def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options)
     """
     if planner not in PLANNERS:
         raise NeedlesimError(f"got {planner!r}; allowed: {', '.join(PLANNERS)}", field="planner")
-    allowed = _option_names(planner)
+    allowed = option_names(planner)
     for k in options:
         if k not in allowed:
             raise NeedlesimError(

@@ -40,7 +40,7 @@ class Segment:
 
     def curvature(self, kappa: float) -> float:
         """Signed curvature direction * kappa * (1 - duty_cycle) (1/m)."""
-        return float(self.direction) * float(kappa) * (1.0 - float(self.duty_cycle))
+        return float(geo.segment_curvature(self.direction, self.duty_cycle, kappa))
 
     def to_dict(self) -> dict:
         return {
