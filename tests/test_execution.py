@@ -82,7 +82,7 @@ def _duty_path(d: float, kappa=20.0, length=0.05, step=1e-3, cycle=2e-3, spin=25
     pf = PlanFollowing.__new__(PlanFollowing)
     pf.base, pf.cycle, pf.spin_rate = _Holder(), cycle, spin
     pf.sign, pf._gen_sign, pf.spin_left, pf.spin_now, pf.flip_to = 1.0, 1.0, 0.0, 0.0, None
-    pf._phase_seg, pf._phase0, pf._l0 = None, 0.0, 0.0
+    pf._phase_seg, pf._phase0, pf._l0, pf._off_plane = None, 0.0, 0.0, False
     seg = Segment(length, -1, d)
     pf.plans = [(0.0, Plan("test", True, None, 0.0, kappa, (seg,)))]
     quat, pos = kinematics.pose_from_coordinates([0, 0, 0, 0, 0, 0])

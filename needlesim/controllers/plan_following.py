@@ -42,6 +42,8 @@ from ..planning import PlanarProblem, plan
 from ..planning.geometry import arc_end
 
 TWO_PI = 2.0 * math.pi
+#: (|x| m, |beta| rad) beyond which duty-cycle spins wait (see PlanFollowing.begin).
+OFF_PLANE = (1e-3, 0.03)
 _EPS = 1e-12
 
 
@@ -88,6 +90,7 @@ class PlanFollowing:
         self.spin_now = 0.0  # its rate, rad/m
         self.flip_to = None  # the bevel sign a flip in progress ends in
         self._phase_seg = None  # (plan, segment) whose duty cycles run
+        self._off_plane = False  # the estimate is off the plane: hold, do not spin
         self._phase0 = 0.0  # insertion length at which they started
         self._l0 = 0.0  # insertion length at which the current plan starts
         self._anchor = None  # (l, measured y, z, planned y, z) at the last (re)plan
@@ -166,6 +169,13 @@ class PlanFollowing:
 
     # ---- the controller interface ------------------------------------------------
     def begin(self, k, l, m, est) -> None:
+        # Out-of-plane error first: while the estimate is off the plane by more than
+        # OFF_PLANE (x m, beta rad), duty-cycle spins are not started, so the plane
+        # controller has the needle's full bending to bring it back; replanning absorbs
+        # the in-plane difference.
+        t = est.estimate(self.bevel_sign() * self.kappa_value(est.kappa_hat()))
+        x_hat, sin_b = float(t[0, 0]), float(t[0, 1])
+        self._off_plane = abs(x_hat) > OFF_PLANE[0] or abs(sin_b) > math.sin(OFF_PLANE[1])
         kappa = float(np.asarray(self.kappa_value(est.kappa_hat()))[0])
         if k == 0:
             self._plan_from(l, self.problem.start, kappa)
@@ -252,7 +262,7 @@ class PlanFollowing:
             c = (pos - self._phase0) % self.cycle if d < 1.0 else 0.0
             if self.cycle - c < 1e-12:  # on a cycle boundary, up to rounding
                 c = 0.0
-            if turns >= 1 and c < 1e-12 and pos + spin_len <= seg_l1 + 1e-9:
+            if turns >= 1 and c < 1e-12 and pos + spin_len <= seg_l1 + 1e-9 and not self._off_plane:
                 self.spin_left, self.spin_now = TWO_PI * turns, TWO_PI * turns / spin_len
                 continue
             # hold until the next cycle starts (or the segment ends): a spin shorter
