@@ -40,10 +40,14 @@ import numpy as np
 
 from ..planning import PlanarProblem, plan
 from ..planning.geometry import arc_end
+from ..planning.plan import PATH_SPACING
 
 TWO_PI = 2.0 * math.pi
 #: (|x| m, |beta| rad) beyond which duty-cycle spins wait (see PlanFollowing.begin).
 OFF_PLANE = (1e-3, 0.03)
+#: Clearance beyond the margin (m) the plan must keep over the next replan interval for
+#: the out-of-plane rule to apply.
+CLEAR_AHEAD = 5e-3
 _EPS = 1e-12
 
 
@@ -114,6 +118,18 @@ class PlanFollowing:
     def _current(self):
         return self.plans[-1][1]
 
+    def _clear_ahead(self, l: float) -> float:
+        """Smallest obstacle clearance beyond the margin of the current plan's path over
+        the next replan interval (inf without a found plan)."""
+        p = self._current()
+        if not p.found or not len(p.path):
+            return math.inf
+        s = np.arange(len(p.path)) * PATH_SPACING + self._l0  # the path's l, 0.5 mm apart
+        ahead = (s >= l - 1e-9) & (s <= l + max(self.interval, 0.01))
+        if not ahead.any():
+            return math.inf
+        return float(np.min(self.problem.clearance(p.path[ahead]))) - self.problem.margin
+
     def _remaining(self, l: float) -> float:
         """Length of the current plan still ahead at l (inf without a found plan)."""
         p = self._current()
@@ -175,8 +191,11 @@ class PlanFollowing:
         # the in-plane difference.
         t = est.estimate(self.bevel_sign() * self.kappa_value(est.kappa_hat()))
         x_hat, sin_b = float(t[0, 0]), float(t[0, 1])
-        self._off_plane = abs(x_hat) > OFF_PLANE[0] or abs(sin_b) > math.sin(OFF_PLANE[1])
+        off = abs(x_hat) > OFF_PLANE[0] or abs(sin_b) > math.sin(OFF_PLANE[1])
         kappa = float(np.asarray(self.kappa_value(est.kappa_hat()))[0])
+        # ... but only where the plan ahead is clear of obstacles by CLEAR_AHEAD more than
+        # the margin: near an obstacle the plan's in-plane curvature matters more.
+        self._off_plane = off and self.plans and self._clear_ahead(l) > CLEAR_AHEAD
         if k == 0:
             self._plan_from(l, self.problem.start, kappa)
         elif (
@@ -262,7 +281,8 @@ class PlanFollowing:
             c = (pos - self._phase0) % self.cycle if d < 1.0 else 0.0
             if self.cycle - c < 1e-12:  # on a cycle boundary, up to rounding
                 c = 0.0
-            if turns >= 1 and c < 1e-12 and pos + spin_len <= seg_l1 + 1e-9 and not self._off_plane:
+            waits = self._off_plane and d < 1.0  # a straight segment spins regardless
+            if turns >= 1 and c < 1e-12 and pos + spin_len <= seg_l1 + 1e-9 and not waits:
                 self.spin_left, self.spin_now = TWO_PI * turns, TWO_PI * turns / spin_len
                 continue
             # hold until the next cycle starts (or the segment ends): a spin shorter
