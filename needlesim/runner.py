@@ -17,7 +17,8 @@ import numpy as np
 
 from .errors import NeedlesimError
 from .loop.result import Result
-from .simulation import environment_for, simulate
+from .scene_loop import environment_for
+from .simulation import simulate
 
 
 def prepare_out(out: Path, field: str = "--out") -> Path:

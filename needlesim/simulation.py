@@ -15,7 +15,7 @@ import numpy as np
 
 from . import controllers, estimators
 from .errors import NeedlesimError
-from .loop.batch import Batch, group
+from .loop.batch import Batch, group, runs_alone
 from .loop.columns import COLUMNS
 from .loop.drivers import Output, RowsCallback, StopFlag, run_kernel, run_steps
 from .loop.environment import Homogeneous
@@ -25,11 +25,11 @@ from .scenario import Scenario
 ENGINES = ("auto", "kernel", "steps")
 
 
-def environment_for(scenario, steps: int):
-    """The environment a scenario names: its MuJoCo scene, or None (homogeneous)."""
-    from .scene_loop import environment_for as scene_env
+def _environment_for(scenario, steps: int):
+    """The scenario's MuJoCo scene environment, or None (homogeneous tissue)."""
+    from .scene_loop import environment_for
 
-    return scene_env(scenario, steps)
+    return environment_for(scenario, steps)
 
 
 def engines_for(scenario) -> list[str]:
@@ -37,8 +37,7 @@ def engines_for(scenario) -> list[str]:
     no observer, no latency), "steps" (the sampled mode)."""
     b = Batch.from_scenarios([scenario])
     out = []
-    python_env = scenario["scene"]["model"] or scenario["planar"]
-    if _compiled(b, _PYTHON_ENV if python_env else None):
+    if _compiled(b, _PYTHON_ENV if runs_alone(scenario) else None):
         out.append("kernel")
     if b.mode == "sampled":
         out.append("steps")
@@ -117,7 +116,7 @@ def simulate(
             b = Batch.from_scenarios([scens[i] for i in members])
             rec_idx = [j for j, i in enumerate(members) if i in keep]
             rows_cb = on_rows if members[0] == 0 else None
-            env = environment or environment_for(b.scenarios[0], b.steps)
+            env = environment or _environment_for(b.scenarios[0], b.steps)
             try:
                 res = _run_batch(b, env, rec_idx, rows_cb, chunk, engine, threads, stop)
             finally:

@@ -49,10 +49,15 @@ def assert_same(a: needlesim.Result, b: needlesim.Result, rtol=0.0, atol=0.0):
     da, db = a.summary.to_dict(), b.summary.to_dict()
     assert da.keys() == db.keys()
     for k in da:
-        if isinstance(da[k], float):
-            np.testing.assert_allclose(da[k], db[k], rtol=rtol, atol=atol, err_msg=k)
-        else:
-            assert da[k] == db[k] or rtol or atol, k
+        va, vb = da[k], db[k]
+        if isinstance(va, dict):  # max_abs, final_abs, rms: floats by state
+            assert va.keys() == vb.keys(), k
+            for j in va:
+                np.testing.assert_allclose(va[j], vb[j], rtol=rtol, atol=atol, err_msg=k)
+        elif isinstance(va, float):
+            np.testing.assert_allclose(va, vb, rtol=rtol, atol=atol, err_msg=k)
+        else:  # strings, flags, events, None: equal whatever the tolerance
+            assert va == vb, k
 
 
 CASES = [

@@ -273,10 +273,14 @@ class EKFEstimator:
         of a step, so a spinning piece is split into sub-steps of at most
         SPIN_SUBSTEP rad of roll (the mean is exact either way)."""
         u = np.broadcast_to(np.asarray(u, float), (self.s.shape[0],))
-        n_sub = max(1, int(np.ceil(np.max(np.abs(u)) * h / SPIN_SUBSTEP))) if spin else 1
-        for _ in range(n_sub):
-            s, P = self.ekf.predict(self.s, self.P, u, h / n_sub)
-            self._keep(active, s, P)
+        n_sub = np.ones(u.shape[0], int)
+        if spin:  # per run, so that a run's numbers never depend on its batch
+            n_sub = np.maximum(1, np.ceil(np.abs(u) * h / SPIN_SUBSTEP).astype(int))
+        for n in np.unique(n_sub):
+            runs = active & (n_sub == n)
+            for _ in range(int(n)):
+                s, P = self.ekf.predict(self.s, self.P, u, h / n)
+                self._keep(runs, s, P)
 
     def flip(self, mask) -> None:
         """A bevel flip: nothing to do (the estimate is of the true roll)."""

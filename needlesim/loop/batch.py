@@ -80,13 +80,22 @@ STRUCTURE_FIELDS = (
 )
 
 
+def runs_alone(s) -> bool:
+    """A scene or planar scenario runs in a batch of its own (see :func:`structure`)."""
+    return bool(s["scene"]["model"] or s["planar"])
+
+
+def _column(scenarios, dotted: str) -> np.ndarray:
+    return np.array([s.get_field(dotted) for s in scenarios], dtype=float)
+
+
 def structure(s, index: int = 0) -> tuple:
     """What runs of one batch must share. A scene or planar scenario runs in a batch of
     its own (``index`` tells runs apart): its environment and planner are Python code
     queried per run, so batching buys nothing, and each run keeps its own imaging noise
     stream."""
     key = tuple(s.get_field(f) for f in STRUCTURE_FIELDS) + (control_step(s), latency_steps(s))
-    return key + (("alone", index),) if (s["scene"]["model"] or s["planar"]) else key
+    return key + (("alone", index),) if runs_alone(s) else key
 
 
 def group(scenarios: Sequence) -> list[list[int]]:
@@ -138,7 +147,7 @@ class Batch:
 
     def col(self, dotted: str) -> np.ndarray:
         """One numeric field of every run, (N,) or (N, 3) for list fields."""
-        return np.array([s.get_field(dotted) for s in self.scenarios], dtype=float)
+        return _column(self.scenarios, dotted)
 
     @classmethod
     def from_scenarios(cls, scenarios: Sequence) -> Batch:
@@ -146,7 +155,7 @@ class Batch:
         s0 = scenarios[0]
         key0 = structure(s0)
         for i, s in enumerate(scenarios[1:], 1):
-            if structure(s, i if (s["scene"]["model"] or s["planar"]) else 0) != key0:
+            if structure(s, i if runs_alone(s) else 0) != key0:
                 diff = [f for f in STRUCTURE_FIELDS if s.get_field(f) != s0.get_field(f)]
                 what = ", ".join(diff) or "the control step, latency steps or scene"
                 raise ScenarioError(
@@ -157,7 +166,7 @@ class Batch:
                 )
 
         def col(dotted):
-            return np.array([s.get_field(dotted) for s in scenarios], dtype=float)
+            return _column(scenarios, dotted)
 
         dl = control_step(s0)
         q0 = np.column_stack(
