@@ -330,6 +330,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
         ),
+        "duty_cycling": _c(
+            "spin",
+            "How a duty cycle d is made: 'spin' (Minhas et al. 2007: each cycle spins whole "
+            "turns for a fraction d of it and holds the bevel for the rest) or 'flip' (each "
+            "cycle holds the plan's bevel for a fraction 1 - d/2 and the other bevel for d/2, "
+            "with a bevel flip between: the plane controller acts throughout). Either gives "
+            "an effective curvature of about kappa (1 - d).",
+            "spin",
+            "flip",
+        ),
         "spin_rate": _f(
             25133.0,
             "Duty-cycled insertion and bevel flips: spin rate while spinning, rad/m (4 turns "

@@ -76,23 +76,26 @@ class _Holder:
     n = 1
 
 
-def _duty_path(d: float, kappa=20.0, length=0.05, step=1e-3, cycle=2e-3, spin=25133.0):
+def _duty_path(d: float, mode="spin", kappa=20.0, length=0.05, step=1e-3, cycle=2e-3,
+               spin=25133.0):  # fmt: skip
     """The 6-DOF plant driven by the plan-following controller's pieces for one
     segment of duty cycle d, u = 0 while holding (no plane control): the tip's path."""
-    pf = PlanFollowing.__new__(PlanFollowing)
-    pf.base, pf.cycle, pf.spin_rate = _Holder(), cycle, spin
-    pf.sign, pf._gen_sign, pf.spin_left, pf.spin_now, pf.flip_to = 1.0, 1.0, 0.0, 0.0, None
-    pf._phase_seg, pf._phase0, pf._l0, pf._off_plane = None, 0.0, 0.0, False
+    cfg = {"planner": "rrt", "replan_interval": 0.0, "time_budget": 1.0,
+           "goal_tolerance": 1e-3, "cycle_length": cycle, "spin_rate": spin,
+           "duty_cycling": mode}  # fmt: skip
+    pf = PlanFollowing(_Holder(), None, cfg, 0)
     seg = Segment(length, -1, d)
     pf.plans = [(0.0, Plan("test", True, None, 0.0, kappa, (seg,)))]
     quat, pos = kinematics.pose_from_coordinates([0, 0, 0, 0, 0, 0])
     pts = [pos[0].copy()]
+    flips = 0
     for k in range(round(length / step)):
-        for h, u, _, _ in pf.pieces(k * step, step, np.zeros(1)):
+        for h, u, _, flip in pf.pieces(k * step, step, np.zeros(1)):
             u = np.zeros(1) if u is None else u  # no plane control here
             quat, pos = kinematics.step(quat, pos, kappa, u, h)
+            flips += flip
         pts.append(pos[0].copy())
-    return np.array(pts)
+    return np.array(pts), flips
 
 
 def _fitted_curvature(p: np.ndarray) -> float:
@@ -104,22 +107,27 @@ def _fitted_curvature(p: np.ndarray) -> float:
     return 1.0 / r
 
 
+@pytest.mark.parametrize("mode", ["spin", "flip"])
 @pytest.mark.parametrize("d", [0.0, 0.25, 0.5, 0.75])
-def test_duty_cycle_gives_the_effective_curvature_over_50_mm(d):
-    # The spin itself is simulated (a real helix each cycle); over 50 mm the path's
-    # curvature is within 5 % of kappa (1 - d), the issue's bound (the discrete spins
-    # make it an average, not an identity).
-    p = _duty_path(d)
+def test_duty_cycle_gives_the_effective_curvature_over_50_mm(d, mode):
+    # The spin itself is simulated (a real helix each cycle, or the bevel flips'
+    # half turns); over 50 mm the path's curvature is within 5 % of kappa (1 - d), the
+    # issue's bound (the discrete spins make it an average, not an identity).
+    p, flips = _duty_path(d, mode)
     want = 20.0 * (1 - d)
     assert _fitted_curvature(p) == pytest.approx(want, rel=0.05)
     # It stays near the plane: the spin's wiggle out of it is small (< 0.2 mm).
     assert np.abs(p[:, 0]).max() < 2e-4
     if d > 0:  # and the wiggle is there: the spin is simulated, not averaged away
         assert np.abs(p[:, 0]).max() > 1e-7
+    # 'flip' flips twice a cycle (2 mm, longer for small d: 25 cycles at most); 'spin'
+    # never flips
+    assert (flips > 0 and flips % 2 == 0 and flips <= 50) if mode == "flip" and d else not flips
 
 
-def test_a_full_duty_cycle_goes_straight():
-    p = _duty_path(1.0)
+@pytest.mark.parametrize("mode", ["spin", "flip"])
+def test_a_full_duty_cycle_goes_straight(mode):
+    p, _ = _duty_path(1.0, mode)
     heading = math.atan2(p[-1, 1] - p[0, 1], p[-1, 2] - p[0, 2])
     assert abs(heading) < 0.01 and abs(p[-1, 2] - 0.05) < 1e-4
 

@@ -9,7 +9,8 @@ zeta at W(p_hat(0), th(0)), so e(0) = 0.
 
 About the flipped bevel (signed curvature th_s < 0, see kallem_cowan.py) the same law
 runs in the flipped frame on th_s with the bounds [-kappa_max, -kappa_min]; W, and so
-zeta, take the same values in both frames. While the bevel spins (duty cycling, a
+zeta, take the same values in both frames, and a bevel flip (which mirrors the roll,
+keeping the out-of-plane bending) leaves them unchanged. While the bevel spins (duty cycling, a
 flip) the adaptation is held: its model assumes the law's own input.
 """
 
@@ -53,11 +54,6 @@ class AdaptiveController(KallemCowan):
             )
         th_s_new = adaptive_step(regulation_frame(t, th_s), th_s, self.zeta, u, ap, h, active)
         self.th = np.abs(th_s_new)
-
-    def flip(self, mask) -> None:
-        """After a physical flip the regulation-frame state is the same but th_s changed
-        sign, so zeta3 (an estimate of th_s cos b sin g) changes sign."""
-        self.zeta[mask, 2] = -self.zeta[mask, 2]
 
     def record(self) -> np.ndarray:
         return self.zeta

@@ -38,6 +38,7 @@ import math
 
 import numpy as np
 
+from ..control import regulation_frame
 from ..planning import PlanarProblem, plan
 from ..planning.geometry import arc_end
 from ..planning.plan import PATH_SPACING
@@ -85,6 +86,7 @@ class PlanFollowing:
         self.goal_tolerance = cfg["goal_tolerance"]
         self.cycle = cfg["cycle_length"]
         self.spin_rate = cfg["spin_rate"]
+        self.flipping = cfg["duty_cycling"] == "flip"
         self.seed = int(seed)
         self.plans: list[tuple[float, object]] = []  # (l at which it starts, Plan)
         self.attempts: list[tuple[float, bool, float]] = []  # (l, found, planning time s)
@@ -98,6 +100,8 @@ class PlanFollowing:
         self._phase0 = 0.0  # insertion length at which they started
         self._l0 = 0.0  # insertion length at which the current plan starts
         self._anchor = None  # (l, measured y, z, planned y, z) at the last (re)plan
+        self._cyc = None  # 'flip' duty cycling: the cycle in progress (see _flip_cycle)
+        self._g = 0.0  # the estimated roll about the held bevel, predicted along the step
 
     @property
     def n(self) -> int:
@@ -191,6 +195,8 @@ class PlanFollowing:
         # the in-plane difference.
         t = est.estimate(self.bevel_sign() * self.kappa_value(est.kappa_hat()))
         x_hat, sin_b = float(t[0, 0]), float(t[0, 1])
+        r = regulation_frame(t, self.bevel_sign())
+        self._g = math.atan2(float(r[0, 3]), float(r[0, 4]))
         off = abs(x_hat) > OFF_PLANE[0] or abs(sin_b) > math.sin(OFF_PLANE[1])
         kappa = float(np.asarray(self.kappa_value(est.kappa_hat()))[0])
         # ... but only where the plan ahead is clear of obstacles by CLEAR_AHEAD more than
@@ -243,38 +249,53 @@ class PlanFollowing:
         u_hold = u
         while pos < end - _EPS:
             if self.spin_left > 0:  # finish the spin in progress
-                piece = min(end - pos, self.spin_left / self.spin_now)
-                self.spin_left -= piece * self.spin_now
+                rate = abs(self.spin_now)
+                piece = min(end - pos, self.spin_left / rate)
+                self.spin_left -= piece * rate
                 pos += piece
                 u_hold = None  # the law acts again on the state after the spin
-                done = self.spin_left <= 1e-9 * self.spin_now
+                done = self.spin_left <= 1e-9 * rate
                 flips = done and self.flip_to is not None
                 out.append((piece, np.full(self.n, self.spin_now), True, flips))
                 if done:
                     self.spin_left = 0.0
                     if flips:  # the loop calls flip() after this piece
                         self._gen_sign, self.flip_to = self.flip_to, None
+                        self._g = -self._g  # mirrored about the out-of-plane direction
                     self._phase0 = pos if self._phase_seg is None else self._phase0
                 continue
             seg, seg_l0, seg_l1, ident = self._segment_at(pos)
-            if (
-                seg is None
-                or not self._current().found
-                or (seg.duty_cycle >= 1.0 and not math.isfinite(seg_l1))
+            no_plan = seg is None or not self._current().found
+            if self.flipping and no_plan:  # straight until a plan: alternate the bevels
+                want, d, seg_l1 = self._gen_sign, 1.0, math.inf
+                if ident != self._phase_seg:
+                    self._phase_seg, self._cyc = ident, None
+            elif not self.flipping and (
+                no_plan or (seg.duty_cycle >= 1.0 and not math.isfinite(seg_l1))
             ):
                 # No plan yet (or straight past the plan's end): go straight, spinning
                 # whole turns cycle by cycle, until a replan finds one.
                 turns = max(1, round(self.spin_rate * self.cycle / TWO_PI))
                 self.spin_left, self.spin_now = TWO_PI * turns, TWO_PI * turns / self.cycle
                 continue
-            if ident != self._phase_seg:  # a new segment (or plan): cycles start here
-                self._phase_seg, self._phase0 = ident, pos
-            want = -1.0 if seg.direction > 0 else 1.0
-            if want != self._gen_sign:  # bevel flip: spin by pi, then hold the other bevel
-                self.spin_left, self.spin_now, self.flip_to = math.pi, self.spin_rate, want
+            else:
+                if ident != self._phase_seg:  # a new segment (or plan): cycles start here
+                    self._phase_seg, self._phase0, self._cyc = ident, pos, None
+                want, d = self._want(seg), float(seg.duty_cycle)
+            if self.flipping and self._cyc is not None:  # a flip cycle in progress
+                stop = self._flip_cycle(pos, end, want)
+                if stop is not None:
+                    pos, u_hold = self._hold(out, pos, stop, u_hold)
+                continue
+            if want != self._gen_sign:  # a bevel flip, then hold the other bevel
+                self._start_flip(want)
                 self._phase_seg = None  # the cycles start after the flip
                 continue
-            d = float(seg.duty_cycle)
+            if self.flipping:
+                self._cyc = self._flip_layout(d, pos, seg_l1 - pos)
+                if self._cyc is None:  # d too small to flip for: hold (d quantised)
+                    pos, u_hold = self._hold(out, pos, min(end, seg_l1), u_hold)
+                continue
             stop = min(end, seg_l1)
             spin_len = (seg_l1 - pos if d >= 1.0 else d * self.cycle) if d > 0 else 0.0
             turns = round(self.spin_rate * spin_len / TWO_PI) if math.isfinite(spin_len) else 0
@@ -289,9 +310,75 @@ class PlanFollowing:
             # than half a turn at spin_rate (turns = 0) is not made, d is quantised.
             if 0.0 < d < 1.0:
                 stop = min(stop, pos + self.cycle - c)
-            out.append((stop - pos, u_hold, False, False))
-            pos = max(stop, pos + _EPS)
+            pos, u_hold = self._hold(out, pos, stop, u_hold)
         return out or [(h, u, False, False)]
+
+    def _hold(self, out: list, pos: float, stop: float, u_hold):
+        """Append a held piece [pos, stop] (the roll predicted along it where its u is
+        known); the new position and the u of a later held piece (the same)."""
+        out.append((stop - pos, u_hold, False, False))
+        if u_hold is not None:
+            self._g += float(u_hold[0]) * (stop - pos)
+        return max(stop, pos + _EPS), u_hold
+
+    def _start_flip(self, to: float) -> None:
+        """A bevel flip that mirrors the roll about the out-of-plane direction: from the
+        estimated roll g about the held bevel to pi - g (about the new bevel, -g),
+        turning by pi - 2|g| through +-pi/2 on g's side. The in-plane bending reverses
+        and the out-of-plane bending (kappa cos b sin g, the plane controller's w3) is
+        the same before, during and after it, so the flip does not disturb the plane
+        controller. A turn by exactly pi would reverse that too (w3 -> -w3 at every
+        flip: with flips every cycle the controller would never build up its
+        correction). |g| is taken at most pi/4."""
+        g = min(abs(self._g), math.pi / 4)
+        side = 1.0 if self._g >= 0 else -1.0
+        self.spin_left = math.pi - 2.0 * g
+        self.spin_now, self.flip_to = side * self.spin_rate, to
+
+    @staticmethod
+    def _want(seg) -> float:
+        """The bevel sign a segment holds: direction +1 (heading increasing) is gamma
+        about pi (sign -1), direction -1 gamma about 0 (sign +1)."""
+        return -1.0 if seg.direction > 0 else 1.0
+
+    def _flip_layout(self, d: float, l: float, room: float):
+        """'flip' duty cycling: the cycle starting at l (room m of segment left): hold the plan's bevel
+        over a, flip, hold the other bevel over b, flip back. A flip bends out of the
+        plane, not in it (its in-plane bending, cos g over [g, pi - g], averages to
+        zero), so a - b = L (1 - d) and a + b = L - 2 f (f = pi / spin_rate, a flip's
+        length at most) give kappa (1 - d) over the cycle's length L. L is the cycle
+        length, longer where d is small (so that b >= f), the whole rest of the segment
+        where less than two cycles are left; None (hold) where b would be shorter
+        than f."""
+        f = math.pi / self.spin_rate
+        if d <= 0.0:
+            return None
+        L = max(self.cycle, 4.0 * f / d)
+        if room < 2.0 * L:
+            L = room
+        b = (L * d - 2.0 * f) / 2.0
+        if b < f - 1e-12:
+            return None
+        return {"a_end": l + L - 2.0 * f - b, "b": b, "b_end": None}
+
+    def _flip_cycle(self, pos: float, end: float, want: float):
+        """Advance the flip cycle in progress at pos: the end of a hold to append, or
+        None when a flip was started or the cycle is over (the caller goes on)."""
+        c = self._cyc
+        if self._gen_sign == want:
+            if c["b_end"] is not None:  # back on the plan's bevel: the cycle is over
+                self._cyc = None
+                return None
+            if pos < c["a_end"] - 1e-12:
+                return min(end, c["a_end"])
+            self._start_flip(-want)
+            return None
+        if c["b_end"] is None:  # the first flip is done: hold the other bevel over b
+            c["b_end"] = pos + c["b"]
+        if pos < c["b_end"] - 1e-12:
+            return min(end, c["b_end"])
+        self._start_flip(want)
+        return None
 
     def flip(self, mask) -> None:
         """A bevel flip just completed: hold the other bevel from now on."""

@@ -282,9 +282,6 @@ class EKFEstimator:
                 s, P = self.ekf.predict(self.s, self.P, u, h / n)
                 self._keep(runs, s, P)
 
-    def flip(self, mask) -> None:
-        """A bevel flip: nothing to do (the estimate is of the true roll)."""
-
     def pose(self) -> np.ndarray:
         """(N, 6) estimated (x, y, z, alpha, beta, gamma)."""
         return self.s[:, :6].copy()

@@ -77,17 +77,15 @@ class HighGainEstimator:
 
     def predict(self, u, h, active, spin=False) -> None:
         """The exact ZOH over h with y and phi0 held. While the bevel spins the spin's
-        share of phi0, th cos b cos g u, integrates to zero over whole turns (a flip's
-        pi is handled by :meth:`flip`), so over a spinning piece phi0 keeps only its
-        -th^2 sin b part."""
+        share of phi0, th cos b cos g u, integrates to th cos b (sin g_end - sin g_start):
+        zero over whole turns and over a bevel flip, which mirrors g to pi - g
+        (:meth:`needlesim.controllers.plan_following.PlanFollowing._start_flip`); so over
+        a spinning piece phi0 keeps only its -th^2 sin b part. A flip leaves w unchanged
+        in the new regulation frame too (th_s -> -th_s, g - pi -> -g): w3 is the
+        out-of-plane bending, which the mirror keeps."""
         Ad, by, bphi = self._discretisation(h)
         u = np.zeros(self.n) if spin else np.asarray(u, float)
         _zoh_all(self.w, self.y, self._t, self._th, u, Ad, by, bphi, active)
-
-    def flip(self, mask) -> None:
-        """After a physical bevel flip (gamma -> gamma + pi, the law's th_s -> -th_s) the
-        state in the regulation frame is unchanged, so w3 = th_s cos b sin g changes sign."""
-        self.w[mask, 2] = -self.w[mask, 2]
 
     def pose(self):
         return None

@@ -36,9 +36,6 @@ class FullStateEstimator:
     def predict(self, u, h, active, spin=False) -> None:
         pass
 
-    def flip(self, mask) -> None:
-        """A bevel flip: nothing to do (the estimate is of the true roll)."""
-
     def pose(self):
         return None
 

@@ -271,8 +271,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
             pos = np.where(active[:, None], pos_new, pos)
             est.predict(up, hp, active, spin)
             ctrl.advance(t, th_s, up, hp, active, spin)
-            if flips:  # the bevel now points the other way: the parts change frame
-                est.flip(active)
+            if flips:  # the bevel now points the other way: the regulation frame changes
                 ctrl.flip(active)
             if j + 1 < len(pieces):
                 th = np.array(ctrl.kappa_value(est.kappa_hat()), float)
