@@ -342,14 +342,14 @@ class PlanFollowing:
         return -1.0 if seg.direction > 0 else 1.0
 
     def _flip_layout(self, d: float, l: float, room: float):
-        """'flip' duty cycling: the cycle starting at l (room m of segment left): hold the plan's bevel
-        over a, flip, hold the other bevel over b, flip back. A flip bends out of the
-        plane, not in it (its in-plane bending, cos g over [g, pi - g], averages to
-        zero), so a - b = L (1 - d) and a + b = L - 2 f (f = pi / spin_rate, a flip's
-        length at most) give kappa (1 - d) over the cycle's length L. L is the cycle
-        length, longer where d is small (so that b >= f), the whole rest of the segment
-        where less than two cycles are left; None (hold) where b would be shorter
-        than f."""
+        """'flip' duty cycling: the cycle starting at l (room: m of segment left), as
+        a dict. Hold the plan's bevel over a, flip, hold the other bevel over b, flip
+        back. A flip bends out of the plane, not in it (its in-plane bending, cos g
+        over [g, pi - g], averages to zero), so a - b = L (1 - d) and a + b = L - 2 f
+        (f = pi / spin_rate, a flip's length at most) give kappa (1 - d) over the
+        cycle's length L. L is the cycle length, longer where d is small (so that
+        b >= f), the whole rest of the segment where less than two cycles are left;
+        None (hold) where b would be shorter than f."""
         f = math.pi / self.spin_rate
         if d <= 0.0:
             return None
