@@ -9,6 +9,7 @@ run: the plan executed with no replanning (the planner's first plan held to the 
 so the ratio says what replanning buys. The target is >= 90 % execution success.
 
     MUJOCO_GL=egl python benchmarks/execution.py [--runs 20] [--planners rrt,smr,ompl]
+        [--duty-cycling spin|flip]
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--planners", default="rrt,smr,ompl")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--duty-cycling", choices=["spin", "flip"], default=None,
+                    help="planning.duty_cycling for every scene (default: each scene's own)")
     args = ap.parse_args()
     planners = args.planners.split(",")
     print(machine())
@@ -40,6 +43,8 @@ def main() -> None:
             ("replanning every 10 mm", {}),
             ("no replanning (baseline)", {"planning.replan_interval": 0.0}),
         ):
+            if args.duty_cycling:
+                over = {**over, "planning.duty_cycling": args.duty_cycling}
             scens = [needlesim.load(n, over) for n in SCENES]
             t = time.perf_counter()
             res = compare.run(scens, planners, args.runs, Path(tmp) / label[:2],

@@ -125,6 +125,39 @@ def test_duty_cycle_gives_the_effective_curvature_over_50_mm(d, mode):
     assert (flips > 0 and flips % 2 == 0 and flips <= 50) if mode == "flip" and d else not flips
 
 
+@pytest.mark.parametrize("g0", [0.3, -0.2, 0.0])
+def test_a_bevel_flip_mirrors_the_roll_and_keeps_the_out_of_plane_bending(g0):
+    # A flip from roll g (about gamma = 0) ends at pi - g, turning by pi - 2|g| through
+    # +-pi/2 on g's side: the in-plane bending (kappa cos g) reverses and the
+    # out-of-plane bending (kappa sin g, the plane controller's w3) is the same before
+    # and after (a turn by exactly pi would reverse both). The plan turns at once, so
+    # the flip starts at l = 0 from roll g; to 1e-5 rad: the roll also drifts by
+    # -kappa cos g tan b while the flip bends the needle out of the plane (b up to
+    # kappa 0.125 mm = 2.5e-3 rad over 0.125 mm: < 1e-5 rad).
+    cfg = {"planner": "rrt", "replan_interval": 0.0, "time_budget": 1.0,
+           "goal_tolerance": 1e-3, "cycle_length": 2e-3, "spin_rate": 25133.0,
+           "duty_cycling": "spin"}  # fmt: skip
+    pf = PlanFollowing(_Holder(), None, cfg, 0)
+    segs = (Segment(5e-3, 1, 0.0),)
+    pf.plans = [(0.0, Plan("test", True, None, 0.0, 20.0, segs))]
+    pf._g = g0  # the estimated roll begin() takes from the estimator (exact here)
+    quat, pos = kinematics.pose_from_coordinates([0, 0, 0, 0, 0, g0])
+    spun = []
+    for k in range(3):
+        for h, u, spin, flip in pf.pieces(k * 1e-3, 1e-3, np.zeros(1)):
+            u = np.zeros(1) if u is None else u
+            quat, pos = kinematics.step(quat, pos, 20.0, u, h)
+            if spin:
+                spun.append(float(u[0]) * h)
+            if flip:
+                gamma = kinematics.euler_from_quat(quat)[2][0]
+    assert len(spun) == 1 and spun[0] == pytest.approx(math.copysign(math.pi - 2 * abs(g0),
+                                                                    g0 or 1.0))  # fmt: skip
+    assert math.sin(gamma) == pytest.approx(math.sin(g0), abs=1e-5)
+    assert math.cos(gamma) == pytest.approx(-math.cos(g0), abs=1e-5)
+    assert pf.bevel_sign()[0] == 1.0  # the loop calls flip(); pieces() only announce it
+
+
 @pytest.mark.parametrize("mode", ["spin", "flip"])
 def test_a_full_duty_cycle_goes_straight(mode):
     p, _ = _duty_path(1.0, mode)

@@ -7,7 +7,8 @@ bevel, every control step (1 mm by default in the planar scenarios). Every
 ``planning.replan_interval`` of insertion the planner plans again from the current
 estimate of the tip's planar pose and with the curvature the controller uses, except
 over the plan's last interval (its final approach, where a new plan could only be a
-detour); a failed replan is retried every step.
+detour); a failed replan is retried every step. The first plan, made before the needle
+moves, gets up to FIRST_PLAN_ATTEMPTS tries with new seeds.
 
 The bevel, per plan segment:
 
@@ -49,6 +50,8 @@ OFF_PLANE = (1e-3, 0.03)
 #: Clearance beyond the margin (m) the plan must keep over the next replan interval for
 #: the out-of-plane rule to apply.
 CLEAR_AHEAD = 5e-3
+#: Planning attempts (new seeds) for the first plan, made before the needle moves.
+FIRST_PLAN_ATTEMPTS = 4
 _EPS = 1e-12
 
 
@@ -115,6 +118,8 @@ class PlanFollowing:
         p = plan_within(prob, self.planner, self.seed + len(self.attempts), self.budget,
                         self.goal_tolerance)  # fmt: skip
         self.attempts.append((l, p.found, p.planning_time_s))
+        if self.plans and self.plans[-1][0] == l and not self._current().found:
+            self.plans.pop()  # a retry before the needle moves replaces the failed attempt
         if p.found or not self.plans:
             self.plans.append((l, p))
             self._l0 = l
@@ -202,8 +207,11 @@ class PlanFollowing:
         # ... but only where the plan ahead is clear of obstacles by CLEAR_AHEAD more than
         # the margin: near an obstacle the plan's in-plane curvature matters more.
         self._off_plane = off and self.plans and self._clear_ahead(l) > CLEAR_AHEAD
-        if k == 0:
-            self._plan_from(l, self.problem.start, kappa)
+        if k == 0:  # before the insertion starts: time to try again with new seeds
+            for _ in range(FIRST_PLAN_ATTEMPTS):
+                self._plan_from(l, self.problem.start, kappa)
+                if self._current().found:
+                    break
         elif (
             self.interval > 0
             and l - self.plans[-1][0] >= self.interval - 1e-9
