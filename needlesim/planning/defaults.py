@@ -27,6 +27,7 @@ noise = 4e-4
 [planning]
 planner = "rrt"
 replan_interval = 0.01
+duty_cycling = "flip"   # duty cycles as alternating bevels: the plane controller acts throughout
 
 # What `needlesim compare` varies per run (a random sign each).
 [uncertainty]
