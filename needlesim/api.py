@@ -39,9 +39,14 @@ def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
     """
     path = scn.resolve(name_or_path)
     if not path.is_file() and not path.is_dir():
-        names = ", ".join(scn.bundled_name(p) for p in scn.bundled())
+        import difflib
+
+        names = [scn.bundled_name(p) for p in scn.bundled()]
+        near = difflib.get_close_matches(str(name_or_path), names, n=3, cutoff=0.6)
+        hint = f"did you mean {' or '.join(near)}? " if near else ""
         raise ScenarioError(
-            f"no such scenario file or bundled name; allowed: a .toml path or one of {names}",
+            f"no such scenario file or bundled name; {hint}allowed: a .toml path or a "
+            f"bundled name (needlesim list): {', '.join(names)}",
             file=str(name_or_path),
         )
     return scn.load(path, {**(overrides or {}), **sections})

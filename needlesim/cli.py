@@ -12,6 +12,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from . import __version__, api, runner  # noqa: E402
+from ._io import make_folder  # noqa: E402
 from .errors import NeedlesimError  # noqa: E402
 
 
@@ -75,7 +76,7 @@ def cmd_list(args) -> int:
 def cmd_paper(args) -> int:
     from . import paper
 
-    out = runner.prepare_out(Path(args.out))
+    out = make_folder(Path(args.out))
     runs, summaries = {}, {}
     for key, name in paper.CASES.items():
         result = runner.run(api.load(name), out / key, sinks=args, warn=_warn)
@@ -198,7 +199,7 @@ def cmd_plan(args) -> int:
     from .scene_loop import environment_for
 
     scen = _load(args.scenario, args.set)
-    out = runner.prepare_out(Path(args.out) if args.out else _default_out(args.scenario))
+    out = make_folder(Path(args.out) if args.out else _default_out(args.scenario))
     p = api.plan(scen, args.planner, args.seed)
     env = environment_for(scen, 1)
     problem = problem_for(scen, env.scene if scen["scene"]["model"] else None)
@@ -227,7 +228,7 @@ def cmd_compare(args) -> int:
     from .planning import compare
 
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
-    out = runner.prepare_out(Path(args.out) if args.out else Path("out") / "compare")
+    out = make_folder(Path(args.out) if args.out else Path("out") / "compare")
     scens = [_load(name, args.set) for name in args.scenarios]
     total = args.runs * len(planners) * len(scens)
     with tqdm(total=total, unit="run", file=sys.stderr) as bar:
@@ -242,7 +243,7 @@ def cmd_planar_random(args) -> int:
     from .planning.defaults import EXECUTION_TOML
     from .planning.random_scene import random_problem, to_toml
 
-    out = runner.prepare_out(Path(args.out))
+    out = make_folder(Path(args.out))
     for j in range(args.count):
         seed = args.seed + j
         name = f"random_{seed:04d}"
@@ -336,6 +337,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except NeedlesimError as exc:
         print(f"needlesim: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a folder that cannot be written, a full disk, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"needlesim: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("needlesim: interrupted", file=sys.stderr)

@@ -70,11 +70,15 @@ from pathlib import Path
 import numpy as np
 
 from . import scenario as scn
+from ._io import make_folder, write_atomic
 from .errors import NeedlesimError, ScenarioError
 from .loop.result import write_trajectory
 from .simulation import simulate
 
 DISTS = ("uniform", "normal", "grid", "choice")
+#: Runs per sweep at most: its sampled values and its result rows (about 0.4 kB a run)
+#: are held in memory, 4 GB at this bound.
+MAX_RUNS = 10_000_000
 _DIST_RE = re.compile(r"^\s*([A-Za-z_]+)\s*\((.*)\)\s*$", re.S)
 _KEY_RE = re.compile(r"^([A-Za-z_]+(?:\.[A-Za-z_]+)?)(?:\[(-?\d+)\])?$")
 
@@ -159,6 +163,8 @@ def _parse_args(body: str) -> list:
         return list(tomllib.loads(f"v = [{body}]")["v"])
     except tomllib.TOMLDecodeError:
         pass
+    except RecursionError:
+        return [body]  # nested too deeply: reported as a bad argument
     out = []
     for part in body.split(","):
         part = part.strip()
@@ -211,20 +217,21 @@ def parse_vary(text: str) -> Vary:
             "grid(a,b,n), choice(v1,v2,...)",
         )
     dist, args = dm.group(1), _parse_args(dm.group(2))
+    written = f"{dist}({dm.group(2).strip()})"  # errors quote the distribution as written
     numeric = f.kind in ("float", "int") or is_list
     if dist in ("uniform", "normal", "grid") and not numeric:
         raise _err(key, f"{dist} needs a numeric field; allowed: choice(...) for {f.kind}")
     if dist == "uniform":
         if len(args) != 2 or not all(map(_is_num, args)) or not args[0] < args[1]:
-            raise _err(key, f"uniform{tuple(args)}; allowed: uniform(a, b) with numbers a < b")
+            raise _err(key, f"{written}; allowed: uniform(a, b) with numbers a < b")
     elif dist == "normal":
         if len(args) != 2 or not all(map(_is_num, args)) or not args[1] > 0:
-            raise _err(key, f"normal{tuple(args)}; allowed: normal(m, s) with numbers, s > 0")
+            raise _err(key, f"{written}; allowed: normal(m, s) with numbers, s > 0")
     elif dist == "grid":
         ok = len(args) == 3 and _is_num(args[0]) and _is_num(args[1])
         ok = ok and isinstance(args[2], int) and not isinstance(args[2], bool) and args[2] >= 1
         if not ok:
-            raise _err(key, f"grid{tuple(args)}; allowed: grid(a, b, n) with numbers a, b, n >= 1")
+            raise _err(key, f"{written}; allowed: grid(a, b, n) with numbers a, b, n >= 1")
     elif dist == "choice" and not args:
         raise _err(key, "choice() is empty; allowed: choice(v1, v2, ...)")
     return Vary(text, key, dotted, index, dist, tuple(args))
@@ -268,10 +275,20 @@ class SweepSpec:
                 raise _err(v.key, "varied twice; allowed: each field once")
             seen.add(ident)
         grid_size = math.prod(v.args[2] for v in varies if v.dist == "grid")
+        if grid_size > MAX_RUNS:
+            raise ScenarioError(
+                f"the grids give {grid_size:,} runs; allowed: at most {MAX_RUNS:,} per sweep "
+                "(its values and rows are held in memory)",
+                file="--vary",
+            )
         if runs is None:
             runs = grid_size if any(v.dist == "grid" for v in varies) else 1
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise ScenarioError(f"got {runs!r}; allowed: an integer >= 1", file="--runs")
+        if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
+            raise ScenarioError(
+                f"got {runs!r}; allowed: an integer in [1, {MAX_RUNS:,}] (a sweep's values "
+                "and rows are held in memory)",
+                file="--runs",
+            )
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
             raise ScenarioError(
                 f"got {chunk_size!r}; allowed: an integer >= 1", file="--chunk-size"
@@ -515,19 +532,13 @@ class SweepResult:
     aggregates: dict | None = None
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _chunk_path(out: Path, c: int) -> Path:
     return out / "chunks" / f"chunk_{c:06d}.csv"
 
 
 def prepare_out(spec: SweepSpec, out: Path) -> list[int]:
     """Create or check ``out``; return the chunks still to run."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     (out / "chunks").mkdir(exist_ok=True)
     ident = spec.identity()
     manifest = out / "sweep.json"
@@ -544,7 +555,7 @@ def prepare_out(spec: SweepSpec, out: Path) -> list[int]:
                 file=str(out),
             )
     else:
-        _write_atomic(manifest, json.dumps(ident, indent=2) + "\n")
+        write_atomic(manifest, json.dumps(ident, indent=2) + "\n")
     return [c for c in range(spec.n_chunks) if not _chunk_path(out, c).exists()]
 
 
@@ -568,6 +579,11 @@ def run_sweep(
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
+    if max_chunks is not None:
+        if isinstance(max_chunks, bool) or not isinstance(max_chunks, int) or max_chunks < 1:
+            raise ScenarioError(
+                f"got {max_chunks!r}; allowed: an integer >= 1", file="--max-chunks"
+            )
     out = Path(out)
     all_values = sample(spec.varies, spec.runs, spec.seed)
     # Fail fast on an invalid sample, before any file is written or work sent out.
@@ -591,7 +607,7 @@ def run_sweep(
             tmp = folder / f"run_{i:06d}.csv.tmp{os.getpid()}"
             write_trajectory(tmp, cols)
             os.replace(tmp, folder / f"run_{i:06d}.csv")
-        _write_atomic(_chunk_path(out, c), text)
+        write_atomic(_chunk_path(out, c), text)
         if progress:
             progress(len(spec.chunk_runs(c)))
 
@@ -834,10 +850,10 @@ def finish(spec: SweepSpec, out: Path):
     for c in range(spec.n_chunks):
         text = _chunk_path(out, c).read_text()
         parts.append(text if c == 0 else text.split("\n", 1)[1])
-    _write_atomic(out / "runs.csv", "".join(parts))
+    write_atomic(out / "runs.csv", "".join(parts))
     table = read_table(out / "runs.csv")
     agg = aggregate(table, spec)
-    _write_atomic(out / "aggregates.json", json.dumps(agg, indent=2) + "\n")
-    _write_atomic(out / "aggregates.md", _markdown(agg))
+    write_atomic(out / "aggregates.json", json.dumps(agg, indent=2) + "\n")
+    write_atomic(out / "aggregates.md", _markdown(agg))
     plot(table, spec, out / "plots")
     return table, agg

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import control as ctl
+from ._io import write_atomic
 from .api import load
 from .loop.kernel import closed_loop_rates
 from .simulation import simulate
@@ -353,12 +354,12 @@ def write_outputs(out: Path, runs: dict, summaries: dict, do_sweep: bool = False
     paths = dict(zip(("fig2", "fig3", "fig4"), write_figures(out, runs), strict=True))
     table = paper_table(summaries, ca, kappa, kn)
     paths["table"] = out / "paper_table.md"
-    paths["table"].write_text(table + "\n")
+    write_atomic(paths["table"], table + "\n")
     paths["analysis"] = out / "analysis.md"
-    paths["analysis"].write_text(analysis_markdown(linear_analysis()) + "\n")
+    write_atomic(paths["analysis"], analysis_markdown(linear_analysis()) + "\n")
     if do_sweep:
         paths["sweep"] = out / "sweep.md"
-        paths["sweep"].write_text(sweep_markdown(sweep()) + "\n")
+        write_atomic(paths["sweep"], sweep_markdown(sweep()) + "\n")
     return paths
 
 

@@ -15,28 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import NeedlesimError
+from ._io import make_folder, write_atomic
 from .loop.result import Result
 from .scene_loop import environment_for
 from .simulation import simulate
-
-
-def prepare_out(out: Path, field: str = "--out") -> Path:
-    """Create the results folder before any work, so a bad folder fails at once."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise NeedlesimError(
-            "exists and is not a folder; allowed: a folder path", file=str(out), field=field
-        )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise NeedlesimError(
-            f"cannot be created ({exc.strerror}); allowed: a writable folder path",
-            file=str(out),
-            field=field,
-        ) from None
-    return out
 
 
 def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | None = None,
@@ -48,7 +30,7 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
     ``warn`` is called with each viewer warning (an unreachable viewer never stops a run).
     """
     warn = warn or (lambda _message: None)
-    out = prepare_out(Path(out))
+    out = make_folder(out)
     from .loop.batch import Batch
 
     steps = Batch.from_scenarios([scenario]).steps
@@ -106,7 +88,7 @@ def write_plans(out: Path, scenario, result: Result) -> None:
     from .planning.report import plan_json, plane_figure
 
     data = [{"l": float(l), **plan_json(p)} for l, p in result.plans]
-    (Path(out) / "plans.json").write_text(json.dumps(data, indent=2) + "\n")
+    write_atomic(Path(out) / "plans.json", json.dumps(data, indent=2) + "\n")
     executed = []
     if result.columns is not None:
         executed = [("executed", np.column_stack([result["y"], result["z"]]))]

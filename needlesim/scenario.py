@@ -40,47 +40,56 @@ class Field:
     hi_open: bool = False
     choices: tuple[str, ...] | None = None
     allow_none: bool = False
+    why: str = ""  # the reason for the range, shown with it
 
     def allowed(self) -> str:
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         rng = ""
         if self.lo is not None or self.hi is not None:
-            left = ("(" if self.lo_open else "[") + (
-                f"{self.lo:g}" if self.lo is not None else "-inf"
-            )
-            right = (f"{self.hi:g}" if self.hi is not None else "inf") + (
-                ")" if self.hi_open else "]"
-            )
+
+            def num(v):
+                return str(v) if isinstance(v, int) else f"{v:g}"
+
+            left = "(-inf" if self.lo is None else ("(" if self.lo_open else "[") + num(self.lo)
+            right = "inf)" if self.hi is None else num(self.hi) + (")" if self.hi_open else "]")
             rng = f" in {left}, {right}"
         what = {
-            "float": "a number",
+            "float": "a finite number",
             "int": "an integer",
             "str": "a string",
             "bool": "true or false",
             "list3": "a list of 3 numbers",
             "list": "a list of numbers",
         }[self.kind]
-        return what + (" (each)" if self.kind.startswith("list") and rng else "") + rng
+        why = f" (bound: {self.why})" if self.why else ""
+        return what + (" (each)" if self.kind.startswith("list") and rng else "") + rng + why
 
 
-def _f(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False):
-    return Field("float", default, doc, lo, hi, lo_open, hi_open, allow_none=allow_none)
+def _f(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, why=""):
+    return Field("float", default, doc, lo, hi, lo_open, hi_open, allow_none=allow_none, why=why)
 
 
 def _c(default, doc, *choices):
     return Field("str", default, doc, choices=choices)
 
 
-def _l3(default, doc, lo=None, hi=None, lo_open=False, hi_open=False):
-    return Field("list3", default, doc, lo, hi, lo_open, hi_open)
+def _l3(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, why=""):
+    return Field("list3", default, doc, lo, hi, lo_open, hi_open, why=why)
 
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "": {
         "name": Field("str", "unnamed", "Short name of the scenario."),
         "description": Field("str", "", "One or two sentences on what the scenario shows."),
-        "seed": Field("int", 0, "Seed of the random generator (measurement noise).", lo=0),
+        "seed": Field(
+            "int",
+            0,
+            "Seed of the random generator (measurement noise).",
+            lo=0,
+            hi=2**63 - 1,
+            why="a 64-bit signed seed",
+        ),
     },
     "needle": {
         "kappa": _f(
@@ -89,16 +98,39 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "A scene's tissue layers override it.",
             lo=0.0,
             lo_open=True,
+            hi=100.0,
+            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
         ),
     },
     "insertion": {
         "length": _f(0.3, "Insertion length, m.", lo=0.0, lo_open=True, hi=10.0),
-        "speed": _f(1e-3, "Insertion speed u1, m/s.", lo=0.0, lo_open=True),
+        "speed": _f(
+            1e-3,
+            "Insertion speed u1, m/s.",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+            why="1 m/s: insertion speeds are 0.1-10 mm/s",
+        ),
     },
     "initial": {
-        "x": _f(0.0, "Initial tip x (distance to the plane x = 0), m."),
-        "y": _f(0.0, "Initial tip y, m."),
-        "z": _f(0.0, "Initial tip z (depth), m."),
+        "x": _f(
+            0.0,
+            "Initial tip x (distance to the plane x = 0), m.",
+            lo=-10.0,
+            hi=10.0,
+            why="10 m: the largest insertion.length",
+        ),
+        "y": _f(
+            0.0, "Initial tip y, m.", lo=-10.0, hi=10.0, why="10 m: the largest insertion.length"
+        ),
+        "z": _f(
+            0.0,
+            "Initial tip z (depth), m.",
+            lo=-10.0,
+            hi=10.0,
+            why="10 m: the largest insertion.length",
+        ),
         "alpha": _f(0.0, "Initial alpha (yaw in the plane), rad.", lo=-math.pi, hi=math.pi),
         "beta": _f(
             0.0,
@@ -127,6 +159,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "Closed-loop poles of w''' = v, 1/m (all real parts < 0).",
             hi=0.0,
             hi_open=True,
+            lo=-1e5,
+            why="1e5 1/m: a time constant of 10 um of insertion, far below any imaging resolution",
         ),
         "kappa_nominal": _f(
             6.0,
@@ -134,25 +168,57 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "estimate kappa_hat(0) of the adaptive controller, 1/m.",
             lo=0.0,
             lo_open=True,
+            hi=100.0,
+            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
         ),
-        "adaptation_gain": _f(100.0, "Adaptation gain Gamma > 0.", lo=0.0, lo_open=True),
+        "adaptation_gain": _f(
+            100.0,
+            "Adaptation gain Gamma > 0.",
+            lo=0.0,
+            lo_open=True,
+            hi=1e9,
+            why="1e9: far beyond the stable range of the adaptation (the paper uses 1-100)",
+        ),
         "lambda_poles": _l3(
             [-50.0, -50.0, -50.0],
             "Diagonal of the Hurwitz matrix Lambda of the auxiliary system, 1/m.",
             hi=0.0,
             hi_open=True,
+            lo=-1e5,
+            why="1e5 1/m, as the poles",
         ),
         "q": _l3(
-            [1.0, 1.0, 1.0], "Diagonal of Q > 0 in Lambda'P + P Lambda = -Q.", lo=0.0, lo_open=True
+            [1.0, 1.0, 1.0],
+            "Diagonal of Q > 0 in Lambda'P + P Lambda = -Q.",
+            lo=0.0,
+            lo_open=True,
+            hi=1e6,
+            why="1e6: Q's scale only weighs the adaptation; beyond it P is ill-conditioned",
         ),
-        "kappa_min": _f(1.0, "Lower projection bound on kappa_hat, 1/m.", lo=0.0, lo_open=True),
-        "kappa_max": _f(30.0, "Upper projection bound on kappa_hat, 1/m.", lo=0.0, lo_open=True),
+        "kappa_min": _f(
+            1.0,
+            "Lower projection bound on kappa_hat, 1/m.",
+            lo=0.0,
+            lo_open=True,
+            hi=100.0,
+            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
+        ),
+        "kappa_max": _f(
+            30.0,
+            "Upper projection bound on kappa_hat, 1/m.",
+            lo=0.0,
+            lo_open=True,
+            hi=100.0,
+            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
+        ),
         "u_max": _f(
             3000.0,
             "Bound on |u| = |spin rate / insertion speed|, rad/m "
             "(e.g. pi rad/s at 1 mm/s is 3142 rad/m).",
             lo=0.0,
             lo_open=True,
+            hi=1e6,
+            why="1e6 rad/m: 160 turns per mm",
         ),
         "beta_max": _f(
             1.2,
@@ -187,31 +253,42 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "a1, a2, a3 with s^3 + a1 s^2 + a2 s + a3 Hurwitz.",
             lo=0.0,
             lo_open=True,
+            hi=1e3,
+            why="1e3: the polynomial's coefficients set its shape; eps sets the speed",
         ),
         "eps": _f(
             0.005,
             "High-gain parameter eps, m: error poles are roots(a) / eps.",
-            lo=0.0,
-            lo_open=True,
+            lo=1e-6,
+            lo_open=False,
+            hi=1.0,
+            why="1 um to 1 m: the observer's gains grow as 1 / eps^3, 1e18 at 1 um",
         ),
         # ---- EKF observer (observer.type = "ekf", needlesim/ekf.py) ----
         "ekf_position_std": _f(
             4e-4,
             "EKF: std of the position measurement noise the filter assumes, m (each coordinate).",
-            lo=0.0,
-            lo_open=True,
+            lo=1e-7,
+            lo_open=False,
+            hi=0.1,
+            why="0.1 um to 10 cm: far below any imaging's accuracy (1e-300 made the "
+            "innovation covariance singular)",
         ),
         "ekf_kappa_walk": _f(
             5.0,
             "EKF: random-walk intensity of kappa, 1/m per sqrt(m) (lets the "
             "estimate follow a layer change; 0 holds kappa constant).",
             lo=0.0,
+            hi=1e3,
+            why="1e3 1/m per sqrt(m): beyond it kappa is not a state worth estimating",
         ),
         "ekf_angle_walk": _f(
             0.05,
             "EKF: random-walk intensity on alpha, beta, gamma, rad per sqrt(m) "
             "(model error: tissue forces, torsion).",
             lo=0.0,
+            hi=10.0,
+            why="10 rad per sqrt(m): beyond it the angles are noise",
         ),
         "ekf_angle_std": _f(
             0.1,
@@ -219,12 +296,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "(the needle guide's entry direction), rad.",
             lo=0.0,
             lo_open=True,
+            hi=3.2,
+            why="pi: an angle's std beyond a half turn says nothing",
         ),
         "ekf_kappa_rel_std": _f(
             0.5,
             "EKF: initial std of kappa as a fraction of controller.kappa_nominal.",
             lo=0.0,
             lo_open=True,
+            hi=10.0,
+            why="10: a tenfold relative std says nothing",
         ),
         "ekf_prior_error": _l3(
             [0.0, 0.0, 0.0],
@@ -257,13 +338,24 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "Measurement (image) rate, Hz; the control step is speed / rate.",
             lo=0.0,
             lo_open=True,
+            hi=1e6,
+            why="1 MHz: beyond any imaging",
         ),
-        "step": _f(1e-4, "Integration step of the continuous mode, m.", lo=0.0, lo_open=True),
+        "step": _f(
+            1e-4,
+            "Integration step of the continuous mode, m.",
+            lo=1e-8,
+            lo_open=False,
+            hi=0.1,
+            why="10 nm to 10 cm: below 10 nm a 1 m insertion is 1e8 steps",
+        ),
         "noise": _f(
             0.0,
             "Standard deviation of the position noise on each measured "
             "coordinate, m (about 4e-4 for ultrasound).",
             lo=0.0,
+            hi=0.1,
+            why="10 cm: beyond any tissue volume's size",
         ),
     },
     "scene": {
@@ -285,12 +377,20 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "analytic",
             "render",
         ),
-        "pixel_noise": _f(0.0, "Standard deviation of the pixel noise on u and v, px.", lo=0.0),
+        "pixel_noise": _f(
+            0.0,
+            "Standard deviation of the pixel noise on u and v, px.",
+            lo=0.0,
+            hi=100.0,
+            why="100 px: beyond it the tip is not found in the image",
+        ),
         "latency": _f(
             0.0,
             "Image latency, s: the controller sees the tip as it was "
             "latency * speed of insertion earlier.",
             lo=0.0,
+            hi=60.0,
+            why="60 s: a minute between image and control",
         ),
         "width": Field("int", 640, "Imaging camera width, px.", lo=16, hi=1920),
         "height": Field("int", 480, "Imaging camera height, px.", lo=16, hi=1440),
@@ -315,20 +415,33 @@ SCHEMA: dict[str, dict[str, Field]] = {
             0.01,
             "Insertion length between replans from the current estimate, m (0: never).",
             lo=0.0,
+            hi=10.0,
+            why="10 m: the largest insertion.length",
         ),
-        "time_budget": _f(0.5, "Planning time budget per plan, s.", lo=0.0, lo_open=True),
+        "time_budget": _f(
+            0.5,
+            "Planning time budget per plan, s.",
+            lo=0.0,
+            lo_open=True,
+            hi=3600.0,
+            why="an hour per plan",
+        ),
         "goal_tolerance": _f(
             0.001,
             "A plan aims within this of the target, m (the target's own tolerance if no "
             "plan reaches that): room for the execution's errors.",
             lo=0.0,
             lo_open=True,
+            hi=0.1,
+            why="10 cm: beyond any target",
         ),
         "cycle_length": _f(
             0.002,
             "Duty-cycled insertion: length of one cycle, m (Minhas et al. 2007).",
             lo=0.0,
             lo_open=True,
+            hi=0.1,
+            why="10 cm: a duty cycle is a few mm",
         ),
         "duty_cycling": _c(
             "spin",
@@ -346,6 +459,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "per mm; each cycle spins whole turns, at a rate within a factor 2 of this).",
             lo=0.0,
             lo_open=True,
+            hi=1e6,
+            why="1e6 rad/m: 160 turns per mm",
         ),
     },
     "uncertainty": {
@@ -356,22 +471,42 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             hi=0.9,
         ),
-        "x0": _f(0.0, "needlesim compare: out-of-plane start offset |x(0)|, m.", lo=0.0),
+        "x0": _f(
+            0.0,
+            "needlesim compare: out-of-plane start offset |x(0)|, m.",
+            lo=0.0,
+            hi=0.1,
+            why="10 cm: beyond any tissue volume's size",
+        ),
         "beta0": _f(
             0.0, "needlesim compare: out-of-plane start angle |beta(0)|, rad.", lo=0.0, hi=1.0
         ),
         "gamma0": _f(0.0, "needlesim compare: bevel roll error |gamma(0)|, rad.", lo=0.0, hi=1.0),
     },
     "summary": {
-        "settle_x_tol": _f(5e-4, "Settled when |x| stays below this, m ...", lo=0.0, lo_open=True),
+        "settle_x_tol": _f(
+            5e-4,
+            "Settled when |x| stays below this, m ...",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+            why="1 m: beyond any tissue volume's size",
+        ),
         "settle_angle_tol": _f(
-            0.05, "... and |beta|, |gamma| stay below this, rad.", lo=0.0, lo_open=True
+            0.05,
+            "... and |beta|, |gamma| stay below this, rad.",
+            lo=0.0,
+            lo_open=True,
+            hi=3.2,
+            why="pi: every angle is within it",
         ),
         "settle_hold": _f(
             0.01,
             "... and the test held over at least this length at the end of the run, m "
             "(a run that only dips inside the tolerance on its last rows is not settled).",
             lo=0.0,
+            hi=10.0,
+            why="10 m: the largest insertion.length",
         ),
     },
 }
@@ -781,12 +916,20 @@ def parse_override(text: str, file: str = "--set") -> tuple[str, Any]:
     """Parse ``section.key=value``; the value is read as TOML (numbers, lists, strings)."""
     if "=" not in text:
         raise ScenarioError(f"{text!r} is not KEY=VALUE; allowed: section.key=value", file=file)
+    if "\n" in text or "\r" in text:
+        raise ScenarioError(
+            f"{text!r} spans lines; allowed: one section.key=value per {file}", file=file
+        )
     key, value = text.split("=", 1)
     key = key.strip()
     try:
         parsed = tomllib.loads(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         parsed = value.strip()  # bare strings need no quotes: --set controller.type=adaptive
+    except RecursionError:
+        raise ScenarioError(
+            f"{key}: nested too deeply; allowed: a number, a string or a list", file=file
+        ) from None
     return key, parsed
 
 
@@ -822,6 +965,10 @@ def read_toml(path: str | Path) -> dict:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"not valid TOML ({exc})", file=str(path)) from None
+    except RecursionError:
+        raise ScenarioError(
+            "nested too deeply to read; allowed: a scenario TOML file", file=str(path)
+        ) from None
     except UnicodeDecodeError:
         raise ScenarioError("not UTF-8 text; allowed: a TOML file", file=str(path)) from None
     except OSError as exc:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import atomic_open, write_atomic
 from ..errors import NeedlesimError
 from .columns import DOCS, INTEGER_COLUMNS, UNITS
 
@@ -149,11 +150,14 @@ class Result:
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
+        # summary.json last: an earlier run's goes first, so a folder without one is a
+        # run that did not finish writing (every file appears whole or not at all)
+        (out / "summary.json").unlink(missing_ok=True)
         if self.columns is not None:
             write_trajectory(out / "trajectory.csv", self.columns)
         data = self.summary.to_dict()
         data["scenario"] = self.scenario.to_dict()
-        (out / "summary.json").write_text(json.dumps(data, indent=2) + "\n")
+        write_atomic(out / "summary.json", json.dumps(data, indent=2) + "\n")
         for step, name, img, uv in self.frames:
             write_frames(out / "frames", [(name, img, uv)], step)
         return data
@@ -164,7 +168,7 @@ def write_trajectory(path: Path, columns: dict[str, np.ndarray]) -> None:
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], float) for n in names])
     fmt = ["%d" if n in INTEGER_COLUMNS else "%.17g" for n in names]
-    with open(path, "w") as fh:
+    with atomic_open(path) as fh:
         fh.write(",".join(names) + "\n")
         if len(data):
             np.savetxt(fh, data, delimiter=",", fmt=fmt)

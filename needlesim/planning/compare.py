@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import montecarlo as mc
+from .._io import atomic_open, write_atomic
 from ..api import load
 from ..errors import ScenarioError
 
@@ -146,18 +147,18 @@ def write(out: Path, rows: list[dict]) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = {"runs": out / "runs.csv", "table_csv": out / "table.csv", "table_md": out / "table.md"}
     keys = list(rows[0]) if rows else ["scenario", "planner"]
-    with open(paths["runs"], "w", newline="") as fh:
+    with atomic_open(paths["runs"], newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(keys)
         for r in rows:
             w.writerow([mc._fmt(r[k]) for k in keys])
     table = aggregate(rows)
-    with open(paths["table_csv"], "w", newline="") as fh:
+    with atomic_open(paths["table_csv"], newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(TABLE_COLUMNS)
         for t in table:
             w.writerow([mc._fmt(t[k]) for k in TABLE_COLUMNS])
-    paths["table_md"].write_text(markdown(table) + "\n")
+    write_atomic(paths["table_md"], markdown(table) + "\n")
     return paths
 
 

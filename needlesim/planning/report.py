@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import atomic_open, write_atomic
 from .plan import Plan
 from .problem import Circle, PlanarProblem
 
@@ -33,8 +34,8 @@ def write_plan(out: Path, problem: PlanarProblem, plan: Plan) -> dict[str, Path]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "plan.json", "csv": out / "path.csv", "png": out / "plan.png"}
-    paths["json"].write_text(json.dumps(plan_json(plan), indent=2) + "\n")
-    with open(paths["csv"], "w") as fh:
+    write_atomic(paths["json"], json.dumps(plan_json(plan), indent=2) + "\n")
+    with atomic_open(paths["csv"]) as fh:
         fh.write("y,z,heading\n")
         if len(plan.path):
             np.savetxt(fh, np.asarray(plan.path, float), delimiter=",", fmt="%.17g")
