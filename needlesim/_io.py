@@ -53,3 +53,64 @@ def make_folder(out: str | Path, field: str = "--out") -> Path:
             field=field,
         ) from None
     return out
+
+
+#: The lock file of a results folder that a needlesim process is writing.
+LOCK_NAME = ".needlesim.lock"
+_held: dict[Path, int] = {}  # lock path -> depth, in this process
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+@contextmanager
+def folder_lock(folder: str | Path, field: str = "--out") -> Iterator[None]:
+    """Hold ``folder/.needlesim.lock`` while writing there: a second process writing to
+    the same folder is refused (one line, naming the holder's pid) instead of the last
+    writer winning silently. Re-entrant within a process; a lock left by a process that
+    is gone (killed) is taken over."""
+    lock = Path(folder) / LOCK_NAME
+    if lock in _held:
+        _held[lock] += 1
+        try:
+            yield
+        finally:
+            _held[lock] -= 1
+        return
+    me = str(os.getpid())
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        try:
+            holder = int(lock.read_text().strip() or 0)
+        except (OSError, ValueError):
+            holder = 0
+        if holder and _alive(holder):
+            raise NeedlesimError(
+                f"another needlesim process (pid {holder}) is writing here; allowed: a "
+                f"folder no other run is writing to (or remove {LOCK_NAME} if pid "
+                f"{holder} is not needlesim)",
+                file=str(folder),
+                field=field,
+            ) from None
+        write_atomic(lock, me)  # a stale lock: its process is gone
+    else:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(me)
+    _held[lock] = 1
+    for tmp in Path(folder).glob(".*.tmp*"):  # what writers killed mid-write left
+        pid = tmp.name.rpartition(".tmp")[2]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            tmp.unlink(missing_ok=True)
+    try:
+        yield
+    finally:
+        del _held[lock]
+        lock.unlink(missing_ok=True)

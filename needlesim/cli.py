@@ -45,10 +45,15 @@ def cmd_run(args) -> int:
             f"max |x| {_fmt(None if xm is None else xm * 1e3, ' mm')}"
         )
     else:
+        scene = "".join(  # a scene's target and obstacles, where it has them
+            f", {label} {summary[key] * 1e3:.3g} mm"
+            for key, label in (("target_error", "target error"), ("min_clearance", "min clearance"))
+            if summary.get(key) is not None
+        )
         print(
             f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
             f"settled {_fmt(summary['settle_length'], ' m', 'never')}, "
-            f"final kappa_hat {_fmt(summary['final_kappa_hat'], ' 1/m')}"
+            f"final kappa_hat {_fmt(summary['final_kappa_hat'], ' 1/m')}{scene}"
         )
     if summary["stopped_reason"] == "interrupted":
         print(f"needlesim: interrupted; the rows computed so far are in {out}", file=sys.stderr)

@@ -70,7 +70,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scenario as scn
-from ._io import make_folder, write_atomic
+from ._io import folder_lock, make_folder, write_atomic
 from .errors import NeedlesimError, ScenarioError
 from .loop.result import write_trajectory
 from .simulation import simulate
@@ -588,43 +588,42 @@ def run_sweep(
     all_values = sample(spec.varies, spec.runs, spec.seed)
     # Fail fast on an invalid sample, before any file is written or work sent out.
     build_scenarios(spec, range(spec.runs), all_values, keep=False)
-    pending = todo = prepare_out(spec, out)
-    skipped = spec.n_chunks - len(pending)
-    if max_chunks is not None:
-        pending = pending[:max_chunks]
-    if on_start:
-        on_start(spec.runs, spec.runs - sum(len(spec.chunk_runs(c)) for c in todo))
+    with folder_lock(make_folder(out)):  # one process writes a sweep folder at a time
+        pending = todo = prepare_out(spec, out)
+        skipped = spec.n_chunks - len(pending)
+        if max_chunks is not None:
+            pending = pending[:max_chunks]
+        if on_start:
+            on_start(spec.runs, spec.runs - sum(len(spec.chunk_runs(c)) for c in todo))
 
-    def values_of(c):
-        r = spec.chunk_runs(c)
-        return {k: vs[r.start : r.stop] for k, vs in all_values.items()}
+        def values_of(c):
+            r = spec.chunk_runs(c)
+            return {k: vs[r.start : r.stop] for k, vs in all_values.items()}
 
-    def land(c, text, trajectories):
-        # trajectories first: the chunk file is what marks the chunk as done
-        for i, cols in trajectories.items():
-            folder = out / "trajectories"
-            folder.mkdir(exist_ok=True)
-            tmp = folder / f"run_{i:06d}.csv.tmp{os.getpid()}"
-            write_trajectory(tmp, cols)
-            os.replace(tmp, folder / f"run_{i:06d}.csv")
-        write_atomic(_chunk_path(out, c), text)
-        if progress:
-            progress(len(spec.chunk_runs(c)))
+        def land(c, text, trajectories):
+            # trajectories first: the chunk file is what marks the chunk as done
+            for i, cols in trajectories.items():
+                folder = out / "trajectories"
+                folder.mkdir(exist_ok=True)
+                write_trajectory(folder / f"run_{i:06d}.csv", cols)  # atomic
+            write_atomic(_chunk_path(out, c), text)
+            if progress:
+                progress(len(spec.chunk_runs(c)))
 
-    done = 0
-    if scheduler is not None:
-        done = _run_dask(spec, pending, values_of, land, scheduler, out)
-    elif workers == 1:
-        for c in pending:
-            land(c, *run_chunk(spec, c, values_of(c)))
-            done += 1
-    else:
-        done = _run_processes(spec, pending, values_of, land, workers, out)
-    complete = skipped + done == spec.n_chunks
-    res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
-    if complete:
-        res.table, res.aggregates = finish(spec, out)
-    return res
+        done = 0
+        if scheduler is not None:
+            done = _run_dask(spec, pending, values_of, land, scheduler, out)
+        elif workers == 1:
+            for c in pending:
+                land(c, *run_chunk(spec, c, values_of(c)))
+                done += 1
+        else:
+            done = _run_processes(spec, pending, values_of, land, workers, out)
+        complete = skipped + done == spec.n_chunks
+        res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
+        if complete:
+            res.table, res.aggregates = finish(spec, out)
+        return res
 
 
 def _lost(out: Path, spec: SweepSpec, exc: BaseException) -> NeedlesimError:
@@ -636,13 +635,30 @@ def _lost(out: Path, spec: SweepSpec, exc: BaseException) -> NeedlesimError:
     )
 
 
+def _die_with_parent(parent: int) -> None:
+    """Worker initialiser: on Linux, have the kernel kill this worker when its parent
+    dies (even by SIGKILL), so no worker outlives a killed sweep or holds its caller's
+    pipes open; elsewhere (or if prctl is missing) a no-op."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+
 def _run_processes(spec, pending, values_of, land, workers, out) -> int:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
     done = 0
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=_die_with_parent, initargs=(os.getpid(),))  # fmt: skip
     try:
         futs = [ex.submit(_chunk_task, spec, c, values_of(c)) for c in pending]
         for f in as_completed(futs):
@@ -659,13 +675,27 @@ def _run_processes(spec, pending, values_of, land, workers, out) -> int:
     return done
 
 
+_SCHEDULER_RE = re.compile(r"(tcp|tls)://([^\s/:\[\]]+|\[[0-9a-fA-F:.]+\])(:(\d{1,5}))?")
+
+
+def _scheduler_address_ok(address: str) -> bool:
+    """tcp://HOST[:PORT] or tls://..., HOST a name, an IPv4 or a bracketed IPv6 address."""
+    m = _SCHEDULER_RE.fullmatch(address)
+    return bool(m) and (m.group(4) is None or 0 < int(m.group(4)) <= 65535)
+
+
 def _run_dask(spec, pending, values_of, land, address, out) -> int:
     from distributed import Client, as_completed
 
     done = 0
+    if not _scheduler_address_ok(address):
+        raise NeedlesimError(
+            f"got {address!r}; allowed: a Dask scheduler address tcp://HOST:PORT",
+            file="--scheduler",
+        )
     try:
         client = Client(address, timeout="10s")
-    except OSError as exc:
+    except (OSError, ValueError, TypeError) as exc:
         raise NeedlesimError(
             f"cannot reach the Dask scheduler ({exc}); allowed: the address of a running "
             "scheduler, e.g. tcp://127.0.0.1:8786",

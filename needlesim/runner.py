@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import make_folder, write_atomic
+from ._io import folder_lock, make_folder, write_atomic
 from .loop.result import Result
 from .scene_loop import environment_for
 from .simulation import simulate
@@ -29,8 +29,12 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
     the run (``out/run.rrd`` by default) and stream it live; None records nothing.
     ``warn`` is called with each viewer warning (an unreachable viewer never stops a run).
     """
-    warn = warn or (lambda _message: None)
     out = make_folder(out)
+    with folder_lock(out):  # a second process writing to out is refused
+        return _run(scenario, out, sinks, warn or (lambda _message: None), engine, interrupt)
+
+
+def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Result:
     from .loop.batch import Batch
 
     steps = Batch.from_scenarios([scenario]).steps

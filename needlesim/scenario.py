@@ -103,7 +103,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
     },
     "insertion": {
-        "length": _f(0.3, "Insertion length, m.", lo=0.0, lo_open=True, hi=10.0),
+        "length": _f(
+            0.3,
+            "Insertion length, m.",
+            lo=0.0,
+            lo_open=True,
+            hi=10.0,
+            why="10 m: the paper's case is 4 m read in centimetres; a real needle is under 0.3 m",
+        ),
         "speed": _f(
             1e-3,
             "Insertion speed u1, m/s.",
@@ -131,7 +138,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=10.0,
             why="10 m: the largest insertion.length",
         ),
-        "alpha": _f(0.0, "Initial alpha (yaw in the plane), rad.", lo=-math.pi, hi=math.pi),
+        "alpha": _f(
+            0.0,
+            "Initial alpha (yaw in the plane), rad.",
+            lo=-math.pi,
+            hi=math.pi,
+            why="an angle, one turn",
+        ),
         "beta": _f(
             0.0,
             "Initial beta (pitch out of the plane), rad.",
@@ -139,8 +152,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=PI_2,
             lo_open=True,
             hi_open=True,
+            why="the Euler angles are singular at +-pi/2",
         ),
-        "gamma": _f(0.0, "Initial gamma (roll), rad.", lo=-math.pi, hi=math.pi),
+        "gamma": _f(
+            0.0, "Initial gamma (roll), rad.", lo=-math.pi, hi=math.pi, why="an angle, one turn"
+        ),
     },
     "controller": {
         "type": _c("adaptive", "Plane-stabilising controller.", "kallem_cowan", "adaptive", "none"),
@@ -153,6 +169,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "signed curvature -direction * kappa_hat (the reduced model's symmetry).",
             lo=-1,
             hi=1,
+            why="a sign",
         ),
         "poles": _l3(
             [-25.0, -25.0, -25.0],
@@ -227,6 +244,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=PI_2,
             lo_open=True,
             hi_open=True,
+            why="the law is singular at pi/2",
         ),
         "gamma_max": _f(
             1.3,
@@ -235,6 +253,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=PI_2,
             lo_open=True,
             hi_open=True,
+            why="the law is singular at pi/2",
         ),
     },
     "observer": {
@@ -313,6 +332,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "pose, rad (a misaligned needle guide); the prior std stays ekf_angle_std.",
             lo=-1.0,
             hi=1.0,
+            why="1 rad: beyond it the filter's linearisation is meaningless",
         ),
         # ---- end EKF ----
     },
@@ -392,14 +412,29 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=60.0,
             why="60 s: a minute between image and control",
         ),
-        "width": Field("int", 640, "Imaging camera width, px.", lo=16, hi=1920),
-        "height": Field("int", 480, "Imaging camera height, px.", lo=16, hi=1440),
+        "width": Field(
+            "int",
+            640,
+            "Imaging camera width, px.",
+            lo=16,
+            hi=1920,
+            why="16 px to full HD: MuJoCo's offscreen buffer",
+        ),
+        "height": Field(
+            "int",
+            480,
+            "Imaging camera height, px.",
+            lo=16,
+            hi=1440,
+            why="16 px to full HD: MuJoCo's offscreen buffer",
+        ),
         "save_frames": Field(
             "int",
             0,
             "Imaging frames to save as PNG (evenly spread over the run) to OUT/frames/.",
             lo=0,
             hi=100,
+            why="100 PNGs: enough to page through, bounded in disk",
         ),
     },
     "planning": {
@@ -470,6 +505,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "controller assume (controller.kappa_nominal = needle.kappa (1 +/- e)).",
             lo=0.0,
             hi=0.9,
+            why="0.9: a curvature off by more than 90 % leaves nothing to plan with",
         ),
         "x0": _f(
             0.0,
@@ -479,9 +515,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
             why="10 cm: beyond any tissue volume's size",
         ),
         "beta0": _f(
-            0.0, "needlesim compare: out-of-plane start angle |beta(0)|, rad.", lo=0.0, hi=1.0
+            0.0,
+            "needlesim compare: out-of-plane start angle |beta(0)|, rad.",
+            lo=0.0,
+            hi=1.0,
+            why="1 rad: near the Euler singularity at pi/2",
         ),
-        "gamma0": _f(0.0, "needlesim compare: bevel roll error |gamma(0)|, rad.", lo=0.0, hi=1.0),
+        "gamma0": _f(
+            0.0,
+            "needlesim compare: bevel roll error |gamma(0)|, rad.",
+            lo=0.0,
+            hi=1.0,
+            why="1 rad: near the law's singularity at pi/2",
+        ),
     },
     "summary": {
         "settle_x_tol": _f(

@@ -105,7 +105,8 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
         assert cli.main(args) == 0
     a = (tmp_path / "a/trajectory.csv").read_bytes()
     b = (tmp_path / "b/trajectory.csv").read_bytes()
-    assert a == b  # same scenario, same seed: same bytes
+    assert a == b  # same scenario, same seed: same bytes (the README's claim)
+    assert (tmp_path / "a/summary.json").read_bytes() == (tmp_path / "b/summary.json").read_bytes()
     cols = read_trajectory(tmp_path / "a/trajectory.csv")
     assert set(REQUIRED) <= set(cols)
     assert np.isfinite(np.column_stack([cols[k] for k in REQUIRED])).all()

@@ -34,11 +34,15 @@ def grpc_reachable(url: str, timeout: float = 0.5) -> str | None:
     Rerun's GrpcSink never fails to construct: it retries in the background, blocks
     ``set_sinks`` for ~5 s and raises only on flush. Probing first gives a prompt warning.
     """
-    parsed = urlparse(url)
+    bad = f"not a Rerun gRPC URL (want rerun+http://HOST:PORT/proxy): {url}"
+    try:
+        parsed = urlparse(url)
+        host = parsed.hostname or "127.0.0.1"
+        port = parsed.port or (443 if parsed.scheme == "rerun+https" else 9876)
+    except ValueError:  # a port out of range or not a number, a bad IPv6 literal
+        return bad
     if parsed.scheme not in ("rerun", "rerun+http", "rerun+https") or parsed.path != "/proxy":
-        return f"not a Rerun gRPC URL (want rerun+http://HOST:PORT/proxy): {url}"
-    host = parsed.hostname or "127.0.0.1"
-    port = parsed.port or (443 if parsed.scheme == "rerun+https" else 9876)
+        return bad
     try:
         with socket.create_connection((host, port), timeout=timeout):
             return None

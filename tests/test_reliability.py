@@ -1,0 +1,189 @@
+"""Bad input and faults: one-line errors (exit 2, naming the field), whole files on
+disk after a kill at any moment, one writer per results folder."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import needlesim
+from needlesim import scenario
+from needlesim._io import LOCK_NAME, folder_lock
+from needlesim.errors import NeedlesimError
+from needlesim.loop.result import read_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "needlesim", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=timeout)  # fmt: skip
+
+
+def _one_line_error(r, *needles):
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+# Each of these was a traceback, an overflow or a silent acceptance (issue 11).
+@pytest.mark.parametrize(
+    "sets, field, shown",
+    [
+        (["seed=9223372036854775808"], "seed", "[0, 9223372036854775807]"),
+        (["seed=18446744073709551616"], "seed", "[0, 9223372036854775807]"),
+        (["observer.ekf_position_std=1e-300"], "observer.ekf_position_std", "[1e-07, 0.1]"),
+        (["imaging.latency=1e308"], "imaging.latency", "[0, 60]"),
+        (["initial.x=1e308"], "initial.x", "[-10, 10]"),
+        (["needle.kappa=1e308"], "needle.kappa", "(0, 100]"),
+        (["insertion.speed=1e308"], "insertion.speed", "(0, 1]"),
+        (["needle.kappa=inf"], "needle.kappa", "a finite number in (0, 100]"),
+    ],
+)
+def test_values_no_user_means_are_refused_with_the_range_and_its_reason(sets, field, shown):
+    with pytest.raises(needlesim.ScenarioError) as exc:
+        scenario.load(ROOT / "scenarios/paper_adaptive.toml", sets)
+    msg = str(exc.value)
+    assert "\n" not in msg and f"{field}: got" in msg and shown in msg and "(bound: " in msg
+
+
+def test_every_numeric_field_has_a_finite_range_with_a_reason():
+    # "Give every field a physical range": none is open-ended, and each says why.
+    for section, fields in scenario.SCHEMA.items():
+        for key, f in fields.items():
+            if f.kind in ("float", "int", "list3", "list"):
+                assert f.lo is not None and f.hi is not None and f.why, f"{section}.{key}"
+
+
+def test_a_deeply_nested_toml_and_a_multiline_set_are_one_line_errors(tmp_path):
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[a]\nb = " + "[" * 20000 + "]" * 20000 + "\n")
+    _one_line_error(_cli("run", str(deep), "--no-recording", "--out", str(tmp_path / "o")),
+                    "deep.toml", "nested too deeply")  # fmt: skip
+    r = _cli("run", "paper_adaptive", "--no-recording", "--out", str(tmp_path / "o"), "--set",
+             "needle.kappa=6\n[foo]\nbar=1")  # fmt: skip
+    _one_line_error(r, "--set", "spans lines")
+
+
+def test_a_typo_in_a_scenario_name_suggests_the_nearest(tmp_path):
+    line = _one_line_error(_cli("run", "paper_adaptve", "--out", str(tmp_path)))
+    assert "did you mean paper_adaptive" in line and "needlesim list" in line
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--vary", "needle.kappa=grid(1,2,100000000)"], "at most 10,000,000"),
+        (["--runs", "3", "--max-chunks", "-1"], "--max-chunks: got -1"),
+        (["--vary", "needle.kappa=uniform(4)"], "uniform(4);"),
+        (["--runs", "3", "--scheduler", "banana"], "--scheduler: got 'banana'"),
+        (["--runs", "3", "--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
+    ],
+)
+def test_bad_sweep_arguments_are_one_line_errors_before_any_file(tmp_path, args, needle):
+    out = tmp_path / "sw"
+    _one_line_error(_cli("sweep", "paper_adaptive", *args, "--out", str(out)), needle)
+    assert not (out / "chunks").exists()  # refused before any work
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_an_out_that_is_a_file_or_under_one_is_a_one_line_error(tmp_path, command):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    extra = ["--no-recording"] if command == "run" else ["--runs", "2"]
+    _one_line_error(_cli(command, "paper_adaptive", *extra, "--out", str(f)), "not a folder")
+    _one_line_error(_cli(command, "paper_adaptive", *extra, "--out", str(f / "sub")),
+                    "cannot be created")  # fmt: skip
+
+
+def test_a_second_writer_is_refused_and_a_stale_lock_taken_over(tmp_path):
+    with folder_lock(tmp_path):
+        with folder_lock(tmp_path):  # re-entrant in one process
+            assert (tmp_path / LOCK_NAME).read_text() == str(os.getpid())
+        # another process writing there is refused, naming this one
+        r = _cli("run", "paper_adaptive", "--no-recording", "--out", str(tmp_path))
+        _one_line_error(r, f"pid {os.getpid()}", "another needlesim process")
+    assert not (tmp_path / LOCK_NAME).exists()
+    # a lock left by a process that is gone (a pid no process has) is taken over
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()  # fmt: skip
+    (tmp_path / LOCK_NAME).write_text(dead)
+    with folder_lock(tmp_path):
+        pass
+    with pytest.raises(NeedlesimError, match="not a folder"):
+        needlesim.runner.run(needlesim.load("paper_adaptive"), tmp_path / LOCK_NAME)
+
+
+def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
+    # SIGKILL at random moments of a run whose writing takes a while (100,000 rows):
+    # whatever is on disk is a valid file of whole rows, and summary.json, written
+    # last, exists only beside the trajectory of its own run (its final row). Into a
+    # folder holding an earlier run: that run's summary never stays beside a new file.
+    rng = random.Random(11)
+    sets = ["--set", "insertion.length=1.0", "--set", "measurement.mode=continuous",
+            "--set", "measurement.step=1e-5"]  # fmt: skip
+    out = tmp_path / "run"
+    ok = _cli("run", "paper_adaptive", "--no-recording", "--out", str(out), *sets)
+    assert ok.returncode == 0, ok.stderr
+    full = read_trajectory(out / "trajectory.csv")
+    outcomes = set()
+    for _ in range(6):
+        p = subprocess.Popen([sys.executable, "-m", "needlesim", "run", "paper_adaptive",
+                              "--no-recording", "--out", str(out), *sets], cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        time.sleep(rng.uniform(0.5, 5.0))
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=60)
+        summary = out / "summary.json"
+        if summary.exists():  # the run finished writing: both files are its own
+            data = json.loads(summary.read_text())
+            cols = read_trajectory(out / "trajectory.csv")
+            assert data["final_l"] == cols["l"][-1] == full["l"][-1]
+            outcomes.add("complete")
+        else:  # killed before the end: the trajectory is a whole file (old or new) or none
+            if (out / "trajectory.csv").exists():
+                cols = read_trajectory(out / "trajectory.csv")
+                assert len(cols["l"]) == len(full["l"])
+            outcomes.add("incomplete")
+    assert outcomes  # every trial was checked
+    # A killed writer's temporary file (hidden, never read) is removed by the next one.
+    ok = _cli("run", "paper_adaptive", "--no-recording", "--out", str(out))
+    assert ok.returncode == 0 and not list(out.glob(".*.tmp*")) and not (out / LOCK_NAME).exists()
+
+
+def test_sweep_workers_die_with_their_parent(tmp_path):
+    # SIGKILL of `sweep --workers 2`: the workers (and so the resource tracker, whose
+    # pipe they hold) must not live on holding the caller's stdout/stderr.
+    import psutil
+
+    p = subprocess.Popen([sys.executable, "-m", "needlesim", "sweep", "paper_adaptive",
+                          "--runs", "20000", "--workers", "2", "--chunk-size", "50",
+                          "--vary", "needle.kappa=uniform(4, 8)", "--out", str(tmp_path / "sw")],
+                         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    parent = psutil.Process(p.pid)
+    deadline = time.monotonic() + 120
+    workers = []
+    while time.monotonic() < deadline and len(workers) < 2:
+        workers = [c for c in parent.children(recursive=True) if "spawn_main" in " ".join(
+            c.cmdline())]  # fmt: skip
+        time.sleep(0.2)
+    assert len(workers) >= 2, "the workers never started"
+    everyone = parent.children(recursive=True)
+    p.send_signal(signal.SIGKILL)
+    p.wait(timeout=30)
+    gone, alive = psutil.wait_procs(everyone, timeout=20)
+    for proc in alive:  # leave nothing behind even when the test fails
+        proc.kill()
+    assert not alive, [proc.cmdline() for proc in alive]
