@@ -168,10 +168,10 @@ def test_sweep_workers_die_with_their_parent(tmp_path):
     # pipe they hold) must not live on holding the caller's stdout/stderr.
     import psutil
 
-    p = subprocess.Popen([sys.executable, "-m", "needlesim", "sweep", "paper_adaptive",
-                          "--runs", "20000", "--workers", "2", "--chunk-size", "50",
-                          "--vary", "needle.kappa=uniform(4, 8)", "--out", str(tmp_path / "sw")],
-                         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    args = ["sweep", "paper_adaptive", "--runs", "20000", "--workers", "2", "--chunk-size",
+            "50", "--vary", "needle.kappa=uniform(4, 8)", "--out", str(tmp_path)]  # fmt: skip
+    p = subprocess.Popen([sys.executable, "-m", "needlesim", *args], cwd=ROOT,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     parent = psutil.Process(p.pid)
     deadline = time.monotonic() + 120
     workers = []
