@@ -579,6 +579,11 @@ def run_sweep(
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
+    if scheduler is not None and not _scheduler_address_ok(scheduler):
+        raise NeedlesimError(
+            f"got {scheduler!r}; allowed: a Dask scheduler address tcp://HOST:PORT",
+            file="--scheduler",
+        )
     if max_chunks is not None:
         if isinstance(max_chunks, bool) or not isinstance(max_chunks, int) or max_chunks < 1:
             raise ScenarioError(
@@ -688,11 +693,6 @@ def _run_dask(spec, pending, values_of, land, address, out) -> int:
     from distributed import Client, as_completed
 
     done = 0
-    if not _scheduler_address_ok(address):
-        raise NeedlesimError(
-            f"got {address!r}; allowed: a Dask scheduler address tcp://HOST:PORT",
-            file="--scheduler",
-        )
     try:
         client = Client(address, timeout="10s")
     except (OSError, ValueError, TypeError) as exc:

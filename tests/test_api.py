@@ -30,7 +30,7 @@ def test_load_takes_python_values_and_the_scenario_is_frozen():
         s.replace(controller={"u_max": -1.0})
     msg = str(exc.value)
     assert "\n" not in msg and "paper_adaptive.toml: controller.u_max: got -1.0" in msg
-    assert "allowed: a number in (0, inf]" in msg
+    assert "allowed: a finite number in (0, 1e+06] (bound: 1e6 rad/m" in msg
     with pytest.raises(needlesim.ScenarioError, match="controller.gian: unknown key"):
         needlesim.load("paper_adaptive", controller={"gian": 1.0})
     with pytest.raises(needlesim.ScenarioError, match="no_such: no such scenario"):

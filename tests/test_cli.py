@@ -43,7 +43,7 @@ def test_unknown_keys_and_bad_values_name_file_field_and_allowed(tmp_path):
     with pytest.raises(ScenarioError, match=r"bad.toml: controller.typ: unknown key; allowed"):
         scenario.load(f)
     f.write_text("[insertion]\nlength = -1.0\n")
-    with pytest.raises(ScenarioError, match=r"insertion.length: got -1.0; allowed: a number"):
+    with pytest.raises(ScenarioError, match=r"insertion.length: got -1.0; allowed: a finite"):
         scenario.load(f)
     f.write_text("[measurement]\ntype = 'ultrasound'\n")
     with pytest.raises(ScenarioError, match=r"measurement.type: .*allowed: one of 'x', 'state'"):
@@ -290,8 +290,8 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
     "args, expected",
     [
         (
-            ["--set", "measurement.mode=continuous", "--set", "measurement.step=1e-12"],
-            "measurement.step: 4e+11 control steps",
+            ["--set", "measurement.mode=continuous", "--set", "measurement.step=1e-8"],
+            "measurement.step: 4e+07 control steps",
         ),
         (
             ["--set", "measurement.mode=sampled", "--set", "measurement.rate=1e-9"],

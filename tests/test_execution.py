@@ -280,17 +280,22 @@ def test_a_bad_planar_scene_is_a_one_line_error(tmp_path, table, field):
         needlesim.load(f)
 
 
+@pytest.mark.parametrize("mode, x_max", [("spin", 1e-4), ("flip", 5e-4)])
 @pytest.mark.parametrize("controller", ["kallem_cowan", "adaptive"])
-def test_flips_and_duty_cycles_in_the_loop_with_the_x_only_observer(controller):
-    # The paper's observer measures x only; a physical bevel flip negates its w3 (and
-    # the adaptive zeta3) in the new regulation frame. Noise-free, true kappa: the plan
-    # round the disc (flips included) is followed within 0.1 mm of the plane and the
-    # target is reached well inside its 3 mm tolerance.
+def test_flips_and_duty_cycles_in_the_loop_with_the_x_only_observer(controller, mode, x_max):
+    # The paper's observer measures x only; a bevel flip mirrors the roll, so its w3
+    # (and the adaptive zeta3) carry on unchanged in the new regulation frame.
+    # Noise-free, true kappa: the plan round the disc (flips included) is followed near
+    # the plane and the target is reached well inside its 3 mm tolerance. Within 0.1 mm
+    # with whole-turn duty cycles; within 0.5 mm with 'flip' duty cycling, whose flip
+    # every cycle (2 mm) each disturbs the observer a little (its phi0 is held at its
+    # no-spin part while the bevel turns; measured 0.27 mm).
     s = needlesim.load("planar/target_behind", BUDGET, observer={"type": "high_gain",
                        "eps": 0.005}, measurement={"type": "x", "noise": 0.0},
-                       controller={"type": controller})  # fmt: skip
+                       controller={"type": controller},
+                       planning={"duty_cycling": mode})  # fmt: skip
     r = needlesim.simulate(s)
     directions = {sg.direction for _, p in r.plans for sg in p.segments}
     assert directions == {-1, 1}  # the plans flip the bevel
     assert r.summary.stopped_reason == "target_reached"
-    assert r.summary.target_error < 1e-3 and r.summary.max_abs[0] < 1e-4
+    assert r.summary.target_error < 1e-3 and r.summary.max_abs[0] < x_max

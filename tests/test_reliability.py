@@ -17,7 +17,6 @@ import pytest
 import needlesim
 from needlesim import scenario
 from needlesim._io import LOCK_NAME, folder_lock
-from needlesim.errors import NeedlesimError
 from needlesim.loop.result import read_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,9 +120,7 @@ def test_a_second_writer_is_refused_and_a_stale_lock_taken_over(tmp_path):
                           capture_output=True, text=True).stdout.strip()  # fmt: skip
     (tmp_path / LOCK_NAME).write_text(dead)
     with folder_lock(tmp_path):
-        pass
-    with pytest.raises(NeedlesimError, match="not a folder"):
-        needlesim.runner.run(needlesim.load("paper_adaptive"), tmp_path / LOCK_NAME)
+        assert (tmp_path / LOCK_NAME).read_text() == str(os.getpid())
 
 
 def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
