@@ -21,7 +21,7 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .api import list_scenarios, load, plan, sweep  # noqa: E402
-from .errors import NeedlesimError, ScenarioError  # noqa: E402
+from .errors import AccuracyWarning, NeedlesimError, ScenarioError  # noqa: E402
 from .loop.result import Event, Result, Summary  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 from .simulation import simulate  # noqa: E402
@@ -29,6 +29,7 @@ from .simulation import simulate  # noqa: E402
 __version__ = "0.2.0"
 
 __all__ = [
+    "AccuracyWarning",
     "Event",
     "NeedlesimError",
     "Result",

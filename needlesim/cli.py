@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from pathlib import Path
 
 # Offscreen rendering on the CPU (Mesa EGL) unless the user chose another backend;
@@ -13,11 +14,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from . import __version__, api, runner  # noqa: E402
 from ._io import make_folder  # noqa: E402
-from .errors import NeedlesimError  # noqa: E402
+from .errors import AccuracyWarning, NeedlesimError  # noqa: E402
 
 
 def _warn(message: str) -> None:
     print(f"needlesim: warning: {message}", file=sys.stderr)
+
+
+_default_show = warnings.showwarning
 
 
 def _default_out(path: str) -> Path:
@@ -335,9 +339,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """needlesim's own warnings as one line each; others as Python shows them."""
+    if issubclass(category, AccuracyWarning):
+        _warn(str(message))
+    else:
+        _default_show(message, category, filename, lineno, file, line)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        return _main(args)
+
+
+def _main(args) -> int:
     try:
         return args.func(args)
     except NeedlesimError as exc:

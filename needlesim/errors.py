@@ -23,3 +23,9 @@ class ScenarioError(NeedlesimError):
 
 class ModelError(NeedlesimError):
     """An MJCF model is missing, malformed, or does not compile."""
+
+
+class AccuracyWarning(UserWarning):
+    """A run's numbers are computed, but a setting makes them inaccurate (e.g. a fixed
+    RK4 step too coarse for the loop's fastest pole). The command line prints it as
+    one line."""

@@ -361,9 +361,33 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=1e6,
             why="1 MHz: beyond any imaging",
         ),
+        "integrator": _c(
+            "dopri5",
+            "Integrator of the continuous mode: 'dopri5' (Dormand-Prince 5(4) with step-size "
+            "control to rtol / atol and dense output onto the rows) or 'rk4' (classical "
+            "RK4 at the fixed step measurement.step, as the paper's figures; warns where "
+            "the step is too coarse for the loop's fastest pole).",
+            "dopri5",
+            "rk4",
+        ),
+        "rtol": _f(
+            1e-8,
+            "dopri5: relative tolerance of each step's local error.",
+            lo=1e-13,
+            hi=1e-2,
+            why="1e-13: rounding; 1e-2: a looser integration is not worth its rows",
+        ),
+        "atol": _f(
+            1e-10,
+            "dopri5: absolute tolerance of each step's local error, in each state "
+            "component's unit (m, rad, 1/m, ...).",
+            lo=1e-16,
+            hi=1e-3,
+            why="1e-16: rounding of unit-size values; 1e-3: a millimetre",
+        ),
         "step": _f(
             1e-4,
-            "Integration step of the continuous mode, m.",
+            "Continuous mode: spacing of the output rows, m (rk4: also its fixed step).",
             lo=1e-8,
             lo_open=False,
             hi=0.1,

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import controllers, estimators
-from .errors import NeedlesimError
+from .errors import AccuracyWarning, NeedlesimError
 from .loop.batch import Batch, group, runs_alone
 from .loop.columns import COLUMNS
 from .loop.drivers import Output, RowsCallback, StopFlag, run_kernel, run_steps
@@ -133,8 +133,44 @@ def simulate(
     return out[0] if single else out
 
 
+#: RK4's error per step on a mode e^(p l) is about (h p)^5 / 120; beyond h |p| = 0.2
+#: (2.7e-6 of the transient per step) a fixed step is too coarse to trust, and at
+#: h |p| = 2.785 RK4 is unstable.
+RK4_HP_MAX = 0.2
+
+
+def _check_rk4_step(b: Batch) -> None:
+    """Warn (AccuracyWarning) where the fixed RK4 step is too coarse for a run's fastest
+    pole: the controller's, the high-gain observer's (roots(a) / eps), the adaptation's
+    Lambda."""
+    import warnings
+
+    for s in b.scenarios:
+        c, o = s["controller"], s["observer"]
+        poles = {"controller.poles": max(abs(p) for p in c["poles"])}
+        if s["observer"]["type"] == "high_gain":
+            poles["observer (roots of a / eps)"] = float(
+                np.abs(np.roots([1.0, *o["a"]])).max() / o["eps"]
+            )
+        if c["type"] == "adaptive":
+            poles["controller.lambda_poles"] = max(abs(p) for p in c["lambda_poles"])
+        what, p = max(poles.items(), key=lambda kv: kv[1])
+        if b.dl * p > RK4_HP_MAX:
+            warnings.warn(
+                f"{s.path}: measurement.step {b.dl:g} m is too coarse for RK4 at the "
+                f"fastest pole, {p:.4g} 1/m ({what}): h |pole| = {b.dl * p:.3g} > "
+                f"{RK4_HP_MAX}; allowed: measurement.integrator = 'dopri5' (error-controlled)"
+                f" or measurement.step <= {RK4_HP_MAX / p:.2g} m",
+                AccuracyWarning,
+                stacklevel=4,
+            )
+            return
+
+
 def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) -> list[Result]:
     env = env if env is not None else Homogeneous(b.params.kappa)
+    if b.mode == "continuous" and b.integrator == "rk4":
+        _check_rk4_step(b)
     est, ctrl = estimators.build(b), controllers.build(b, env)
     compiled = _compiled(b, env)
     if engine == "steps" and b.mode == "continuous":

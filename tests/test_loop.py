@@ -96,8 +96,12 @@ def test_paper_case_unchanged_settle_and_estimate():
     # Reference values of the first engine (numpy, before the kernel existed) on the
     # paper case with the parameters the scenario had then: settled 0.2312 m, kappa_hat
     # 3.85545982. The settle point is a grid row, so it is exact; kappa_hat moved only by
-    # rounding through the rewrites (measured 4e-12), 5e-9 leaves room for libm.
+    # rounding through the rewrites (measured 4e-12), 5e-9 leaves room for libm. That
+    # engine was fixed-step RK4; the error-controlled default settles one row later,
+    # 0.2313 m, and ends at kappa_hat 3.8553798, as RK4 does at 2.5e-6 m (settling at
+    # 0.231205, kappa_hat 3.8553791): RK4 at 1e-4 m is 8e-5 off in kappa_hat.
     old = {
+        "measurement.integrator": "rk4",
         "controller.poles": [-25, -25, -25],
         "observer.eps": 0.005,
         "controller.gamma_max": 1.3,
@@ -201,8 +205,10 @@ def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, mode, step
     # mid-run; record=False keeps memory small. The kernel sees it between segments,
     # the per-step driver between steps.
     rate = 1e-3 / step  # sampled: the control step is speed / rate
+    # (continuous: fixed-step RK4, whose steps are the rows; an error-controlled run's
+    # steps depend on where it ends, so a shorter run differs from it by its tolerance)
     scens = [
-        s.replace(measurement={"step": step, "rate": rate})
+        s.replace(measurement={"step": step, "rate": rate, "integrator": "rk4"})
         for s in _varied("paper_adaptive", mode, 2, 0.3 if mode == "continuous" else 3.0, False)
     ]
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))

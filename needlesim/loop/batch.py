@@ -51,16 +51,29 @@ Params = namedtuple(
         "bphi_last",
         "settle_x_tol",  # (N,) m
         "settle_angle_tol",  # (N,) rad
+        "rtol",  # (N,) Dormand-Prince relative tolerance (continuous mode)
+        "atol",  # (N,) and absolute tolerance, in each state component's unit
     ],
 )
 #: What a step advances, per run.
-State = namedtuple("State", ["quat", "pos", "q", "w_hat", "th", "zeta"])
+State = namedtuple(
+    "State",
+    [
+        "quat", "pos",  # (N, 4), (N, 3) sampled mode: the exact plant
+        "q", "w_hat", "th", "zeta",  # (N, 6), (N, 3), (N,), (N, 3) at the current row
+        # continuous mode, Dormand-Prince: the integrator's state (N, 13) at dp_l (N,),
+        # its next step dp_h; the last step's start dp_y0, length dp_hl, stages dp_k
+        # (N, 7, 13) for the dense output of the rows inside it
+        "dp_y", "dp_l", "dp_h", "dp_y0", "dp_hl", "dp_k",
+    ],
+)  # fmt: skip
 #: The streaming summary, per run (see :func:`needlesim.core.summarise`).
 Stats = namedtuple("Stats", ["max_abs", "final", "last_bad_l", "final_l", "saturated", "sumsq"])
 
 
 def control_step(s) -> float:
-    """Control step of a scenario, m: speed / rate (sampled) or the RK4 step (continuous)."""
+    """Control step of a scenario, m: speed / rate (sampled), or the spacing of the output
+    rows (continuous; with integrator rk4 also its step)."""
     m = s["measurement"]
     return s["insertion"]["speed"] / m["rate"] if m["mode"] == "sampled" else m["step"]
 
@@ -76,6 +89,7 @@ STRUCTURE_FIELDS = (
     "observer.type",
     "measurement.type",
     "measurement.mode",
+    "measurement.integrator",
     "insertion.length",
 )
 
@@ -115,6 +129,7 @@ class Batch:
     observer: str
     measurement: str
     mode: str
+    integrator: str
     length: float
     dl: float
     latency_steps: int
@@ -193,6 +208,7 @@ class Batch:
             observer=s0["observer"]["type"],
             measurement=s0["measurement"]["type"],
             mode=s0["measurement"]["mode"],
+            integrator=s0["measurement"]["integrator"],
             length=s0["insertion"]["length"],
             dl=dl,
             latency_steps=latency_steps(s0),
@@ -225,6 +241,8 @@ class Batch:
             Ad_last=c(disc_last[0]), by_last=c(disc_last[1]), bphi_last=c(disc_last[2]),
             settle_x_tol=col("summary.settle_x_tol"),
             settle_angle_tol=col("summary.settle_angle_tol"),
+            rtol=col("measurement.rtol"),
+            atol=col("measurement.atol"),
         )  # fmt: skip
         return b
 
@@ -240,6 +258,12 @@ class Batch:
             w_hat=np.full((n, 3), np.nan),
             th=self.kappa_nominal.copy(),
             zeta=np.full((n, 3), np.nan),
+            dp_y=np.zeros((n, 13)),
+            dp_l=np.zeros(n),
+            dp_h=np.zeros(n),
+            dp_y0=np.zeros((n, 13)),
+            dp_hl=np.zeros(n),
+            dp_k=np.zeros((n, 7, 13)),
         )
 
     def initial_stats(self) -> Stats:

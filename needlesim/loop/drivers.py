@@ -119,6 +119,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     S, M = b.initial_state(), b.initial_stats()
     noise = NoiseStream(b.seeds, b.noise)
     sampled = b.mode == "sampled"
+    dopri = not sampled and b.integrator == "dopri5"
     if est_code == kk.EST_HGO:  # starts at the first measurement (draw 1), w2 = w3 = 0
         S.w_hat[:] = 0.0
         S.w_hat[:, 0] = b.q0[:, 0] + (noise.at(1) if sampled else 0.0)
@@ -143,8 +144,8 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
         k1 = min(K + 1, k0 + seg)
         # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
         block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-        segment(k0, k1, K, lengths, sampled, est_code, ctrl_code, use_last, block, k0 + 1,
-                b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
+        segment(k0, k1, K, lengths, sampled, dopri, est_code, ctrl_code, use_last, block,
+                k0 + 1, b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
         if on_rows is not None and record.size:
             end = min(k1, int(stop_index[record[0]]) + 1)
             if end > flushed:

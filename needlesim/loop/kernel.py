@@ -25,6 +25,32 @@ from .columns import INDEX
 
 EST_NONE, EST_HGO = 0, 1
 CTRL_NONE, CTRL_KC, CTRL_ADAPTIVE = 0, 1, 2
+#: Integrators of the continuous mode: fixed-step classical RK4, or Dormand-Prince 5(4).
+INT_RK4, INT_DOPRI5 = 0, 1
+NX = 13  # the continuous closed loop's state: q (6), w_hat (3), th, zeta (3)
+
+# Dormand-Prince 5(4) (Dormand & Prince 1980; Hairer, Norsett & Wanner, Solving Ordinary
+# Differential Equations I, sec. II.5): 7 stages, the last one (FSAL) the rates at the
+# step's end. Error estimate E = b5 - b4; dense output of order 4 (Shampine 1986), the
+# coefficients scipy's RK45 uses (scipy/integrate/_ivp/rk.py).
+DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+DP_A = np.zeros((7, 6))
+DP_A[1, :1] = [1 / 5]
+DP_A[2, :2] = [3 / 40, 9 / 40]
+DP_A[3, :3] = [44 / 45, -56 / 15, 32 / 9]
+DP_A[4, :4] = [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729]
+DP_A[5, :5] = [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656]
+DP_A[6, :6] = [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84]
+DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+DP_P = np.array([
+    [1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
+    [0.0, 0.0, 0.0, 0.0],
+    [0.0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799],
+    [0.0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072],
+    [0.0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632],
+    [0.0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
+    [0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
+])  # fmt: skip
 
 _C_STEP, _C_L, _C_X, _C_Y, _C_Z = (INDEX[k] for k in ("step", "l", "x", "y", "z"))
 _C_ALPHA, _C_BETA, _C_GAMMA, _C_U = (INDEX[k] for k in ("alpha", "beta", "gamma", "u"))
@@ -101,14 +127,136 @@ def _rk4(i, S, kap, est, ctrl, P, h, ks, s, tmp):
 
 
 @_jit
-def _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d0,
+def _dp_used(est, ctrl, j) -> bool:
+    """Whether state component j is integrated (w_hat only with the high-gain observer,
+    th and zeta only with the adaptive controller; the others stay NaN or constant)."""
+    if j < 6:
+        return True
+    if j < 9:
+        return est == EST_HGO
+    return ctrl == CTRL_ADAPTIVE
+
+
+@_jit
+def _dp_norm(i, est, ctrl, P, y, ynew, v):
+    """RMS over the integrated components of v / (atol + rtol max(|y|, |ynew|))."""
+    acc, n = 0.0, 0
+    for j in range(NX):
+        if _dp_used(est, ctrl, j):
+            sc = P.atol[i] + P.rtol[i] * max(abs(y[j]), abs(ynew[j]))
+            acc += (v[j] / sc) ** 2
+            n += 1
+    return math.sqrt(acc / n)
+
+
+@_jit
+def _dp_start(i, S, kap, est, ctrl, P, l_end, ytmp, ftmp):
+    """Load run i's state into the integrator, its rates into stage 6 (handed on as the
+    next step's stage 0) and pick the first step (Hairer, Norsett & Wanner II.4)."""
+    y, kk = S.dp_y[i], S.dp_k[i]
+    y[0:6] = S.q[i]
+    y[6:9] = S.w_hat[i]
+    y[9] = S.th[i]
+    y[10:13] = S.zeta[i]
+    _closed_loop_rates(y, kap, est, ctrl, P, i, kk[6])
+    d0 = _dp_norm(i, est, ctrl, P, y, y, y)
+    d1 = _dp_norm(i, est, ctrl, P, y, y, kk[6])
+    h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+    for j in range(NX):
+        ytmp[j] = y[j] + h0 * kk[6, j]
+    _closed_loop_rates(ytmp, kap, est, ctrl, P, i, ftmp)
+    for j in range(NX):
+        ftmp[j] = (ftmp[j] - kk[6, j]) / h0
+    d2 = _dp_norm(i, est, ctrl, P, y, y, ftmp)
+    big = max(d1, d2)
+    h1 = max(1e-6, h0 * 1e-3) if big <= 1e-15 else (0.01 / big) ** 0.2
+    S.dp_h[i] = min(100.0 * h0, h1, l_end)
+    S.dp_l[i] = 0.0
+    S.dp_hl[i] = 0.0
+
+
+@_jit
+def _dp_advance(i, S, kap, est, ctrl, P, l_to, l_end, ytmp, ynew, err_v):
+    """Integrate run i with Dormand-Prince 5(4) steps until its integrator reaches l_to
+    (never past l_end), each step's local error within rtol / atol (RMS norm over the
+    integrated components). S.dp_y0, dp_k and dp_hl keep the last step for the dense
+    output of the rows inside it. Returns False when the step size underflows.
+
+    The law is not smooth everywhere (the saturation of |u|, the clamps of the
+    estimated angles, the projection of kappa_hat): at such a point the local error is
+    of low order and the controller shrinks the step until it meets the tolerance,
+    then grows it again (factor <= 10 per step) - the switch is not located, the
+    tolerance is met across it."""
+    y, y0, kk = S.dp_y[i], S.dp_y0[i], S.dp_k[i]
+    while S.dp_l[i] < l_to - 1e-12 * max(1.0, l_to):
+        l0 = S.dp_l[i]
+        for j in range(NX):
+            kk[0, j] = kk[6, j]  # FSAL: the last step's end rates
+        h = min(S.dp_h[i], l_end - l0)
+        rejected = False
+        while True:
+            if h <= 1e-14 * max(1.0, l0):
+                return False
+            for st in range(1, 7):
+                for j in range(NX):
+                    acc = 0.0
+                    for m in range(st):
+                        acc += DP_A[st, m] * kk[m, j]
+                    ytmp[j] = y[j] + h * acc
+                _closed_loop_rates(ytmp, kap, est, ctrl, P, i, kk[st])
+            for j in range(NX):
+                ynew[j] = ytmp[j]  # stage 6 is at the 5th-order solution (row 6 of A = b)
+                e = 0.0
+                for m in range(7):
+                    e += DP_E[m] * kk[m, j]
+                err_v[j] = h * e
+            err = _dp_norm(i, est, ctrl, P, y, ynew, err_v)
+            if err <= 1.0:
+                break
+            h *= max(0.2, 0.9 * err**-0.2)
+            rejected = True
+        grow = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)
+        S.dp_h[i] = h * (min(1.0, grow) if rejected else grow)
+        for j in range(NX):
+            y0[j] = y[j]
+            y[j] = ynew[j]
+        if ctrl == CTRL_ADAPTIVE:
+            y[9] = core.clip(y[9], P.kmin[i], P.kmax[i])
+        S.dp_l[i] = l0 + h if l0 + h < l_end else l_end
+        S.dp_hl[i] = h
+    return True
+
+
+@_jit
+def _dp_state_at(i, S, l, out):
+    """Run i's continuous state at l: the integrator's own at its end, else the dense
+    output (order 4) of the last step, which covers l."""
+    y, hl = S.dp_y[i], S.dp_hl[i]
+    if hl == 0.0 or abs(l - S.dp_l[i]) <= 1e-12 * max(1.0, l):
+        for j in range(NX):
+            out[j] = y[j]
+        return
+    t = (l - (S.dp_l[i] - hl)) / hl
+    q0, q1, q2, q3 = t, t * t, t * t * t, t * t * t * t
+    y0, kk = S.dp_y0[i], S.dp_k[i]
+    for j in range(NX):
+        acc = 0.0
+        for m in range(7):
+            acc += kk[m, j] * (DP_P[m, 0] * q0 + DP_P[m, 1] * q1 + DP_P[m, 2] * q2
+                               + DP_P[m, 3] * q3)  # fmt: skip
+        out[j] = y0[j] + hl * acc
+
+
+@_jit
+def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
              P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Run i through control steps k0 .. k1-1 (see :func:`run_segment`)."""
     if not active[i]:
         return
-    ks = np.empty((4, 13))
-    sv = np.empty(13)
-    tmp = np.empty(13)
+    ks = np.empty((4, NX))
+    sv = np.empty(NX)
+    tmp = np.empty(NX)
+    ynew = np.empty(NX)
     kap = P.kappa[i]
     slot = rec_slot[i]
     for k in range(k0, k1):
@@ -119,6 +267,15 @@ def _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d
             x, y, z = S.pos[i, 0], S.pos[i, 1], S.pos[i, 2]
             alpha, beta, gamma = core.euler_from_quat(qw, qx, qy, qz)
         else:  # RK4 integrates the angles unwrapped; report them on (-pi, pi]
+            if dopri and k > 0:  # the row's state: the integrator's, or its dense output
+                _dp_state_at(i, S, l, sv)
+                S.q[i] = sv[0:6]
+                S.w_hat[i] = sv[6:9]
+                th = sv[9]
+                if ctrl == CTRL_ADAPTIVE:
+                    th = core.clip(th, P.kmin[i], P.kmax[i])
+                S.th[i] = th
+                S.zeta[i] = sv[10:13]
             for j in range(3, 6):
                 S.q[i, j] = core.wrap(S.q[i, j])
             x, y, z = S.q[i, 0], S.q[i, 1], S.q[i, 2]
@@ -133,6 +290,8 @@ def _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d
         zeta = S.zeta[i]
         if k == 0 and ctrl == CTRL_ADAPTIVE:  # e(0) = 0
             zeta[0], zeta[1], zeta[2] = core.w_map(xh, sbh, cbh, sgh, th)
+        if k == 0 and dopri and not sampled:
+            _dp_start(i, S, kap, est, ctrl, P, lengths[K], sv, tmp)
         u = command(ctrl, xh, sbh, cbh, sgh, cgh, th, P, i)
         if slot >= 0:
             rec[_C_STEP, slot, k] = k
@@ -186,6 +345,11 @@ def _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d
             if ctrl == CTRL_ADAPTIVE:
                 S.th[i] = core.adaptive_step(xh, sbh, cbh, sgh, cgh, th, zeta, u, P.gam[i],
                                              P.lam[i], P.P[i], P.kmin[i], P.kmax[i], h)  # fmt: skip
+        elif dopri:
+            if not _dp_advance(i, S, kap, est, ctrl, P, lengths[k + 1], lengths[K], sv,
+                               ynew, tmp):  # fmt: skip
+                S.dp_y[i, 0] = math.nan  # the step size underflowed: the next row stops
+                S.dp_hl[i] = 0.0
         else:
             _rk4(i, S, kap, est, ctrl, P, h, ks, sv, tmp)
 
@@ -200,12 +364,12 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     b = Batch.from_scenarios([scenario])
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
-    out = np.empty(13)
+    out = np.empty(NX)
     _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, b.params, 0, out)
     return out
 
 
-def _segment(k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d0,
+def _segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
              P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Advance every active run through control steps k0 .. k1-1, state in place.
 
@@ -213,8 +377,8 @@ def _segment(k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d0,
     rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1).
     """
     for i in prange(active.shape[0]):
-        _run_one(i, k0, k1, K, lengths, sampled, est, ctrl, use_last, noise, noise_d0,
-                 P, S, M, active, stop_index, non_finite, rec_slot, rec)  # fmt: skip
+        _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise,
+                 noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec)  # fmt: skip
 
 
 def _twin(fn, name: str):
