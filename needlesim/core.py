@@ -200,7 +200,16 @@ def hgo_zoh(w, y, phi, Ad, by, bphi):
 
 @_jit
 def adapt(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
-    """Adaptation rates (th', zeta0', zeta1', zeta2') of Motaharifar et al.
+    """:func:`adapt_s` with Lambda's diagonal lam (3,) and the Lyapunov matrix P (3, 3)."""
+    return adapt_s(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam[0], lam[1], lam[2],
+                   P[1, 0], P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2], kmin, kmax)  # fmt: skip
+
+
+@_jit
+def adapt_s(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, l0, l1, l2, p10, p11, p12, p20, p21,
+            p22, kmin, kmax):  # fmt: skip
+    """Adaptation rates (th', zeta0', zeta1', zeta2') of Motaharifar et al., from
+    scalars: Lambda = diag(l0, l1, l2), and rows 1 and 2 of P (row 0 does not enter).
 
     e = W(p, th) - zeta, th' = Gamma g1' P e projected onto [kmin, kmax] (th' = 0 where
     th sits on a bound and th' points out), zeta' = g0 + g1 th + g2 th' - Lambda e, with
@@ -211,14 +220,14 @@ def adapt(x, sb, cb, sg, cg, th, z0, z1, z2, u, gam, lam, P, kmin, kmax):
     w0, w1, w2 = w_map(x, sb, cb, sg, th)
     e0, e1, e2 = w0 - z0, w1 - z1, w2 - z2
     g11, g12, g22 = cb * sg, -th * sb, cb * sg
-    pe1 = P[1, 0] * e0 + P[1, 1] * e1 + P[1, 2] * e2
-    pe2 = P[2, 0] * e0 + P[2, 1] * e1 + P[2, 2] * e2
+    pe1 = p10 * e0 + p11 * e1 + p12 * e2
+    pe2 = p20 * e0 + p21 * e1 + p22 * e2
     dth = gam * (g11 * pe1 + g12 * pe2)
     if (th <= kmin and dth < 0.0) or (th >= kmax and dth > 0.0):
         dth = 0.0
-    dz0 = sb - e0 * lam[0]
-    dz1 = g11 * th - e1 * lam[1]
-    dz2 = th * cb * cg * u + g12 * th + g22 * dth - e2 * lam[2]
+    dz0 = sb - e0 * l0
+    dz1 = g11 * th - e1 * l1
+    dz2 = th * cb * cg * u + g12 * th + g22 * dth - e2 * l2
     return dth, dz0, dz1, dz2
 
 

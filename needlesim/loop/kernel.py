@@ -60,6 +60,23 @@ _C_BHAT, _C_GHAT, _C_W, _C_Z1 = (INDEX[k] for k in ("beta_hat", "gamma_hat", "w_
 _jit = njit(cache=True, error_model="numpy")
 
 
+# A run's constants as one tuple of floats, built once per run (_consts): passing the
+# Params bundle (a tuple of arrays) into the per-evaluation functions increfs and
+# decrefs its arrays at every call, which cost more than the maths.
+(C_G0, C_G1, C_G2, C_CMIN, C_UMAX, C_SBMAX, C_SGMAX, C_H0, C_H1, C_H2, C_GAM, C_L0,
+ C_L1, C_L2, C_P10, C_P11, C_P12, C_P20, C_P21, C_P22, C_KMIN, C_KMAX, C_RTOL,
+ C_ATOL) = range(24)  # fmt: skip
+
+
+@_jit
+def _consts(P, i):
+    """Run i's constants of the continuous closed loop (see the C_ indices)."""
+    g, H, lam, Pm = P.gains[i], P.H[i], P.lam[i], P.P[i]
+    return (g[0], g[1], g[2], P.c_min[i], P.u_max[i], P.sb_max[i], P.sg_max[i], H[0], H[1],
+            H[2], P.gam[i], lam[0], lam[1], lam[2], Pm[1, 0], Pm[1, 1], Pm[1, 2], Pm[2, 0],
+            Pm[2, 1], Pm[2, 2], P.kmin[i], P.kmax[i], P.rtol[i], P.atol[i])  # fmt: skip
+
+
 @_jit
 def estimate_trig(est, w0, w1, w2, th, sb_max, sg_max, y, beta, gamma):
     """The estimate in trigonometric form (x, sin b, cos b, sin g, cos g): the
@@ -70,50 +87,49 @@ def estimate_trig(est, w0, w1, w2, th, sb_max, sg_max, y, beta, gamma):
 
 
 @_jit
-def command(ctrl, x, sb, cb, sg, cg, th, P, i):
-    """Spin input of run i: the linearising law, or 0 without a controller."""
+def command(ctrl, x, sb, cb, sg, cg, th, c):
+    """Spin input of a run (constants c): the linearising law, or 0 without a controller."""
     if ctrl == CTRL_NONE:
         return 0.0
-    g = P.gains[i]
-    return core.law(x, sb, cb, sg, cg, th, g[0], g[1], g[2], P.c_min[i], P.u_max[i])
+    return core.law(x, sb, cb, sg, cg, th, c[C_G0], c[C_G1], c[C_G2], c[C_CMIN], c[C_UMAX])
 
 
 @_jit
-def _closed_loop_rates(s, kap, est, ctrl, P, i, out):
+def _closed_loop_rates(s, kap, est, ctrl, c, out):
     """d/dl of the continuous closed loop's state s = (q (6), w_hat (3), th, zeta (3))."""
     th = s[9]
-    x, sb, cb, sg, cg = estimate_trig(est, s[6], s[7], s[8], th, P.sb_max[i], P.sg_max[i],
+    x, sb, cb, sg, cg = estimate_trig(est, s[6], s[7], s[8], th, c[C_SBMAX], c[C_SGMAX],
                                       s[0], s[4], s[5])  # fmt: skip
-    u = command(ctrl, x, sb, cb, sg, cg, th, P, i)
+    u = command(ctrl, x, sb, cb, sg, cg, th, c)
     out[0], out[1], out[2], out[3], out[4], out[5] = core.euler_rates(s[3], s[4], s[5], kap, u)
     if est == EST_HGO:
-        H = P.H[i]
         out[6], out[7], out[8] = core.hgo_rates(
-            s[6], s[7], s[8], s[0], core.phi0(sb, cb, cg, th, u), H[0], H[1], H[2]
+            s[6], s[7], s[8], s[0], core.phi0(sb, cb, cg, th, u), c[C_H0], c[C_H1], c[C_H2]
         )
     else:
         out[6] = out[7] = out[8] = 0.0
     if ctrl == CTRL_ADAPTIVE:
-        out[9], out[10], out[11], out[12] = core.adapt(
-            x, sb, cb, sg, cg, th, s[10], s[11], s[12], u, P.gam[i], P.lam[i], P.P[i],
-            P.kmin[i], P.kmax[i],
+        out[9], out[10], out[11], out[12] = core.adapt_s(
+            x, sb, cb, sg, cg, th, s[10], s[11], s[12], u, c[C_GAM], c[C_L0], c[C_L1],
+            c[C_L2], c[C_P10], c[C_P11], c[C_P12], c[C_P20], c[C_P21], c[C_P22], c[C_KMIN],
+            c[C_KMAX],
         )  # fmt: skip
     else:
         out[9] = out[10] = out[11] = out[12] = 0.0
 
 
 @_jit
-def _rk4(i, S, kap, est, ctrl, P, h, ks, s, tmp):
+def _rk4(i, S, kap, est, ctrl, c, h, ks, s, tmp):
     """One classical RK4 step of run i's continuous closed loop (kappa held)."""
     s[0:6] = S.q[i]
     s[6:9] = S.w_hat[i]
     s[9] = S.th[i]
     s[10:13] = S.zeta[i]
     for st in range(4):
-        c = 0.0 if st == 0 else (h / 2.0 if st < 3 else h)
+        cs = 0.0 if st == 0 else (h / 2.0 if st < 3 else h)
         for j in range(13):
-            tmp[j] = s[j] + c * ks[st - 1, j] if st else s[j]
-        _closed_loop_rates(tmp, kap, est, ctrl, P, i, ks[st])
+            tmp[j] = s[j] + cs * ks[st - 1, j] if st else s[j]
+        _closed_loop_rates(tmp, kap, est, ctrl, c, ks[st])
     h6 = h / 6.0
     for j in range(13):
         s[j] = s[j] + h6 * (ks[0, j] + 2 * ks[1, j] + 2 * ks[2, j] + ks[3, j])
@@ -122,7 +138,7 @@ def _rk4(i, S, kap, est, ctrl, P, h, ks, s, tmp):
     S.zeta[i] = s[10:13]
     th = s[9]
     if ctrl == CTRL_ADAPTIVE:
-        th = core.clip(th, P.kmin[i], P.kmax[i])
+        th = core.clip(th, c[C_KMIN], c[C_KMAX])
     S.th[i] = th
 
 
@@ -138,19 +154,19 @@ def _dp_used(est, ctrl, j) -> bool:
 
 
 @_jit
-def _dp_norm(i, est, ctrl, P, y, ynew, v):
+def _dp_norm(est, ctrl, c, y, ynew, v):
     """RMS over the integrated components of v / (atol + rtol max(|y|, |ynew|))."""
     acc, n = 0.0, 0
     for j in range(NX):
         if _dp_used(est, ctrl, j):
-            sc = P.atol[i] + P.rtol[i] * max(abs(y[j]), abs(ynew[j]))
+            sc = c[C_ATOL] + c[C_RTOL] * max(abs(y[j]), abs(ynew[j]))
             acc += (v[j] / sc) ** 2
             n += 1
     return math.sqrt(acc / n)
 
 
 @_jit
-def _dp_start(i, S, kap, est, ctrl, P, l_end, ytmp, ftmp):
+def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
     """Load run i's state into the integrator, its rates into stage 6 (handed on as the
     next step's stage 0) and pick the first step (Hairer, Norsett & Wanner II.4)."""
     y, kk = S.dp_y[i], S.dp_k[i]
@@ -158,16 +174,16 @@ def _dp_start(i, S, kap, est, ctrl, P, l_end, ytmp, ftmp):
     y[6:9] = S.w_hat[i]
     y[9] = S.th[i]
     y[10:13] = S.zeta[i]
-    _closed_loop_rates(y, kap, est, ctrl, P, i, kk[6])
-    d0 = _dp_norm(i, est, ctrl, P, y, y, y)
-    d1 = _dp_norm(i, est, ctrl, P, y, y, kk[6])
+    _closed_loop_rates(y, kap, est, ctrl, c, kk[6])
+    d0 = _dp_norm(est, ctrl, c, y, y, y)
+    d1 = _dp_norm(est, ctrl, c, y, y, kk[6])
     h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
     for j in range(NX):
         ytmp[j] = y[j] + h0 * kk[6, j]
-    _closed_loop_rates(ytmp, kap, est, ctrl, P, i, ftmp)
+    _closed_loop_rates(ytmp, kap, est, ctrl, c, ftmp)
     for j in range(NX):
         ftmp[j] = (ftmp[j] - kk[6, j]) / h0
-    d2 = _dp_norm(i, est, ctrl, P, y, y, ftmp)
+    d2 = _dp_norm(est, ctrl, c, y, y, ftmp)
     big = max(d1, d2)
     h1 = max(1e-6, h0 * 1e-3) if big <= 1e-15 else (0.01 / big) ** 0.2
     S.dp_h[i] = min(100.0 * h0, h1, l_end)
@@ -176,7 +192,7 @@ def _dp_start(i, S, kap, est, ctrl, P, l_end, ytmp, ftmp):
 
 
 @_jit
-def _dp_advance(i, S, kap, est, ctrl, P, l_to, l_end, ytmp, ynew, err_v):
+def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
     """Integrate run i with Dormand-Prince 5(4) steps until its integrator reaches l_to
     (never past l_end), each step's local error within rtol / atol (RMS norm over the
     integrated components). S.dp_y0, dp_k and dp_hl keep the last step for the dense
@@ -203,14 +219,14 @@ def _dp_advance(i, S, kap, est, ctrl, P, l_to, l_end, ytmp, ynew, err_v):
                     for m in range(st):
                         acc += DP_A[st, m] * kk[m, j]
                     ytmp[j] = y[j] + h * acc
-                _closed_loop_rates(ytmp, kap, est, ctrl, P, i, kk[st])
+                _closed_loop_rates(ytmp, kap, est, ctrl, c, kk[st])
             for j in range(NX):
                 ynew[j] = ytmp[j]  # stage 6 is at the 5th-order solution (row 6 of A = b)
                 e = 0.0
                 for m in range(7):
                     e += DP_E[m] * kk[m, j]
                 err_v[j] = h * e
-            err = _dp_norm(i, est, ctrl, P, y, ynew, err_v)
+            err = _dp_norm(est, ctrl, c, y, ynew, err_v)
             if err <= 1.0:
                 break
             h *= max(0.2, 0.9 * err**-0.2)
@@ -221,7 +237,7 @@ def _dp_advance(i, S, kap, est, ctrl, P, l_to, l_end, ytmp, ynew, err_v):
             y0[j] = y[j]
             y[j] = ynew[j]
         if ctrl == CTRL_ADAPTIVE:
-            y[9] = core.clip(y[9], P.kmin[i], P.kmax[i])
+            y[9] = core.clip(y[9], c[C_KMIN], c[C_KMAX])
         S.dp_l[i] = l0 + h if l0 + h < l_end else l_end
         S.dp_hl[i] = h
     return True
@@ -258,6 +274,7 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
     tmp = np.empty(NX)
     ynew = np.empty(NX)
     kap = P.kappa[i]
+    c = _consts(P, i)
     slot = rec_slot[i]
     for k in range(k0, k1):
         l = lengths[k]
@@ -291,8 +308,8 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
         if k == 0 and ctrl == CTRL_ADAPTIVE:  # e(0) = 0
             zeta[0], zeta[1], zeta[2] = core.w_map(xh, sbh, cbh, sgh, th)
         if k == 0 and dopri and not sampled:
-            _dp_start(i, S, kap, est, ctrl, P, lengths[K], sv, tmp)
-        u = command(ctrl, xh, sbh, cbh, sgh, cgh, th, P, i)
+            _dp_start(i, S, kap, est, ctrl, c, lengths[K], sv, tmp)
+        u = command(ctrl, xh, sbh, cbh, sgh, cgh, th, c)
         if slot >= 0:
             rec[_C_STEP, slot, k] = k
             rec[_C_L, slot, k] = l
@@ -346,12 +363,12 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
                 S.th[i] = core.adaptive_step(xh, sbh, cbh, sgh, cgh, th, zeta, u, P.gam[i],
                                              P.lam[i], P.P[i], P.kmin[i], P.kmax[i], h)  # fmt: skip
         elif dopri:
-            if not _dp_advance(i, S, kap, est, ctrl, P, lengths[k + 1], lengths[K], sv,
+            if not _dp_advance(i, S, kap, est, ctrl, c, lengths[k + 1], lengths[K], sv,
                                ynew, tmp):  # fmt: skip
                 S.dp_y[i, 0] = math.nan  # the step size underflowed: the next row stops
                 S.dp_hl[i] = 0.0
         else:
-            _rk4(i, S, kap, est, ctrl, P, h, ks, sv, tmp)
+            _rk4(i, S, kap, est, ctrl, c, h, ks, sv, tmp)
 
 
 def closed_loop_rates(scenario, state) -> np.ndarray:
@@ -365,7 +382,8 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
     out = np.empty(NX)
-    _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, b.params, 0, out)
+    c = _consts(b.params, 0)
+    _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, c, out)
     return out
 
 
