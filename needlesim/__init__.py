@@ -22,11 +22,34 @@ _os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .api import list_scenarios, load, plan, sweep  # noqa: E402
 from .errors import AccuracyWarning, NeedlesimError, ScenarioError  # noqa: E402
-from .loop.result import Event, Result, Summary  # noqa: E402
 from .scenario import Scenario  # noqa: E402
-from .simulation import simulate  # noqa: E402
 
 __version__ = "0.2.0"
+
+# The simulation and its results come in on first use (PEP 562): numba, scipy and the
+# compiled kernel are then loaded only by what runs (``needlesim list`` never does).
+_LAZY = {
+    "simulate": ("simulation", "simulate"),
+    "Result": ("loop.result", "Result"),
+    "Summary": ("loop.result", "Summary"),
+    "Event": ("loop.result", "Event"),
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        module, attr = _LAZY[name]
+        value = getattr(importlib.import_module(f".{module}", __name__), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'needlesim' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *_LAZY])
+
 
 __all__ = [
     "AccuracyWarning",

@@ -12,7 +12,7 @@ from pathlib import Path
 # this must happen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from . import __version__, api, runner  # noqa: E402
+from . import __version__, api  # noqa: E402
 from ._io import make_folder  # noqa: E402
 from .errors import AccuracyWarning, NeedlesimError  # noqa: E402
 
@@ -37,6 +37,8 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else _default_out(args.scenario)
     sinks = None if args.no_recording else args
     scen = _load(args.scenario, args.set)
+    from . import runner
+
     result = runner.run(scen, out, sinks=sinks, warn=_warn)
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
@@ -84,11 +86,12 @@ def cmd_list(args) -> int:
 # ---- paper (needlesim.paper) ------------------------------------------------
 def cmd_paper(args) -> int:
     from . import paper
+    from .runner import run
 
     out = make_folder(Path(args.out))
     runs, summaries = {}, {}
     for key, name in paper.CASES.items():
-        result = runner.run(api.load(name), out / key, sinks=args, warn=_warn)
+        result = run(api.load(name), out / key, sinks=args, warn=_warn)
         runs[key], summaries[key] = result, result.summary.to_dict()
     paths = paper.write_outputs(out, runs, summaries, do_sweep=args.sweep)
     for key, s in summaries.items():
@@ -107,7 +110,7 @@ def cmd_paper(args) -> int:
 
 def recording_args(parser: argparse.ArgumentParser) -> None:
     """Rerun's own script flags (--headless, --connect, --serve, --url, --save)."""
-    from .recording import add_sink_args
+    from .sink_args import add_sink_args
 
     add_sink_args(parser)
 

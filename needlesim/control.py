@@ -42,9 +42,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numba import njit
-from threadpoolctl import threadpool_limits
 
 from . import core
 
@@ -71,7 +69,14 @@ def companion(gains) -> np.ndarray:
 
 
 def lyapunov_P(Lambda: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """P solving Lambda' P + P Lambda = -Q (scipy's continuous Lyapunov solver)."""
+    """P solving Lambda' P + P Lambda = -Q (scipy's continuous Lyapunov solver; in closed
+    form, P_ii = Q_ii / (-2 Lambda_ii), for the diagonal Lambda and Q every scenario has,
+    so a run need not import scipy.linalg)."""
+    if not (np.count_nonzero(Lambda - np.diag(np.diag(Lambda))) or np.count_nonzero(
+            Q - np.diag(np.diag(Q)))):  # fmt: skip
+        return np.diag(np.diag(Q) / (-2.0 * np.diag(Lambda)))
+    import scipy.linalg
+
     P = scipy.linalg.solve_continuous_lyapunov(Lambda.T, -Q)
     return 0.5 * (P + P.T)
 
@@ -312,6 +317,9 @@ class HighGainObserver:
         M[:, 2, 4] = 1.0
         # 5x5 products: BLAS threads only add their start-up and, with the other core
         # busy, their spin-waits (measured: 7.9 ms against 0.28 ms on one thread).
+        import scipy.linalg
+        from threadpoolctl import threadpool_limits
+
         with threadpool_limits(limits=1, user_api="blas"):
             E = scipy.linalg.expm(M * dl)
         return E[:, :3, :3], E[:, :3, 3], E[:, :3, 4]

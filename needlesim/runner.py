@@ -17,7 +17,6 @@ import numpy as np
 
 from ._io import folder_lock, make_folder, write_atomic
 from .loop.result import Result
-from .scene_loop import environment_for
 from .simulation import simulate
 
 
@@ -36,6 +35,7 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
 
 def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Result:
     from .loop.batch import Batch
+    from .scene_loop import environment_for  # MuJoCo comes in for a scene only
 
     steps = Batch.from_scenarios([scenario]).steps
     env = environment_for(scenario, steps)

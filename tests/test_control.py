@@ -303,3 +303,18 @@ def test_latency_delays_the_measurement_by_whole_control_steps():
     expected = np.concatenate([np.full(3, c["x"][0]), c["x"][:-4]])
     np.testing.assert_allclose(y[:-1], expected[: len(y) - 1], rtol=0, atol=1e-12)
     assert np.abs(np.diff(c["x"][:5])).max() > 1e-6  # the delay is visible: x moves
+
+
+def test_lyapunov_P_closed_form_is_scipys_solution():
+    # Diagonal Lambda and Q (every scenario's) take the closed form P_ii = Q_ii / (-2
+    # Lambda_ii); it must be scipy's solution, and a full Lambda still goes to scipy.
+    import scipy.linalg
+
+    from needlesim.control import lyapunov_P
+
+    lam, q = np.diag([-50.0, -20.0, -7.0]), np.diag([1.0, 3.0, 0.5])
+    want = scipy.linalg.solve_continuous_lyapunov(lam.T, -q)
+    np.testing.assert_allclose(lyapunov_P(lam, q), want, rtol=1e-13, atol=0)
+    full = lam + np.array([[0, 1.0, 0], [0, 0, 2.0], [0, 0, 0]])
+    P = lyapunov_P(full, q)
+    np.testing.assert_allclose(full.T @ P + P @ full, -q, atol=1e-12)

@@ -39,7 +39,8 @@ def _exact_w(l: np.ndarray, s) -> np.ndarray:
 
 
 def _w(r, kap=6.0) -> np.ndarray:
-    return np.column_stack([r["x"], np.sin(r["beta"]), kap * np.cos(r["beta"]) * np.sin(r["gamma"])])
+    b, g = r["beta"], r["gamma"]
+    return np.column_stack([r["x"], np.sin(b), kap * np.cos(b) * np.sin(g)])
 
 
 def _error(**over) -> float:

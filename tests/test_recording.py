@@ -651,3 +651,21 @@ def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_uncha
     assert any(k.startswith("/world/tissue/") for k in static)
     assert sum(k.startswith("/world/obstacles/") for k in static) >= 3
     assert any(k.startswith("/world/target") for k in static)
+
+
+def test_the_sink_flags_are_rerun_script_add_args():
+    # needlesim declares Rerun's script flags itself (so parsing a command line never
+    # imports rerun); they must stay those of rr.script_add_args: names, defaults, kinds.
+    import argparse
+
+    import rerun as rr
+
+    from needlesim.sink_args import add_sink_args
+
+    def flags(add):
+        p = argparse.ArgumentParser()
+        add(p)
+        return {(tuple(a.option_strings), a.dest, a.default, type(a).__name__)
+                for a in p._actions}  # fmt: skip
+
+    assert flags(add_sink_args) == flags(rr.script_add_args)

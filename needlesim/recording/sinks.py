@@ -12,20 +12,11 @@ from urllib.parse import urlparse
 import rerun as rr
 import rerun.blueprint as rrb
 
+from ..sink_args import add_sink_args  # noqa: F401 - re-exported
+
 APPLICATION_ID = "needlesim"
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 RRD_NAME = "run.rrd"
-
-
-def add_sink_args(parser: argparse.ArgumentParser) -> None:
-    """Add Rerun's standard script flags to ``parser`` (wraps :func:`rr.script_add_args`).
-
-    Adds ``--headless`` (no viewer), ``--connect`` (stream to a running viewer, at ``--url``
-    or the default ``rerun+http://127.0.0.1:9876/proxy``), ``--serve`` (host gRPC + a web
-    viewer), ``--url URL``, ``--save PATH`` (the .rrd path instead of ``DIR/run.rrd``) and
-    ``--stdout`` (not supported by needlesim: gives a warning).
-    """
-    rr.script_add_args(parser)
 
 
 def grpc_reachable(url: str, timeout: float = 0.5) -> str | None:

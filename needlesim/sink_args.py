@@ -1,0 +1,31 @@
+"""Rerun's standard script flags, declared without importing rerun (so a command
+line that records nothing, or only parses its arguments, never loads it)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_sink_args(parser: argparse.ArgumentParser) -> None:
+    """Add the flags of ``rerun.script_add_args`` (rerun-sdk 0.41, same names, defaults
+    and meanings; ``tests/test_recording.py`` checks they stay the same) to ``parser``.
+
+    ``--headless`` (no viewer), ``--connect`` (stream to a running viewer, at ``--url``
+    or the default ``rerun+http://127.0.0.1:9876/proxy``), ``--serve`` (host gRPC + a web
+    viewer), ``--url URL``, ``--save PATH`` (the .rrd path instead of ``DIR/run.rrd``) and
+    ``--stdout`` (not supported by needlesim: gives a warning).
+    """
+    parser.add_argument("--headless", action="store_true", help="Don't show GUI")
+    parser.add_argument("--connect", action="store_true", help="Connect to an external viewer")
+    parser.add_argument(
+        "--serve",
+        action="store_true",
+        help="Host a GRPC & web server and open a web viewer connecting to it.",
+    )
+    parser.add_argument("--url", type=str, help="Connect to this Rerun URL")
+    parser.add_argument("--save", type=str, help="Save data to a .rrd file at this path")
+    parser.add_argument(
+        "--stdout",
+        action="store_true",
+        help="Log data to standard output, to be piped into a Rerun Viewer",
+    )
