@@ -32,8 +32,12 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--planners", default="rrt,smr,ompl")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--duty-cycling", choices=["spin", "flip"], default=None,
-                    help="planning.duty_cycling for every scene (default: each scene's own)")
+    ap.add_argument(
+        "--duty-cycling",
+        choices=["spin", "flip"],
+        default=None,
+        help="planning.duty_cycling for every scene (default: each scene's own)",
+    )
     args = ap.parse_args()
     planners = args.planners.split(",")
     print(machine())

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import warnings
 from pathlib import Path
 
 import competitor as cp
@@ -37,6 +38,7 @@ from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
 
 STEPS = (2.5e-5, 5e-5, 1e-4, 1.25e-4, 1.6e-4, 2e-4, 5e-4, 1e-3, 2e-3, 4e-3)
+DP_RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 
 
@@ -81,17 +83,25 @@ def main(argv=None):
     needlesim.simulate(base)  # load the compiled kernel
     print("| who | setting | in-process ms | kernel alone ms | max\\|dp\\| |")
     print("| --- | --- | --- | --- | --- |")
-    ours = []
-    for step in STEPS:
-        s = base.replace({"measurement.step": step})
-        t, r = best_of(lambda s=s: needlesim.simulate(s), args.repeat)
-        tk = kernel_time(s, args.repeat)
-        err = max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref)
-        ours.append((step, t, err))
-        print(
-            f"| needlesim | continuous RK4, step {step:g} m | {t * 1e3:.2f} | {tk * 1e3:.2f} "
-            f"| {err:.2e} |"
+    ours = []  # (label, in-process s, max|dp|, overrides)
+    settings = [
+        (
+            f"dopri5 rtol {rt:g} (rows every 1e-4 m)",
+            {"measurement.rtol": rt, "measurement.atol": rt / 100},
         )
+        for rt in DP_RTOLS
+    ]
+    settings += [(f"RK4, step {st:g} m", {"measurement.integrator": "rk4", "measurement.step": st})
+                 for st in STEPS]  # fmt: skip
+    for label, ov in settings:
+        s = base.replace(ov)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", needlesim.AccuracyWarning)
+            t, r = best_of(lambda s=s: needlesim.simulate(s), args.repeat)
+            tk = kernel_time(s, args.repeat)
+        err = max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref)
+        ours.append((label, t, err, ov))
+        print(f"| needlesim | continuous {label} | {t * 1e3:.2f} | {tk * 1e3:.2f} | {err:.2e} |")
     theirs = []
     for method in ("RK45", "DOP853"):
         for rtol in RTOLS:
@@ -105,8 +115,9 @@ def main(argv=None):
 
     print("\nmatched accuracy: the fastest setting of each that reaches max|dp| <= target")
     matched = {}
-    default = next(o for o in ours if o[0] == base.measurement.step)
-    for target in (1e-3, default[2], 1e-5):
+    rk4_default = next(o for o in ours if o[3].get("measurement.step") == base.measurement.step)
+    dp_default = next(o for o in ours if o[3].get("measurement.rtol") == 1e-8)
+    for target in (1e-3, rk4_default[2], 1e-5, dp_default[2]):
         a = [o for o in ours if o[2] <= target]
         b = [o for o in theirs if o[3] <= target]
         if not a or not b:
@@ -116,10 +127,10 @@ def main(argv=None):
         o, c = min(a, key=lambda v: v[1]), min(b, key=lambda v: v[2])
         matched[target] = (o, c)
         print(
-            f"  max|dp| <= {target:.2e}: needlesim step {o[0]:g} m {o[1] * 1e3:.2f} ms "
+            f"  max|dp| <= {target:.2e}: needlesim {o[0]} {o[1] * 1e3:.2f} ms "
             f"(max|dp| {o[2]:.1e}); solve_ivp {c[0]} rtol {c[1]:g} {c[2] * 1e3:.2f} ms "
             f"(max|dp| {c[3]:.1e}): needlesim {c[2] / o[1]:.1f}x faster"
-            f"{'  [the 10x target]' if target == 1e-3 else ''}"
+            f"{'  [the default dopri5 tolerance]' if o is dp_default else ''}"
         )
 
     # sampled mode: needlesim against the competitor's plain-float loop of the same equations
@@ -169,12 +180,14 @@ def main(argv=None):
     print(f"\nwhole process (fresh python, imports included; best of {args.process_repeat})")
     with tempfile.TemporaryDirectory() as tmp:
         cases = []
-        if 1e-3 in matched:
-            o, c = matched[1e-3]
+        for target in (1e-3, dp_default[2]):
+            if target not in matched:
+                continue
+            o, c = matched[target]
             cases.append(
                 (
-                    f"max|dp| <= 1e-3: needlesim step {o[0]:g} m / solve_ivp {c[0]} rtol {c[1]:g}",
-                    {"measurement.step": o[0]},
+                    f"max|dp| <= {target:.1e}: needlesim {o[0]} / solve_ivp {c[0]} rtol {c[1]:g}",
+                    o[3],
                     base,
                     ["--rtol", repr(c[1]), "--method", c[0]],
                 )
@@ -204,6 +217,66 @@ def main(argv=None):
             js = write_json([s], Path(tmp) / "s.json")
             t_p = whole_process(["competitor.py", str(js), *flags], args.process_repeat)
             print(f"  {what}: {t_n:.2f} s / {t_p:.2f} s (competitor / needlesim {t_p / t_n:.2f}x)")
+        js = write_json([base], Path(tmp) / "base.json")
+        t_p = whole_process(["competitor.py", str(js), "--rtol", "1e-8"], args.process_repeat)
+        for flags in (["--no-recording"], ["--headless"]):
+            t_n = whole_process(["-m", "needlesim", "run", "paper_adaptive", *flags, "--out",
+                                 str(Path(tmp) / "run")], args.process_repeat)  # fmt: skip
+            print(f"  needlesim run paper_adaptive {flags[0]}: {t_n:.2f} s; the competitor "
+                  f"script (RK45 rtol 1e-8) {t_p:.2f} s: ratio {t_p / t_n:.2f}")  # fmt: skip
+        t_l = whole_process(["-m", "needlesim", "list"], args.process_repeat)
+        print(f"  needlesim list: {t_l:.2f} s")
+    stiff(args)
+
+
+def stiff(args):
+    """The stiff case: observer eps 1e-4 m (error poles -1e4 1/m) over a 4 m insertion,
+    poles -10 1/m, a = (3, 3, 1). Reference: DOP853 rtol 1e-12."""
+    over = {"observer.eps": 1e-4, "insertion.length": 4.0, "controller.poles": [-10.0] * 3,
+            "observer.a": [3.0, 3.0, 1.0]}  # fmt: skip
+    base = needlesim.load("paper_adaptive", over)
+    d = base.to_dict()
+    ref = cp.solve(d, 1e-12, 1e-14, "DOP853", dense=True)
+    print(f"\nstiff case (eps 1e-4 m, 4 m, poles -10): reference DOP853 rtol 1e-12, "
+          f"{ref.nfev} RHS evaluations")  # fmt: skip
+    print("| who | setting | in-process ms | max\\|dp\\| | final kappa_hat |")
+    print("| --- | --- | --- | --- | --- |")
+    k_ref = ref.y[9, -1]
+    rows = []
+    for label, ov in [
+        ("dopri5 rtol 1e-6", {"measurement.rtol": 1e-6, "measurement.atol": 1e-8}),
+        ("dopri5 rtol 1e-8 (default)", {}),
+        ("RK4 step 1e-4 m (warns)", {"measurement.integrator": "rk4"}),
+        ("RK4 step 1e-5 m", {"measurement.integrator": "rk4", "measurement.step": 1e-5}),
+    ]:
+        s = base.replace(ov)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", needlesim.AccuracyWarning)
+            t, r = best_of(lambda s=s: needlesim.simulate(s), args.repeat)
+        err = max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref)
+        rows.append(("needlesim", label, t, err))
+        print(f"| needlesim | {label} | {t * 1e3:.1f} | {err:.2e} | "
+              f"{r.summary.final_kappa_hat:.8f} |")  # fmt: skip
+    for rtol in (1e-6, 1e-8):
+        t, sol = best_of(lambda r=rtol: cp.solve(d, r), max(1, args.repeat // 2))
+        err = max_dp(sol.t, sol.y[0], sol.y[4], sol.y[5], ref)
+        rows.append(("solve_ivp", f"RK45 rtol {rtol:g}", t, err))
+        print(f"| solve_ivp | RK45 rtol {rtol:g} ({sol.nfev} RHS evaluations) | {t * 1e3:.1f} | "
+              f"{err:.2e} | {sol.y[9, -1]:.8f} |")  # fmt: skip
+    print(f"(reference final kappa_hat {k_ref:.8f})")
+    for rt in ("1e-06", "1e-08"):
+        o = next(
+            x
+            for x in rows
+            if x[0] == "needlesim" and x[1].startswith("dopri5 rtol " + rt.replace("e-0", "e-"))
+        )
+        c = [x for x in rows if x[0] == "solve_ivp" and x[3] <= o[3]]
+        if c:
+            c = min(c, key=lambda v: v[2])
+            print(f"  needlesim {o[1]} ({o[3]:.1e}) against the fastest solve_ivp at least as "
+                  f"accurate, {c[1]} ({c[3]:.1e}): {c[2] / o[2]:.0f}x faster")  # fmt: skip
+        else:
+            print(f"  needlesim {o[1]} ({o[3]:.1e}): no solve_ivp setting tried is as accurate")
 
 
 if __name__ == "__main__":
