@@ -119,12 +119,15 @@ def _closed_loop_rates(s, kap, est, ctrl, c, out):
 
 
 @_jit
-def _rk4(i, S, kap, est, ctrl, c, h, ks, s, tmp):
-    """One classical RK4 step of run i's continuous closed loop (kappa held)."""
-    s[0:6] = S.q[i]
-    s[6:9] = S.w_hat[i]
-    s[9] = S.th[i]
-    s[10:13] = S.zeta[i]
+def _rk4(q, w, z, th, kap, est, ctrl, c, h, ks, s, tmp):
+    """One classical RK4 step of a run's continuous closed loop (kappa held): q (6),
+    w (3), z (3) in place (the run's rows of the state); returns the new th."""
+    for j in range(6):
+        s[j] = q[j]
+    for j in range(3):
+        s[6 + j] = w[j]
+        s[10 + j] = z[j]
+    s[9] = th
     for st in range(4):
         cs = 0.0 if st == 0 else (h / 2.0 if st < 3 else h)
         for j in range(13):
@@ -133,13 +136,15 @@ def _rk4(i, S, kap, est, ctrl, c, h, ks, s, tmp):
     h6 = h / 6.0
     for j in range(13):
         s[j] = s[j] + h6 * (ks[0, j] + 2 * ks[1, j] + 2 * ks[2, j] + ks[3, j])
-    S.q[i] = s[0:6]
-    S.w_hat[i] = s[6:9]
-    S.zeta[i] = s[10:13]
+    for j in range(6):
+        q[j] = s[j]
+    for j in range(3):
+        w[j] = s[6 + j]
+        z[j] = s[10 + j]
     th = s[9]
     if ctrl == CTRL_ADAPTIVE:
         th = core.clip(th, c[C_KMIN], c[C_KMAX])
-    S.th[i] = th
+    return th
 
 
 @_jit
@@ -244,17 +249,16 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
 
 
 @_jit
-def _dp_state_at(i, S, l, out):
-    """Run i's continuous state at l: the integrator's own at its end, else the dense
-    output (order 4) of the last step, which covers l."""
-    y, hl = S.dp_y[i], S.dp_hl[i]
-    if hl == 0.0 or abs(l - S.dp_l[i]) <= 1e-12 * max(1.0, l):
+def _dp_state_at(y, y0, kk, l_end, hl, l, out):
+    """A run's continuous state at l: the integrator's own y at its end l_end, else the
+    dense output (order 4) of the last step (start y0, length hl, stages kk), which
+    covers l."""
+    if hl == 0.0 or abs(l - l_end) <= 1e-12 * max(1.0, l):
         for j in range(NX):
             out[j] = y[j]
         return
-    t = (l - (S.dp_l[i] - hl)) / hl
+    t = (l - (l_end - hl)) / hl
     q0, q1, q2, q3 = t, t * t, t * t * t, t * t * t * t
-    y0, kk = S.dp_y0[i], S.dp_k[i]
     for j in range(NX):
         acc = 0.0
         for m in range(7):
@@ -276,6 +280,8 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
     kap = P.kappa[i]
     c = _consts(P, i)
     slot = rec_slot[i]
+    q_i, w_i, z_i = S.q[i], S.w_hat[i], S.zeta[i]  # this run's rows of the state
+    dy, dy0, dk = S.dp_y[i], S.dp_y0[i], S.dp_k[i]
     for k in range(k0, k1):
         l = lengths[k]
         th = S.th[i]
@@ -285,20 +291,22 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
             alpha, beta, gamma = core.euler_from_quat(qw, qx, qy, qz)
         else:  # RK4 integrates the angles unwrapped; report them on (-pi, pi]
             if dopri and k > 0:  # the row's state: the integrator's, or its dense output
-                _dp_state_at(i, S, l, sv)
-                S.q[i] = sv[0:6]
-                S.w_hat[i] = sv[6:9]
+                _dp_state_at(dy, dy0, dk, S.dp_l[i], S.dp_hl[i], l, sv)
+                for j in range(6):
+                    q_i[j] = sv[j]
+                for j in range(3):
+                    w_i[j] = sv[6 + j]
+                    z_i[j] = sv[10 + j]
                 th = sv[9]
                 if ctrl == CTRL_ADAPTIVE:
-                    th = core.clip(th, P.kmin[i], P.kmax[i])
+                    th = core.clip(th, c[C_KMIN], c[C_KMAX])
                 S.th[i] = th
-                S.zeta[i] = sv[10:13]
             for j in range(3, 6):
-                S.q[i, j] = core.wrap(S.q[i, j])
-            x, y, z = S.q[i, 0], S.q[i, 1], S.q[i, 2]
-            beta, gamma = S.q[i, 4], S.q[i, 5]
+                q_i[j] = core.wrap(q_i[j])
+            x, y, z = q_i[0], q_i[1], q_i[2]
+            beta, gamma = q_i[4], q_i[5]
             cbq = math.cos(beta)
-            alpha = math.atan2(math.sin(S.q[i, 3]) * cbq, math.cos(S.q[i, 3]) * cbq)
+            alpha = math.atan2(math.sin(q_i[3]) * cbq, math.cos(q_i[3]) * cbq)
         # Step k's measurement is draw k + 1 of the run's noise stream.
         ymeas = x + noise[i, k + 1 - noise_d0]
         w = S.w_hat[i]
@@ -363,12 +371,13 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
                 S.th[i] = core.adaptive_step(xh, sbh, cbh, sgh, cgh, th, zeta, u, P.gam[i],
                                              P.lam[i], P.P[i], P.kmin[i], P.kmax[i], h)  # fmt: skip
         elif dopri:
-            if not _dp_advance(i, S, kap, est, ctrl, c, lengths[k + 1], lengths[K], sv,
-                               ynew, tmp):  # fmt: skip
+            l1 = lengths[k + 1]
+            if S.dp_l[i] < l1 - 1e-12 * max(1.0, l1) and not _dp_advance(
+                    i, S, kap, est, ctrl, c, l1, lengths[K], sv, ynew, tmp):  # fmt: skip
                 S.dp_y[i, 0] = math.nan  # the step size underflowed: the next row stops
                 S.dp_hl[i] = 0.0
         else:
-            _rk4(i, S, kap, est, ctrl, c, h, ks, sv, tmp)
+            S.th[i] = _rk4(q_i, w_i, z_i, S.th[i], kap, est, ctrl, c, h, ks, sv, tmp)
 
 
 def closed_loop_rates(scenario, state) -> np.ndarray:
