@@ -236,8 +236,8 @@ def stiff(args):
             "observer.a": [3.0, 3.0, 1.0]}  # fmt: skip
     base = needlesim.load("paper_adaptive", over)
     d = base.to_dict()
-    ref = cp.solve(d, 1e-12, 1e-14, "DOP853", dense=True)
-    print(f"\nstiff case (eps 1e-4 m, 4 m, poles -10): reference DOP853 rtol 1e-12, "
+    ref = cp.solve(d, 1e-12, 1e-12, "DOP853", dense=True)  # atol 1e-14 took 3.6e7 evaluations
+    print(f"\nstiff case (eps 1e-4 m, 4 m, poles -10): reference DOP853 rtol 1e-12 atol 1e-12, "
           f"{ref.nfev} RHS evaluations")  # fmt: skip
     print("| who | setting | in-process ms | max\\|dp\\| | final kappa_hat |")
     print("| --- | --- | --- | --- | --- |")
