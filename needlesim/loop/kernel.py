@@ -119,23 +119,20 @@ def _closed_loop_rates(s, kap, est, ctrl, c, out):
 
 
 @_jit
-def _rk4(q, w, z, th, kap, est, ctrl, c, h, ks, s, tmp):
-    """One classical RK4 step of a run's continuous closed loop (kappa held): q (6),
-    w (3), z (3) in place (the run's rows of the state); returns the new th."""
+def _pack(q, w, th, z, s):
+    """A run's rows of the state (q (6), w_hat (3), th, zeta (3)) into s (13)."""
     for j in range(6):
         s[j] = q[j]
     for j in range(3):
         s[6 + j] = w[j]
         s[10 + j] = z[j]
     s[9] = th
-    for st in range(4):
-        cs = 0.0 if st == 0 else (h / 2.0 if st < 3 else h)
-        for j in range(13):
-            tmp[j] = s[j] + cs * ks[st - 1, j] if st else s[j]
-        _closed_loop_rates(tmp, kap, est, ctrl, c, ks[st])
-    h6 = h / 6.0
-    for j in range(13):
-        s[j] = s[j] + h6 * (ks[0, j] + 2 * ks[1, j] + 2 * ks[2, j] + ks[3, j])
+
+
+@_jit
+def _unpack(s, q, w, z, ctrl, c):
+    """s (13) back into the run's rows q, w_hat, zeta; returns th, clipped to its
+    projection bounds with the adaptive controller."""
     for j in range(6):
         q[j] = s[j]
     for j in range(3):
@@ -145,6 +142,22 @@ def _rk4(q, w, z, th, kap, est, ctrl, c, h, ks, s, tmp):
     if ctrl == CTRL_ADAPTIVE:
         th = core.clip(th, c[C_KMIN], c[C_KMAX])
     return th
+
+
+@_jit
+def _rk4(q, w, z, th, kap, est, ctrl, c, h, ks, s, tmp):
+    """One classical RK4 step of a run's continuous closed loop (kappa held): q (6),
+    w (3), z (3) in place (the run's rows of the state); returns the new th."""
+    _pack(q, w, th, z, s)
+    for st in range(4):
+        cs = 0.0 if st == 0 else (h / 2.0 if st < 3 else h)
+        for j in range(13):
+            tmp[j] = s[j] + cs * ks[st - 1, j] if st else s[j]
+        _closed_loop_rates(tmp, kap, est, ctrl, c, ks[st])
+    h6 = h / 6.0
+    for j in range(13):
+        s[j] = s[j] + h6 * (ks[0, j] + 2 * ks[1, j] + 2 * ks[2, j] + ks[3, j])
+    return _unpack(s, q, w, z, ctrl, c)
 
 
 @_jit
@@ -175,10 +188,7 @@ def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
     """Load run i's state into the integrator, its rates into stage 6 (handed on as the
     next step's stage 0) and pick the first step (Hairer, Norsett & Wanner II.4)."""
     y, kk = S.dp_y[i], S.dp_k[i]
-    y[0:6] = S.q[i]
-    y[6:9] = S.w_hat[i]
-    y[9] = S.th[i]
-    y[10:13] = S.zeta[i]
+    _pack(S.q[i], S.w_hat[i], S.th[i], S.zeta[i], y)
     _closed_loop_rates(y, kap, est, ctrl, c, kk[6])
     d0 = _dp_norm(est, ctrl, c, y, y, y)
     d1 = _dp_norm(est, ctrl, c, y, y, kk[6])
@@ -292,14 +302,7 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
         else:  # RK4 integrates the angles unwrapped; report them on (-pi, pi]
             if dopri and k > 0:  # the row's state: the integrator's, or its dense output
                 _dp_state_at(dy, dy0, dk, S.dp_l[i], S.dp_hl[i], l, sv)
-                for j in range(6):
-                    q_i[j] = sv[j]
-                for j in range(3):
-                    w_i[j] = sv[6 + j]
-                    z_i[j] = sv[10 + j]
-                th = sv[9]
-                if ctrl == CTRL_ADAPTIVE:
-                    th = core.clip(th, c[C_KMIN], c[C_KMAX])
+                th = _unpack(sv, q_i, w_i, z_i, ctrl, c)
                 S.th[i] = th
             for j in range(3, 6):
                 q_i[j] = core.wrap(q_i[j])
