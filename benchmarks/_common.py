@@ -41,13 +41,17 @@ def machine() -> str:
     )
 
 
-def sampled_scenarios(n: int, mode: str, length: float, seed: int = 1, noise: float = 0.0):
-    """n paper_adaptive scenarios with sampled curvature, estimate and initial state."""
+def sampled_scenarios(n: int, mode: str, length: float, seed: int = 1, noise: float = 0.0,
+                      integrator: str = "rk4"):  # fmt: skip
+    """n paper_adaptive scenarios with sampled curvature, estimate and initial state
+    (continuous mode: fixed-step RK4 by default, the figures these benchmarks report
+    per step; ``integrator="dopri5"`` for the error-controlled one)."""
     rng = np.random.default_rng(seed)
     base = needlesim.load(
         "paper_adaptive",
-        {"measurement.mode": mode, "insertion.length": length, "measurement.noise": noise},
-    )
+        {"measurement.mode": mode, "insertion.length": length, "measurement.noise": noise,
+         "measurement.integrator": integrator},
+    )  # fmt: skip
     raw = base.to_dict()
     out = []
     for i in range(n):
