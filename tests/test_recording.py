@@ -248,9 +248,16 @@ def test_values_round_trip(tmp_path):
     assert seg.shape == (len(p), 2, 3)
     np.testing.assert_allclose(seg[:, 1], p, atol=F32_ATOL, rtol=0)
     np.testing.assert_allclose(seg[1:, 0], p[:-1], atol=F32_ATOL, rtol=0)
-    est = np.array([v[0] for v in data["/world/needle/path_estimate"]["LineStrips3D:strips"]])
-    np.testing.assert_allclose(est[:, 1, 0], cols["x_hat"], atol=F32_ATOL, rtol=0)
-    np.testing.assert_allclose(est[:, 1, 1:], p[:, 1:], atol=F32_ATOL, rtol=0)
+    # The estimate: a bead at the first row of every BEAD_SPACING of insertion.
+    from needlesim.recording.recorder import BEAD_SPACING
+
+    est_data = data["/world/needle/path_estimate"]
+    est = np.array([v[0] for v in est_data["Points3D:positions"]])
+    bead = np.floor(cols["l"] / BEAD_SPACING)
+    rows = np.flatnonzero(bead != np.concatenate([[-1.0], bead[:-1]]))
+    assert len(rows) > 1 and est_data["step"] == rows.tolist()
+    np.testing.assert_allclose(est[:, 0], cols["x_hat"][rows], atol=F32_ATOL, rtol=0)
+    np.testing.assert_allclose(est[:, 1:], p[rows, 1:], atol=F32_ATOL, rtol=0)
 
     ev = data["/events"]
     assert [t[0] for t in ev["TextLog:text"]] == [t for _, t in events]

@@ -45,7 +45,8 @@ Entity paths (all below an optional ``prefix``, used to overlay several runs)
 ``world/other/<geom>``                    geoms the classifier does not recognise
 ``world/needle/tip``                      Transform3D per step (+ static axes)
 ``world/needle/path``                     the inserted path: one 2-point segment per step
-``world/needle/path_estimate``            the observer's path (x_hat, y, z), likewise
+``world/needle/path_estimate``            the observer's path (x_hat, y, z): a Points3D bead
+                                          at the first row of every 2 mm of insertion
 ``world/planned/<name>``                  planned paths (:meth:`Recorder.log_planned_path`)
 ``plots/states/{x,beta,gamma}/{true,estimate}``  Scalars
 ``plots/curvature/{true,estimate}``       kappa and kappa_hat

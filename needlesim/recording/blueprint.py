@@ -16,8 +16,12 @@ def make_blueprint(
     *,
     camera_names: Sequence[str] = (),
     with_clearance: bool = True,
+    with_events: bool = True,
 ) -> rrb.Blueprint:
     """The default layout: 3D view (+ camera views, events) left, plots right.
+
+    ``with_events``: the Events panel (a run's recorder adds it when its first event
+    is logged, so a run without events does not give it space).
 
     ``prefixes`` are the entity roots of the runs shown together (``""`` for a single run,
     ``runs/<name>`` for an overlay); every plot overlays the same series of every run.
@@ -49,8 +53,11 @@ def make_blueprint(
             for c in camera_names
         ]
         left.append(rrb.Horizontal(*cams))
-    left.append(rrb.TextLogView(name="Events", contents=paths("events")))
-    shares = [3, 2, 1] if camera_names else [4, 1]
+    if with_events:
+        left.append(rrb.TextLogView(name="Events", contents=paths("events")))
+    shares = ([3, 2] if camera_names else [4])[: len(left)]
+    if with_events:
+        shares.append(1)
 
     def ts(name: str, sub: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(

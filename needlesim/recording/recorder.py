@@ -34,6 +34,8 @@ _ESTIMATE_COLOR = (255, 127, 14)
 _CONTROL_COLOR = (44, 160, 44)
 _CLEARANCE_COLOR = (214, 39, 40)
 _PATH_COLOR = (230, 230, 230)
+#: Insertion length between the beads that draw the estimated path, m.
+BEAD_SPACING = 0.002
 _PATH_ESTIMATE_COLOR = (255, 160, 40)
 _PLANNED_COLOR = (80, 200, 255)
 
@@ -93,7 +95,7 @@ class Recorder:
         self._color = color
         self._name = name
         self._last_point: np.ndarray | None = None
-        self._last_point_hat: np.ndarray | None = None
+        self._last_bead = -1.0  # index of the last bead of the estimated path (l / spacing)
         self._l_by_step: dict[int, float] = {}
         self._static_done = False
         self._tip_axis_length = tip_axis_length
@@ -124,7 +126,8 @@ class Recorder:
         ``recorder.warnings`` holds the viewer warnings for the CLI to print;
         ``recorder.rrd_path`` the file written (None if none).
         """
-        bp_kwargs = dict(camera_names=list(camera_names), with_clearance=bool(with_clearance))
+        bp_kwargs = dict(camera_names=list(camera_names), with_clearance=bool(with_clearance),
+                         with_events=False)  # fmt: skip
         stream, rrd, warnings = open_stream(
             args, out_dir, recording_id=recording_id, blueprint=make_blueprint(**bp_kwargs)
         )
@@ -154,12 +157,18 @@ class Recorder:
         log(self._p("world/needle/tip"), rr.TransformAxes3D(self._tip_axis_length), static=True)
         path_color = self._color or _PATH_COLOR
         est_path_color = _PATH_ESTIMATE_COLOR if self._color is None else _lighter(self._color)
-        for sub, color in (("path", path_color), ("path_estimate", est_path_color)):
-            log(
-                self._p("world/needle", sub),
-                rr.LineStrips3D.from_fields(radii=[self._path_radius], colors=[color]),
-                static=True,
-            )
+        # The true path a line, the estimate beads on it every BEAD_SPACING of insertion
+        # (two lines at one radius z-fought into stripes wherever they agree).
+        log(
+            self._p("world/needle/path"),
+            rr.LineStrips3D.from_fields(radii=[self._path_radius], colors=[path_color]),
+            static=True,
+        )
+        log(
+            self._p("world/needle/path_estimate"),
+            rr.Points3D.from_fields(radii=[2.0 * self._path_radius], colors=[est_path_color]),
+            static=True,
+        )
         tag = f" ({self._name})" if self._name else ""
         true_color = self._color or _TRUE_COLOR
         # Overlaid runs: each run's estimates in a lighter shade of its colour.
@@ -321,19 +330,25 @@ class Recorder:
 
         tip_columns = lambda: rr.Transform3D.columns(translation=p, quaternion=q)  # noqa: E731
         self._rows(self._p("world/needle/tip"), steps, ls, tip_columns, tip_rows)
-        p_hat = np.column_stack([c["x_hat"], c["y"], c["z"]]).astype(float)
-        for sub, pts, attr in (
-            ("path", p, "_last_point"),
-            ("path_estimate", p_hat, "_last_point_hat"),
-        ):
-            prev = getattr(self, attr)
-            start = np.vstack([pts[:1] if prev is None else prev[None], pts[:-1]])
-            seg = np.stack([start, pts], axis=1)  # (n, 2, 3): segment from the previous step
-            setattr(self, attr, pts[-1].copy())
+        prev = self._last_point
+        start = np.vstack([p[:1] if prev is None else prev[None], p[:-1]])
+        seg = np.stack([start, p], axis=1)  # (n, 2, 3): segment from the previous step
+        self._last_point = p[-1].copy()
+        self._rows(
+            self._p("world/needle/path"), steps, ls,
+            lambda: rr.LineStrips3D.columns(strips=seg),
+            lambda: (rr.LineStrips3D.from_fields(strips=[s]) for s in seg),
+        )  # fmt: skip
+        # The estimate (x_hat, y, z): a bead at the first row of each BEAD_SPACING of l.
+        bead = np.floor(np.asarray(ls, float) / BEAD_SPACING)
+        keep = bead != np.concatenate([[self._last_bead], bead[:-1]])
+        if keep.any():
+            self._last_bead = float(bead[-1])
+            pts = np.column_stack([c["x_hat"], c["y"], c["z"]]).astype(float)[keep]
             self._rows(
-                self._p("world/needle", sub), steps, ls,
-                lambda seg=seg: rr.LineStrips3D.columns(strips=seg),
-                lambda seg=seg: (rr.LineStrips3D.from_fields(strips=[s]) for s in seg),
+                self._p("world/needle/path_estimate"), steps[keep], ls[keep],
+                lambda: rr.Points3D.columns(positions=pts),
+                lambda: (rr.Points3D(positions=[x]) for x in pts),
             )  # fmt: skip
 
     def log_events(self, events: Iterable[tuple]) -> None:
@@ -355,6 +370,9 @@ class Recorder:
     def _log_events(self, events: list[tuple[int, str]]) -> None:
         if not events:
             return
+        if self._blueprint_kwargs is not None and not self._blueprint_kwargs["with_events"]:
+            self._blueprint_kwargs["with_events"] = True  # the Events panel, now it has some
+            self.stream.send_blueprint(make_blueprint(**self._blueprint_kwargs))
         # (step, text) as in the contract, or (step, l, text) as the core's RunResult has.
         steps = np.array([int(e[0]) for e in events], np.int64)
         texts = [str(e[-1]) for e in events]
