@@ -26,6 +26,9 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs) -> Iterator:
         with open(tmp, mode, **kwargs) as fh:
             yield fh
         os.replace(tmp, path)
+    except OSError as exc:  # name the file the reader knows, not the temporary one
+        tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -355,7 +355,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
-        return _main(args)
+        rc = _main(args)
+    if "rerun" in sys.modules and argv is None:
+        from .recording.sinks import STUCK
+
+        if STUCK:  # Rerun's exit handler would wait for the stuck sink forever
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(rc)
+    return rc
 
 
 def _main(args) -> int:

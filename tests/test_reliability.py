@@ -184,3 +184,24 @@ def test_sweep_workers_die_with_their_parent(tmp_path):
     for proc in alive:  # leave nothing behind even when the test fails
         proc.kill()
     assert not alive, [proc.cmdline() for proc in alive]
+
+
+def test_a_full_disk_with_the_recording_on_ends_with_one_line(tmp_path):
+    # A 1 MiB tmpfs: the recording fills it, then the trajectory cannot be written. The
+    # run must end (it used to hang in Rerun's disconnect), exit 2 with the file named,
+    # and leave no summary.json. Needs root for the mount; skipped where it is refused.
+    full = tmp_path / "full"
+    full.mkdir()
+    m = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(full)],
+                       capture_output=True, text=True)  # fmt: skip
+    if m.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({m.stderr.strip()})")
+    try:
+        r = _cli("run", "paper_adaptive", "--headless", "--out", str(full / "run"), timeout=180)
+        assert r.returncode == 2, r.stderr
+        errors = [ln for ln in r.stderr.splitlines() if ln.startswith("needlesim: error:")]
+        assert len(errors) == 1 and "No space left on device" in errors[0], r.stderr
+        assert "Traceback" not in r.stderr
+        assert not (full / "run" / "summary.json").exists()
+    finally:
+        subprocess.run(["umount", "-l", str(full)], capture_output=True)

@@ -15,7 +15,7 @@ from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 
 from .blueprint import _join, make_blueprint
 from .scene import scene_archetypes
-from .sinks import close_stream, open_stream
+from .sinks import STUCK, close_stream, open_stream
 
 #: The trajectory columns a recording needs (the core ones up to the estimates).
 REQUIRED_COLUMNS = COLUMNS[: COLUMNS.index("gamma_hat") + 1]
@@ -38,6 +38,15 @@ _PATH_COLOR = (230, 230, 230)
 BEAD_SPACING = 0.002
 _PATH_ESTIMATE_COLOR = (255, 160, 40)
 _PLANNED_COLOR = (80, 200, 255)
+
+
+def _disk_full(path, spare: int = 1 << 20) -> bool:
+    """Whether the file system holding ``path`` has less than ``spare`` bytes free."""
+    try:
+        st = os.statvfs(Path(path).parent)
+    except OSError:
+        return False
+    return st.f_bavail * st.f_frsize < spare
 
 
 def _lighter(rgb: tuple[int, int, int], amount: float = 0.5) -> tuple[int, int, int]:
@@ -425,8 +434,14 @@ class Recorder:
 
     def close(self) -> list[str]:
         """Flush and close every sink. Returns warnings (a viewer that went away)."""
+        stuck = len(STUCK)
         notes = close_stream(self.stream)
         if notes and self.rrd_path is not None:
-            notes = [f"{n}; {self.rrd_path} is complete" for n in notes]
+            # a viewer that went away leaves the file whole; a stuck sink or a full disk
+            # may not
+            done = "may be incomplete" if len(STUCK) > stuck or _disk_full(self.rrd_path) else (
+                "is complete")  # fmt: skip
+            notes = [f"{n}; {self.rrd_path} {done}" if "may be incomplete" not in n else n
+                     for n in notes]  # fmt: skip
         self.warnings.extend(notes)
         return notes

@@ -119,12 +119,32 @@ def open_stream(
     return rec, rrd, warnings
 
 
+#: Set when a stream could not be closed in time (a sink stuck, e.g. its file on a full
+#: disk): Rerun's own shutdown at exit would wait for it forever, so the command line
+#: ends the process without it (see needlesim.cli.main).
+STUCK: list[str] = []
+
+
 def close_stream(stream: rr.RecordingStream, timeout_sec: float = 10.0) -> list[str]:
-    """Flush and close every sink of ``stream``; returns warnings instead of raising."""
+    """Flush and close every sink of ``stream``; returns warnings instead of raising.
+
+    Rerun's disconnect can block forever when a sink failed (its .rrd file on a full
+    disk: ENOSPC, then a futex wait deaf to Ctrl-C). It runs in a daemon thread here;
+    after ``timeout_sec`` the run goes on with a warning and the stream is left behind.
+    """
+    import threading
+
     notes: list[str] = []
     try:
         stream.flush(timeout_sec=timeout_sec)
     except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
         notes.append(f"rerun: flushing to the viewer failed ({exc})")
-    stream.disconnect()
+    closer = threading.Thread(target=stream.disconnect, daemon=True, name="rerun-close")
+    closer.start()
+    closer.join(timeout_sec)
+    if closer.is_alive():
+        msg = (f"rerun: the recording could not be closed within {timeout_sec:g} s (a sink "
+               "failed, e.g. a full disk); its .rrd file may be incomplete")  # fmt: skip
+        STUCK.append(msg)
+        notes.append(msg)
     return notes
