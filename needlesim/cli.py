@@ -39,6 +39,7 @@ def cmd_run(args) -> int:
     scen = _load(args.scenario, args.set)
     from . import runner
 
+    _render_note(scen)
     result = runner.run(scen, out, sinks=sinks, warn=_warn)
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
@@ -65,6 +66,29 @@ def cmd_run(args) -> int:
         print(f"needlesim: interrupted; the rows computed so far are in {out}", file=sys.stderr)
         return 130
     return 0
+
+
+#: A render-mode control step (both cameras rendered and segmented) on this project's
+#: 2-core CPU machine: about a fixed part plus a part per megapixel of one camera
+#: (measured on obstacles_ekf: 74 ms at 640 x 480, 246 ms at 1920 x 1440).
+RENDER_S_PER_STEP = (0.052, 0.070)
+
+
+def _render_note(scen) -> None:
+    """Render mode renders two camera images per control step: say how long it will take
+    before starting, when that is more than a few seconds."""
+    im = scen["imaging"]
+    if not scen["scene"]["model"] or im["mode"] != "render":
+        return
+    from .loop.batch import Batch
+
+    steps = Batch.from_scenarios([scen]).steps + 1
+    t = steps * (RENDER_S_PER_STEP[0] + RENDER_S_PER_STEP[1] * im["width"] * im["height"] / 1e6)
+    if t > 5.0:
+        print(f"needlesim: note: render mode renders 2 camera images of {im['width']} x "
+              f"{im['height']} px at each of {steps} control steps: about {t:.0f} s on a "
+              "2-core CPU (imaging.mode = 'analytic' projects instead)",
+              file=sys.stderr)  # fmt: skip
 
 
 def _load(name: str, sets: list[str] | None):

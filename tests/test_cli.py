@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import needlesim
 from needlesim import cli, scenario
 from needlesim.errors import ScenarioError
 from needlesim.loop.result import read_trajectory
@@ -334,3 +335,16 @@ def test_unreadable_scenarios_and_a_bad_out_folder_are_one_line_errors(tmp_path,
         assert cli.main(["run", *argv, "--no-recording"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and expected in err[0], (argv, err)
+
+
+def test_render_mode_says_how_long_it_will_take(capsys):
+    # Two camera images per control step: a full insertion at the largest image size is
+    # minutes; the command line says so before it starts (one line on stderr).
+    c = cli
+    s = needlesim.load("obstacles_ekf", {"imaging.mode": "render", "imaging.width": 1920,
+                                         "imaging.height": 1440})  # fmt: skip
+    c._render_note(s)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "render mode" in err[0] and "1920 x 1440" in err[0]
+    c._render_note(needlesim.load("obstacles_ekf"))  # analytic imaging: nothing to say
+    assert capsys.readouterr().err == ""
