@@ -84,3 +84,16 @@ def test_rk4_at_a_step_too_coarse_for_the_observer_warns():
     with warnings.catch_warnings():
         warnings.simplefilter("error", needlesim.AccuracyWarning)
         needlesim.simulate(s.replace(measurement={"integrator": "dopri5"}))
+
+
+def test_a_stalled_integration_stops_with_its_rows_and_says_so():
+    # eps 1e-6 m puts the observer's error poles at -1e6 1/m: an explicit integrator's
+    # step is held to ~3e-6 m by stability, so 10 m would take ~3e6 steps. The run stops
+    # at DP_MAX_STEPS (1e6, about a second) with its finished rows, finite, and the
+    # reason, instead of crawling on.
+    s = needlesim.load("paper_adaptive", {"observer.eps": 1e-6, "insertion.length": 10.0,
+                                          "measurement.step": 1e-3})  # fmt: skip
+    r = needlesim.simulate(s)
+    assert r.summary.stopped_reason == "integration_stalled"
+    assert 0 < r.summary.final_l < 10.0 and r.summary.nan_free
+    assert np.isfinite(r["x"]).all() and r["l"][-1] == r.summary.final_l

@@ -65,6 +65,7 @@ State = namedtuple(
         # its next step dp_h; the last step's start dp_y0, length dp_hl, stages dp_k
         # (N, 7, 13) for the dense output of the rows inside it
         "dp_y", "dp_l", "dp_h", "dp_y0", "dp_hl", "dp_k",
+        "dp_n",  # (N,) steps taken; -1: stalled (DP_MAX_STEPS or the step underflowed)
     ],
 )  # fmt: skip
 #: The streaming summary, per run (see :func:`needlesim.core.summarise`).
@@ -264,6 +265,7 @@ class Batch:
             dp_y0=np.zeros((n, 13)),
             dp_hl=np.zeros(n),
             dp_k=np.zeros((n, 7, 13)),
+            dp_n=np.zeros(n),
         )
 
     def initial_stats(self) -> Stats:

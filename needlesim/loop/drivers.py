@@ -157,7 +157,8 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             break
         if not active.any():
             break
-    reasons = ["non_finite" if f else "completed" for f in non_finite]
+    reasons = ["non_finite" if f else "integration_stalled" if n < 0 else "completed"
+               for f, n in zip(non_finite, S.dp_n, strict=True)]  # fmt: skip
     if interrupted:
         reasons = ["interrupted" if a and r == "completed" else r
                    for r, a in zip(reasons, active, strict=True)]  # fmt: skip

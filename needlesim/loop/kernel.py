@@ -28,6 +28,11 @@ CTRL_NONE, CTRL_KC, CTRL_ADAPTIVE = 0, 1, 2
 #: Integrators of the continuous mode: fixed-step classical RK4, or Dormand-Prince 5(4).
 INT_RK4, INT_DOPRI5 = 0, 1
 NX = 13  # the continuous closed loop's state: q (6), w_hat (3), th, zeta (3)
+#: Dormand-Prince steps (accepted or not) a run may take: a stiff setting (e.g. a huge
+#: adaptation gain) would otherwise crawl for hours; the run stops there instead, with
+#: its rows so far ("integration_stalled"). The paper case takes ~400, eps 1e-4 over
+#: 4 m ~20,000.
+DP_MAX_STEPS = 1_000_000
 
 # Dormand-Prince 5(4) (Dormand & Prince 1980; Hairer, Norsett & Wanner, Solving Ordinary
 # Differential Equations I, sec. II.5): 7 stages, the last one (FSAL) the rates at the
@@ -211,7 +216,8 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
     """Integrate run i with Dormand-Prince 5(4) steps until its integrator reaches l_to
     (never past l_end), each step's local error within rtol / atol (RMS norm over the
     integrated components). S.dp_y0, dp_k and dp_hl keep the last step for the dense
-    output of the rows inside it. Returns False when the step size underflows.
+    output of the rows inside it. Returns False when the step size underflows or the
+    run has taken DP_MAX_STEPS steps.
 
     The law is not smooth everywhere (the saturation of |u|, the clamps of the
     estimated angles, the projection of kappa_hat): at such a point the local error is
@@ -226,7 +232,8 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
         h = min(S.dp_h[i], l_end - l0)
         rejected = False
         while True:
-            if h <= 1e-14 * max(1.0, l0):
+            S.dp_n[i] += 1.0
+            if h <= 1e-14 * max(1.0, l0) or S.dp_n[i] > DP_MAX_STEPS:
                 return False
             for st in range(1, 7):
                 for j in range(NX):
@@ -377,8 +384,10 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
             l1 = lengths[k + 1]
             if S.dp_l[i] < l1 - 1e-12 * max(1.0, l1) and not _dp_advance(
                     i, S, kap, est, ctrl, c, l1, lengths[K], sv, ynew, tmp):  # fmt: skip
-                S.dp_y[i, 0] = math.nan  # the step size underflowed: the next row stops
-                S.dp_hl[i] = 0.0
+                S.dp_n[i] = -1.0  # stalled: the run stops at this (finished) row
+                stop_index[i] = k
+                active[i] = False
+                return
         else:
             S.th[i] = _rk4(q_i, w_i, z_i, S.th[i], kap, est, ctrl, c, h, ks, sv, tmp)
 

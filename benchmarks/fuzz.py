@@ -1,0 +1,237 @@
+"""Fuzz needlesim's command line and loop: malformed inputs must be one-line errors,
+valid random scenarios must run without a crash, and "completed" must mean finite.
+
+Malformed inputs are derived from the bundled scenarios: every field of each set to
+values no user means (out of range, non-finite, huge, the wrong type, an unknown key)
+through ``--set``, and each file truncated at random points, with junk bytes, or nested
+too deeply. Each goes through ``needlesim.cli.main`` in this process: exit status 2 and
+one ``needlesim: error:`` line count as a clean error; any exception is a traceback; a
+run past ``--timeout`` s is a hang. Inputs that happen to be valid are run briefly and
+checked like the valid ones.
+
+Valid random scenarios cover every structure (controller x observer x measurement x
+mode, with and without a scene, planar ones) with field values drawn inside their
+declared ranges, on short insertions; each is simulated: any exception is a crash, a
+"completed" run with a non-finite row is a failure.
+
+    MUJOCO_GL=egl python benchmarks/fuzz.py                  # the full run (~10 min)
+    MUJOCO_GL=egl python benchmarks/fuzz.py --malformed 40 --valid 30   # CI's subset
+
+Prints the counts; exit status 1 if anything but clean errors and clean runs was seen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import math
+import random
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import needlesim
+from needlesim import cli, scenario
+
+BAD_VALUES = ["-1e308", "1e308", "nan", "inf", "-inf", "18446744073709551616", "-1",
+              "0", "'text'", "true", "[1, 2]", "{a = 1}", "[[[[[[1]]]]]]"]  # fmt: skip
+SHORT = ["--set", "insertion.length=0.01"]
+
+
+class _Hang(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _Hang
+
+
+def malformed_inputs(rng: random.Random, tmp: Path) -> list[list[str]]:
+    """Command lines (argument lists) with one malformed input each."""
+    out = []
+    names = list(needlesim.list_scenarios())
+    for name in names:
+        s = needlesim.load(name)
+        for section, fields in scenario.SCHEMA.items():
+            for key in fields:
+                dotted = key if section == "" else f"{section}.{key}"
+                for v in rng.sample(BAD_VALUES, 2):
+                    out.append(["run", name, "--set", f"{dotted}={v}"])
+        out.append(["run", name, "--set", "needle.unknown_key=1"])
+        out.append(["run", name, "--set", "nosection.key=1"])
+        text = Path(s.path).read_text()
+        for j in range(4):  # truncated at a random point
+            f = tmp / f"{name.replace('/', '_')}_cut{j}.toml"
+            f.write_text(text[: rng.randrange(1, len(text))])
+            out.append(["run", str(f)])
+        f = tmp / f"{name.replace('/', '_')}_junk.toml"
+        f.write_bytes(
+            text.encode()[: len(text) // 2] + bytes(rng.randrange(256) for _ in range(64))
+        )
+        out.append(["run", str(f)])
+    deep = tmp / "deep.toml"
+    deep.write_text("[a]\nb = " + "[" * 5000 + "]" * 5000 + "\n")
+    out.append(["run", str(deep)])
+    for v in ("needle.kappa=uniform(4)", "needle.kappa=grid(1,2,100000000)",
+              "seed=uniform(1,2)", "needle.kappa=banana(1,2)"):  # fmt: skip
+        out.append(["sweep", "paper_adaptive", "--vary", v, "--runs", "2"])
+    out.append(["sweep", "paper_adaptive", "--runs", "2", "--scheduler", "banana"])
+    out.append(["sweep", "paper_adaptive", "--runs", "2", "--max-chunks", "-1"])
+    out.append(["run", "paper_adaptve"])
+    return out
+
+
+def _draw(f: scenario.Field, rng: random.Random):
+    """A value inside the field's declared range (log-uniform over wide ranges)."""
+    if f.choices:
+        return rng.choice(f.choices)
+    lo = f.lo if f.lo is not None else -1.0
+    hi = f.hi if f.hi is not None else 1.0
+    if f.kind == "int":
+        return rng.randint(int(lo), min(int(hi), int(lo) + 1000))
+    if lo > 0 and hi / lo > 100:
+        v = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+    else:
+        v = rng.uniform(lo, hi)
+    return v if f.kind == "float" else [v, v, v]
+
+
+STRUCTURES = [  # (controller, observer, measurement, mode, base scenario)
+    (c, o, m, mode, base)
+    for c in ("kallem_cowan", "adaptive", "none")
+    for o, m, mode in (("high_gain", "x", "continuous"), ("high_gain", "x", "sampled"),
+                       ("none", "state", "continuous"), ("none", "state", "sampled"),
+                       ("ekf", "position", "sampled"))  # fmt: skip
+    if not (o == "ekf" and c == "adaptive")
+    for base in ("paper_adaptive",)
+] + [("kallem_cowan", "ekf", "position", "sampled", "obstacles_ekf"),
+     ("adaptive", "high_gain", "x", "sampled", "scene_paper_homogeneous"),
+     ("kallem_cowan", "ekf", "position", "sampled", "planar/open_central")]  # fmt: skip
+
+# Fields drawn at random for the valid runs (the rest stay as the base has them).
+VARIED = ["needle.kappa", "controller.kappa_nominal", "controller.poles", "initial.x",
+          "initial.beta", "initial.gamma", "observer.eps", "controller.adaptation_gain",
+          "measurement.noise", "measurement.rtol", "controller.u_max", "seed"]  # fmt: skip
+
+
+def valid_scenarios(n: int, rng: random.Random) -> list:
+    out = []
+    tries = 0
+    while len(out) < n and tries < 50 * n:
+        tries += 1
+        c, o, m, mode, base = STRUCTURES[len(out) % len(STRUCTURES)]
+        over = {"controller.type": c, "observer.type": o, "measurement.type": m,
+                "measurement.mode": mode}  # fmt: skip
+        if not base.startswith("planar/"):
+            over["insertion.length"] = rng.uniform(0.005, 0.03)
+        for dotted in rng.sample(VARIED, 4):
+            sec, key = scenario.split_field(dotted)
+            over[dotted] = _draw(scenario.SCHEMA[sec][key], rng)
+        if over.get("measurement.noise", 0) and mode == "continuous":
+            over["measurement.noise"] = 0.0
+        if over.get("measurement.noise", 0) > 0.01:
+            over["measurement.noise"] = 1e-3 * over["measurement.noise"]  # keep runs meaningful
+        try:
+            out.append(needlesim.load(base, over))
+        except needlesim.ScenarioError:
+            continue  # a cross-field rule (e.g. kappa_nominal outside the projection)
+    return out
+
+
+def _completed_but_not_finite(r) -> bool:
+    if r.summary.stopped_reason != "completed" or r.columns is None:
+        return False
+    return not all(np.isfinite(r[k]).all() for k in ("x", "y", "z", "alpha", "beta", "gamma"))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--malformed", type=int, default=0, help="at most this many (0: all)")
+    ap.add_argument("--valid", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--timeout", type=float, default=120.0, help="s per input: a hang")
+    args = ap.parse_args(argv)
+    rng = random.Random(args.seed)
+    counts = dict(inputs=0, one_line=0, ran=0, tracebacks=0, hangs=0, bad_exit=0,
+                  valid=0, crashes=0, non_finite_completed=0)  # fmt: skip
+    problems: list[str] = []
+    old = signal.signal(signal.SIGALRM, _alarm)
+    t0 = time.perf_counter()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            inputs = malformed_inputs(rng, tmp)
+            if args.malformed:
+                inputs = rng.sample(inputs, min(args.malformed, len(inputs)))
+            for j, a in enumerate(inputs):
+                a = [*a, "--out", str(tmp / f"o{j}")]
+                if a[0] == "run":
+                    a += ["--no-recording", *SHORT]
+                counts["inputs"] += 1
+                err = io.StringIO()
+                t_in = time.perf_counter()
+                signal.setitimer(signal.ITIMER_REAL, args.timeout)
+                try:
+                    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                        rc = cli.main(a)
+                except _Hang:
+                    counts["hangs"] += 1
+                    problems.append(f"hang: {a}")
+                    continue
+                except SystemExit as exc:  # argparse's own usage errors: exit 2, no traceback
+                    rc = exc.code
+                except BaseException as exc:  # noqa: BLE001 - what we are looking for
+                    counts["tracebacks"] += 1
+                    problems.append(f"traceback {type(exc).__name__}: {exc}: {a}")
+                    continue
+                finally:
+                    signal.setitimer(signal.ITIMER_REAL, 0)
+                if time.perf_counter() - t_in > 10:
+                    print(f"  slow ({time.perf_counter() - t_in:.0f} s): {a}", flush=True)
+                lines = [ln for ln in err.getvalue().splitlines() if "error" in ln]
+                if rc == 2 and len(lines) == 1:
+                    counts["one_line"] += 1
+                elif rc == 0:
+                    counts["ran"] += 1  # the value was valid after all (e.g. 0 for a flag)
+                else:
+                    counts["bad_exit"] += 1
+                    problems.append(f"exit {rc} with {lines}: {a}")
+            for s in valid_scenarios(args.valid, rng):
+                counts["valid"] += 1
+                t_in = time.perf_counter()
+                signal.setitimer(signal.ITIMER_REAL, args.timeout)
+                try:
+                    r = needlesim.simulate(s)
+                except _Hang:
+                    counts["hangs"] += 1
+                    problems.append(f"hang: {s.to_dict()}")
+                    continue
+                except Exception as exc:  # noqa: BLE001
+                    counts["crashes"] += 1
+                    problems.append(f"crash {type(exc).__name__}: {exc}")
+                    continue
+                finally:
+                    signal.setitimer(signal.ITIMER_REAL, 0)
+                if time.perf_counter() - t_in > 10:
+                    print(f"  slow valid run ({time.perf_counter() - t_in:.0f} s): {s.name} "
+                          f"{s.to_dict()['controller']}", flush=True)  # fmt: skip
+                if _completed_but_not_finite(r):
+                    counts["non_finite_completed"] += 1
+                    problems.append(f"completed but not finite: {s.to_dict()}")
+    finally:
+        signal.signal(signal.SIGALRM, old)
+    print(f"fuzz (seed {args.seed}, {time.perf_counter() - t0:.0f} s): " +
+          ", ".join(f"{k} {v}" for k, v in counts.items()))  # fmt: skip
+    for p in problems[:40]:
+        print("  " + p[:300])
+    bad = counts["tracebacks"] + counts["hangs"] + counts["bad_exit"] + counts["crashes"]
+    return 1 if bad + counts["non_finite_completed"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
