@@ -14,7 +14,7 @@ mode, with and without a scene, planar ones) with field values drawn inside thei
 declared ranges, on short insertions; each is simulated: any exception is a crash, a
 "completed" run with a non-finite row is a failure.
 
-    MUJOCO_GL=egl python benchmarks/fuzz.py                  # the full run (~10 min)
+    MUJOCO_GL=egl python benchmarks/fuzz.py                  # the full run (~4 min)
     MUJOCO_GL=egl python benchmarks/fuzz.py --malformed 40 --valid 30   # CI's subset
 
 Prints the counts; exit status 1 if anything but clean errors and clean runs was seen.
