@@ -13,16 +13,21 @@ moves, gets up to FIRST_PLAN_ATTEMPTS tries with new seeds.
 The bevel, per plan segment:
 
 - direction -1 (heading decreasing): gamma about 0; direction +1: gamma about pi.
-  A change of direction is a bevel flip: the needle spins by pi at
-  ``planning.spin_rate``, then the controller regulates about the new bevel (its
-  signed curvature changes sign, see :mod:`needlesim.controllers.kallem_cowan`);
-- duty cycle d (Minhas et al. 2007): in each cycle of ``planning.cycle_length`` the
-  needle spins for the first d of it, n whole turns, n = round(spin_rate d L / 2 pi),
-  at the rate 2 pi n / (d L) (within a factor 2 of ``planning.spin_rate``), and holds
-  the bevel for the rest, for an effective curvature of about kappa (1 - d). A spin
-  shorter than half a turn at spin_rate (n = 0) is not made: d is quantised.
-  The spinning itself is simulated (the plant steps along the real helix); d = 1
-  spins throughout (a straight path).
+  A change of direction is a bevel flip at ``planning.spin_rate`` that mirrors the
+  roll (g -> pi - g, see :meth:`PlanFollowing._start_flip`), then the controller
+  regulates about the new bevel (its signed curvature changes sign, see
+  :mod:`needlesim.controllers.kallem_cowan`);
+- duty cycle d, ``planning.duty_cycling = "spin"`` (Minhas et al. 2007): in each cycle
+  of ``planning.cycle_length`` the needle spins for the first d of it, n whole turns,
+  n = round(spin_rate d L / 2 pi), at the rate 2 pi n / (d L) (within a factor 2 of
+  ``planning.spin_rate``), and holds the bevel for the rest, for an effective
+  curvature of about kappa (1 - d). A spin shorter than half a turn at spin_rate
+  (n = 0) is not made: d is quantised. d = 1 spins throughout (a straight path);
+- ``"flip"``: each cycle holds the plan's bevel over a and the other one over b with a
+  flip between (:meth:`PlanFollowing._flip_layout`), also kappa (1 - d); the plane
+  controller acts in every hold, so it keeps its authority out of the plane at any d.
+
+The spinning itself is simulated (the plant steps along the real helix).
 
 Every plan aims within ``planning.goal_tolerance`` of the target (1 mm; the target's own
 tolerance if nothing reaches that), so the execution's errors stay inside the target's
