@@ -1045,8 +1045,8 @@ def read_toml(path: str | Path) -> dict:
         raise ScenarioError(f"cannot be read ({exc.strerror})", file=str(path)) from None
     if not raw:
         raise ScenarioError(
-            "is empty; allowed: a scenario with at least a [needle], "
-            "[insertion] and [controller] table",
+            "is empty; allowed: a scenario TOML with at least one field (no field is "
+            "required: every one has a default, e.g. name = \"x\" runs them all)",
             file=str(path),
         )
     return raw
