@@ -1046,7 +1046,7 @@ def read_toml(path: str | Path) -> dict:
     if not raw:
         raise ScenarioError(
             "is empty; allowed: a scenario TOML with at least one field (no field is "
-            "required: every one has a default, e.g. name = \"x\" runs them all)",
+            'required: every one has a default, e.g. name = "x" runs them all)',
             file=str(path),
         )
     return raw

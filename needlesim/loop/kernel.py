@@ -25,20 +25,19 @@ from .columns import INDEX
 
 EST_NONE, EST_HGO = 0, 1
 CTRL_NONE, CTRL_KC, CTRL_ADAPTIVE = 0, 1, 2
-#: Integrators of the continuous mode: fixed-step classical RK4, or Dormand-Prince 5(4).
-INT_RK4, INT_DOPRI5 = 0, 1
 NX = 13  # the continuous closed loop's state: q (6), w_hat (3), th, zeta (3)
-#: Dormand-Prince steps (accepted or not) a run may take: a stiff setting (e.g. a huge
-#: adaptation gain) would otherwise crawl for hours; the run stops there instead, with
-#: its rows so far ("integration_stalled"). The paper case takes ~400, eps 1e-4 over
-#: 4 m ~20,000.
+#: Dormand-Prince steps (accepted or not) a run may take: a stiff setting (e.g. observer
+#: eps 1e-6 m, error poles at -1e6 1/m) would otherwise crawl on for minutes or hours;
+#: the run stops there instead, with its rows so far ("integration_stalled"). Measured:
+#: the paper case takes 394 steps, eps 1e-4 m over 4 m 19,427.
 DP_MAX_STEPS = 1_000_000
 
 # Dormand-Prince 5(4) (Dormand & Prince 1980; Hairer, Norsett & Wanner, Solving Ordinary
 # Differential Equations I, sec. II.5): 7 stages, the last one (FSAL) the rates at the
 # step's end. Error estimate E = b5 - b4; dense output of order 4 (Shampine 1986), the
 # coefficients scipy's RK45 uses (scipy/integrate/_ivp/rk.py).
-DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+# (The nodes c_i = 0, 1/5, 3/10, 4/5, 8/9, 1, 1 are not needed: the loop is autonomous
+# in l once kappa is held.)
 DP_A = np.zeros((7, 6))
 DP_A[1, :1] = [1 / 5]
 DP_A[2, :2] = [3 / 40, 9 / 40]
