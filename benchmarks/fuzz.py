@@ -143,6 +143,30 @@ def valid_scenarios(n: int, rng: random.Random) -> list:
     return out
 
 
+def _guarded(fn, timeout: float, what: str, failure: str, counts: dict, problems: list):
+    """fn() under an alarm of ``timeout`` s: (True, its value), or (False, None) after
+    counting a hang or (as ``failure``) an exception; a slow call (> 10 s) is printed."""
+    t = time.perf_counter()
+    signal.setitimer(signal.ITIMER_REAL, timeout)
+    try:
+        value = fn()
+    except _Hang:
+        counts["hangs"] += 1
+        problems.append(f"hang: {what}")
+        return False, None
+    except KeyboardInterrupt:  # the user's, not the input's
+        raise
+    except BaseException as exc:  # noqa: BLE001 - what we are looking for
+        counts[failure] += 1
+        problems.append(f"{failure} {type(exc).__name__}: {exc}: {what}")
+        return False, None
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    if time.perf_counter() - t > 10:
+        print(f"  slow ({time.perf_counter() - t:.0f} s): {what[:200]}", flush=True)
+    return True, value
+
+
 def _completed_but_not_finite(r) -> bool:
     if r.summary.stopped_reason != "completed" or r.columns is None:
         return False
@@ -174,25 +198,17 @@ def main(argv=None) -> int:
                     a += ["--no-recording", *SHORT]
                 counts["inputs"] += 1
                 err = io.StringIO()
-                t_in = time.perf_counter()
-                signal.setitimer(signal.ITIMER_REAL, args.timeout)
-                try:
+
+                def call(a=a, err=err):
                     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-                        rc = cli.main(a)
-                except _Hang:
-                    counts["hangs"] += 1
-                    problems.append(f"hang: {a}")
+                        try:
+                            return cli.main(a)
+                        except SystemExit as exc:  # argparse's usage errors: exit 2, no traceback
+                            return exc.code
+
+                ok, rc = _guarded(call, args.timeout, f"{a}", "tracebacks", counts, problems)
+                if not ok:
                     continue
-                except SystemExit as exc:  # argparse's own usage errors: exit 2, no traceback
-                    rc = exc.code
-                except BaseException as exc:  # noqa: BLE001 - what we are looking for
-                    counts["tracebacks"] += 1
-                    problems.append(f"traceback {type(exc).__name__}: {exc}: {a}")
-                    continue
-                finally:
-                    signal.setitimer(signal.ITIMER_REAL, 0)
-                if time.perf_counter() - t_in > 10:
-                    print(f"  slow ({time.perf_counter() - t_in:.0f} s): {a}", flush=True)
                 lines = [ln for ln in err.getvalue().splitlines() if "error" in ln]
                 if rc == 2 and len(lines) == 1:
                     counts["one_line"] += 1
@@ -203,26 +219,12 @@ def main(argv=None) -> int:
                     problems.append(f"exit {rc} with {lines}: {a}")
             for s in valid_scenarios(args.valid, rng):
                 counts["valid"] += 1
-                t_in = time.perf_counter()
-                signal.setitimer(signal.ITIMER_REAL, args.timeout)
-                try:
-                    r = needlesim.simulate(s)
-                except _Hang:
-                    counts["hangs"] += 1
-                    problems.append(f"hang: {s.to_dict()}")
-                    continue
-                except Exception as exc:  # noqa: BLE001
-                    counts["crashes"] += 1
-                    problems.append(f"crash {type(exc).__name__}: {exc}")
-                    continue
-                finally:
-                    signal.setitimer(signal.ITIMER_REAL, 0)
-                if time.perf_counter() - t_in > 10:
-                    print(f"  slow valid run ({time.perf_counter() - t_in:.0f} s): {s.name} "
-                          f"{s.to_dict()['controller']}", flush=True)  # fmt: skip
-                if _completed_but_not_finite(r):
+                what = f"{s.name} {s.to_dict()}"
+                ok, r = _guarded(lambda s=s: needlesim.simulate(s), args.timeout, what, "crashes",
+                                 counts, problems)  # fmt: skip
+                if ok and _completed_but_not_finite(r):
                     counts["non_finite_completed"] += 1
-                    problems.append(f"completed but not finite: {s.to_dict()}")
+                    problems.append(f"completed but not finite: {what}")
     finally:
         signal.signal(signal.SIGALRM, old)
     print(f"fuzz (seed {args.seed}, {time.perf_counter() - t0:.0f} s): " +
