@@ -836,13 +836,33 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
         x = np.asarray(table[key], float)
         x = x[np.isfinite(x)]
         fig, ax = plt.subplots(figsize=(5, 3.5))
-        if x.size:
-            ax.hist(x, bins=min(50, max(5, int(np.sqrt(x.size)))))
+        nb = min(50, max(5, int(np.sqrt(x.size))))
+        pos = x[x > 0]
+        if key == "final_abs_x" and pos.size and pos.max() > 100 * pos.min():
+            # log bins: with outliers a linear histogram is one bar
+            ax.hist(pos, bins=np.geomspace(pos.min(), pos.max(), nb + 1))
+            ax.set_xscale("log")
+        elif x.size:
+            ax.hist(x, bins=nb)
         ax.set_xlabel(label)
         ax.set_ylabel("runs")
         ax.set_title(f"{key}: {x.size} of {table['run'].size} runs finite")
         fig.tight_layout()
         p = folder / f"hist_{key}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    if "kappa" in table and "final_kappa_hat" in table:  # the estimate against the truth
+        k, kh = np.asarray(table["kappa"], float), np.asarray(table["final_kappa_hat"], float)
+        fig, ax = plt.subplots(figsize=(5, 3.8))
+        ax.plot(k, kh, ".", ms=3, label="runs")
+        lim = [np.nanmin([k.min(), np.nanmin(kh)]), np.nanmax([k.max(), np.nanmax(kh)])]
+        ax.plot(lim, lim, "k--", lw=0.8, label=r"$\hat\kappa = \kappa$")
+        ax.set_xlabel(r"true $\kappa$ (1/m)")
+        ax.set_ylabel(r"final $\hat\kappa$ (1/m)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = folder / "kappa_hat_vs_kappa.png"
         fig.savefig(p, dpi=90)
         plt.close(fig)
         paths.append(p)

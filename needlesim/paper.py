@@ -2,7 +2,8 @@
 
 Returns data and writes files; never prints (``needlesim paper`` in cli.py does).
 
-- :func:`write_figures`   fig2/fig3 (states against l, estimates dashed), fig4 (kappa_hat).
+- :func:`write_figures`   fig2/fig3 (states against l, estimates dashed), fig4 (kappa_hat),
+                          the baseline against the adaptive run (settle points, band).
 - :func:`paper_table`     the summaries side by side and the paper's three claims,
                           judged from the numbers.
 - :func:`baseline_poles_state_feedback`, :func:`baseline_poles_output_feedback`
@@ -174,12 +175,12 @@ def _plt():
 def states_figure(path: Path, cols: dict, title: str) -> None:
     """x (mm), beta, gamma (rad) against l (m); observer estimates dashed."""
     plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True, layout="constrained")
     l = cols["l"]
     spec = [
-        ("x", "x_hat", 1e3, "x (mm)"),
-        ("beta", "beta_hat", 1.0, "beta (rad)"),
-        ("gamma", "gamma_hat", 1.0, "gamma (rad)"),
+        ("x", "x_hat", 1e3, r"$x$ (mm)"),
+        ("beta", "beta_hat", 1.0, r"$\beta$ (rad)"),
+        ("gamma", "gamma_hat", 1.0, r"$\gamma$ (rad)"),
     ]
     for ax, (k, kh, scale, label) in zip(axes, spec, strict=True):
         ax.plot(l, cols[k] * scale, "b-", lw=1.4, label="true")
@@ -189,24 +190,25 @@ def states_figure(path: Path, cols: dict, title: str) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right")
     axes[0].set_title(title)
-    axes[-1].set_xlabel("insertion length l (m)")
-    fig.tight_layout()
+    axes[-1].set_xlabel(r"insertion length $l$ (m)")
+    fig.align_ylabels(axes)  # constrained layout keeps every label inside the figure
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def kappa_figure(path: Path, cols: dict, kappa: float, kn: float) -> None:
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.plot(cols["l"], cols["kappa_hat"], "b-", lw=1.5, label="kappa_hat")
-    ax.axhline(kappa, color="g", ls="--", label=f"true kappa = {kappa:g} 1/m")
+    fig, ax = plt.subplots(figsize=(7, 3.6), layout="constrained")
+    ax.plot(cols["l"], cols["kappa_hat"], "b-", lw=1.5, label=r"$\hat\kappa$")
+    ax.axhline(kappa, color="g", ls="--", label=rf"true $\kappa$ = {kappa:g} 1/m")
     ax.axhline(kn, color="0.4", ls=":", label=f"nominal / initial = {kn:g} 1/m")
-    ax.set_xlabel("insertion length l (m)")
+    ax.set_xlabel(r"insertion length $l$ (m)")
     ax.set_ylabel("curvature (1/m)")
-    ax.set_title("Fig. 4: curvature estimate of the adaptive controller")
+    ax.set_title(
+        rf"Fig. 4: curvature estimate of the adaptive controller ($\kappa$ = {kappa:g} 1/m)"
+    )
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -220,11 +222,39 @@ def write_figures(out: Path, runs: dict) -> list[Path]:
         out / "fig2_baseline_states.png",
         out / "fig3_adaptive_states.png",
         out / "fig4_kappa_hat.png",
+        out / "overlay_baseline_adaptive.png",
     ]
-    states_figure(paths[0], cb, "Fig. 2: baseline (Kallem-Cowan, kappa_nominal wrong)")
-    states_figure(paths[1], ca, "Fig. 3: adaptive output feedback (Motaharifar et al.)")
-    kappa_figure(paths[2], ca, sa["needle"]["kappa"], sa["controller"]["kappa_nominal"])
+    kap, kn = sa["needle"]["kappa"], sa["controller"]["kappa_nominal"]
+    where = rf"($\kappa$ = {kap:g} 1/m, $\kappa_n$ = {kn:g} 1/m)"
+    states_figure(paths[0], cb, f"Fig. 2: baseline (Kallem-Cowan)\n{where}")
+    states_figure(paths[1], ca, f"Fig. 3: adaptive output feedback (Motaharifar et al.)\n{where}")
+    kappa_figure(paths[2], ca, kap, kn)
+    overlay_figure(paths[3], runs, where)
     return paths
+
+
+def overlay_figure(path: Path, runs: dict, where: str) -> None:
+    """x of the baseline and the adaptive run on one axis, each one's settle point
+    marked and the settle tolerance +-summary.settle_x_tol shaded."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+    tol = runs["adaptive"].scenario["summary"]["settle_x_tol"]
+    ax.axhspan(
+        -tol * 1e3, tol * 1e3, color="0.85", label=rf"settle tolerance $\pm${tol * 1e3:g} mm"
+    )
+    for key, color in (("baseline", "C0"), ("adaptive", "C3")):
+        r = runs[key]
+        ax.plot(r["l"], r["x"] * 1e3, color=color, lw=1.4, label=key)
+        ls = r.summary.settle_length
+        if ls is not None and np.isfinite(ls):
+            ax.axvline(ls, color=color, ls="--", lw=1.0, label=f"{key} settles, $l$ = {ls:.4g} m")
+    ax.set_xlabel(r"insertion length $l$ (m)")
+    ax.set_ylabel(r"$x$ (mm)")
+    ax.set_title(f"Baseline against adaptive {where}")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 # ----------------------------------------------------------------- table and claims
@@ -351,7 +381,7 @@ def write_outputs(out: Path, runs: dict, summaries: dict, do_sweep: bool = False
     out.mkdir(parents=True, exist_ok=True)
     sa, ca = runs["adaptive"].scenario, runs["adaptive"].columns
     kappa, kn = sa["needle"]["kappa"], sa["controller"]["kappa_nominal"]
-    paths = dict(zip(("fig2", "fig3", "fig4"), write_figures(out, runs), strict=True))
+    paths = dict(zip(("fig2", "fig3", "fig4", "overlay"), write_figures(out, runs), strict=True))
     table = paper_table(summaries, ca, kappa, kn)
     paths["table"] = out / "paper_table.md"
     write_atomic(paths["table"], table + "\n")
