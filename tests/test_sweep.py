@@ -168,7 +168,7 @@ def test_end_to_end_files_and_run_alone(tmp_path):
     assert agg["success_rate"] == pytest.approx(t["success"].mean(), abs=1e-12)
     assert "success rate" in (out / "aggregates.md").read_text()
     pngs = sorted(p.name for p in (out / "plots").glob("*.png"))
-    assert len(pngs) == 3 + len(VARY)
+    assert len(pngs) == 3 + 1 + len(VARY)  # 3 histograms, kappa_hat vs kappa, one per key
     assert all((out / "plots" / p).read_bytes()[:4] == b"\x89PNG" for p in pngs)
     # row i equals run i simulated alone
     scens, seeds = sweep.build_scenarios(spec, [0, 17, 39])
