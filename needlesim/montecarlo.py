@@ -537,8 +537,7 @@ def _chunk_path(out: Path, c: int) -> Path:
 
 
 def prepare_out(spec: SweepSpec, out: Path) -> list[int]:
-    """Create or check ``out``; return the chunks still to run."""
-    make_folder(out)
+    """Check ``out`` (made by :func:`make_folder`); return the chunks still to run."""
     (out / "chunks").mkdir(exist_ok=True)
     ident = spec.identity()
     manifest = out / "sweep.json"

@@ -78,6 +78,12 @@ def _l3(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, why=""):
     return Field("list3", default, doc, lo, hi, lo_open, hi_open, why=why)
 
 
+# Reasons shared by several bounds.
+_WHY_KAPPA = "100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)"
+_WHY_LENGTH = "10 m: the largest insertion.length"
+_WHY_TISSUE = "10 cm: beyond any tissue volume's size"
+_WHY_SPIN = "1e6 rad/m: 160 turns per mm"
+
 SCHEMA: dict[str, dict[str, Field]] = {
     "": {
         "name": Field("str", "unnamed", "Short name of the scenario."),
@@ -99,7 +105,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
             hi=100.0,
-            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
+            why=_WHY_KAPPA,
         ),
     },
     "insertion": {
@@ -126,17 +132,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "Initial tip x (distance to the plane x = 0), m.",
             lo=-10.0,
             hi=10.0,
-            why="10 m: the largest insertion.length",
+            why=_WHY_LENGTH,
         ),
-        "y": _f(
-            0.0, "Initial tip y, m.", lo=-10.0, hi=10.0, why="10 m: the largest insertion.length"
-        ),
+        "y": _f(0.0, "Initial tip y, m.", lo=-10.0, hi=10.0, why=_WHY_LENGTH),
         "z": _f(
             0.0,
             "Initial tip z (depth), m.",
             lo=-10.0,
             hi=10.0,
-            why="10 m: the largest insertion.length",
+            why=_WHY_LENGTH,
         ),
         "alpha": _f(
             0.0,
@@ -186,7 +190,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
             hi=100.0,
-            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
+            why=_WHY_KAPPA,
         ),
         "adaptation_gain": _f(
             100.0,
@@ -218,7 +222,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
             hi=100.0,
-            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
+            why=_WHY_KAPPA,
         ),
         "kappa_max": _f(
             30.0,
@@ -226,7 +230,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
             hi=100.0,
-            why="100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)",
+            why=_WHY_KAPPA,
         ),
         "u_max": _f(
             3000.0,
@@ -235,7 +239,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
             hi=1e6,
-            why="1e6 rad/m: 160 turns per mm",
+            why=_WHY_SPIN,
         ),
         "beta_max": _f(
             1.2,
@@ -399,7 +403,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "coordinate, m (about 4e-4 for ultrasound).",
             lo=0.0,
             hi=0.1,
-            why="10 cm: beyond any tissue volume's size",
+            why=_WHY_TISSUE,
         ),
     },
     "scene": {
@@ -475,7 +479,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "Insertion length between replans from the current estimate, m (0: never).",
             lo=0.0,
             hi=10.0,
-            why="10 m: the largest insertion.length",
+            why=_WHY_LENGTH,
         ),
         "time_budget": _f(
             0.5,
@@ -519,7 +523,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             lo=0.0,
             lo_open=True,
             hi=1e6,
-            why="1e6 rad/m: 160 turns per mm",
+            why=_WHY_SPIN,
         ),
     },
     "uncertainty": {
@@ -536,7 +540,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "needlesim compare: out-of-plane start offset |x(0)|, m.",
             lo=0.0,
             hi=0.1,
-            why="10 cm: beyond any tissue volume's size",
+            why=_WHY_TISSUE,
         ),
         "beta0": _f(
             0.0,
@@ -576,7 +580,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "(a run that only dips inside the tolerance on its last rows is not settled).",
             lo=0.0,
             hi=10.0,
-            why="10 m: the largest insertion.length",
+            why=_WHY_LENGTH,
         ),
     },
 }

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import controllers, estimators
+from .control import HighGainObserver
 from .errors import AccuracyWarning, NeedlesimError
 from .loop.batch import Batch, group, runs_alone
 from .loop.columns import COLUMNS
@@ -149,9 +150,8 @@ def _check_rk4_step(b: Batch) -> None:
         c, o = s["controller"], s["observer"]
         poles = {"controller.poles": max(abs(p) for p in c["poles"])}
         if s["observer"]["type"] == "high_gain":
-            poles["observer (roots of a / eps)"] = float(
-                np.abs(np.roots([1.0, *o["a"]])).max() / o["eps"]
-            )
+            obs = HighGainObserver(np.array([o["a"]], float), np.array([o["eps"]], float))
+            poles["observer (roots of a / eps)"] = float(np.abs(obs.error_poles(0)).max())
         if c["type"] == "adaptive":
             poles["controller.lambda_poles"] = max(abs(p) for p in c["lambda_poles"])
         what, p = max(poles.items(), key=lambda kv: kv[1])

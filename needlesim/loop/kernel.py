@@ -324,7 +324,7 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
         zeta = S.zeta[i]
         if k == 0 and ctrl == CTRL_ADAPTIVE:  # e(0) = 0
             zeta[0], zeta[1], zeta[2] = core.w_map(xh, sbh, cbh, sgh, th)
-        if k == 0 and dopri and not sampled:
+        if k == 0 and dopri:  # (dopri is the continuous mode's integrator)
             _dp_start(i, S, kap, est, ctrl, c, lengths[K], sv, tmp)
         u = command(ctrl, xh, sbh, cbh, sgh, cgh, th, c)
         if slot >= 0:

@@ -439,9 +439,8 @@ class Recorder:
         if notes and self.rrd_path is not None:
             # a viewer that went away leaves the file whole; a stuck sink or a full disk
             # may not
-            done = "may be incomplete" if len(STUCK) > stuck or _disk_full(self.rrd_path) else (
-                "is complete")  # fmt: skip
-            notes = [f"{n}; {self.rrd_path} {done}" if "may be incomplete" not in n else n
-                     for n in notes]  # fmt: skip
+            whole = len(STUCK) == stuck and not _disk_full(self.rrd_path)
+            done = "is complete" if whole else "may be incomplete"
+            notes = [f"{n}; {self.rrd_path} {done}" for n in notes]
         self.warnings.extend(notes)
         return notes

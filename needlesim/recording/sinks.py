@@ -144,7 +144,7 @@ def close_stream(stream: rr.RecordingStream, timeout_sec: float = 10.0) -> list[
     closer.join(timeout_sec)
     if closer.is_alive():
         msg = (f"rerun: the recording could not be closed within {timeout_sec:g} s (a sink "
-               "failed, e.g. a full disk); its .rrd file may be incomplete")  # fmt: skip
+               "failed, e.g. a full disk)")  # fmt: skip
         STUCK.append(msg)
         notes.append(msg)
     return notes
