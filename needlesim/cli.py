@@ -142,9 +142,42 @@ def recording_args(parser: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------- sweep (batch)
 
 
-def cmd_sweep(args) -> int:
-    from tqdm import tqdm
+class _Progress:
+    """Runs done out of a total, on stderr: a tqdm bar on a terminal, closed as the last
+    run lands (the sweep's tables and plots come after); in a log (stderr not a
+    terminal) a plain line every LOG_EVERY_S seconds and one at the end, instead of a
+    bar whose carriage returns a log keeps (its final line twice)."""
 
+    LOG_EVERY_S = 30.0
+
+    def __init__(self, total: int, done: int = 0):
+        import time
+
+        self.total, self.n, self._clock = total, done, time.monotonic
+        self._last = self._clock()
+        self._bar = None
+        if sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, initial=done, unit="run", file=sys.stderr)
+
+    def update(self, k: int) -> None:
+        self.n += k
+        if self._bar is not None:
+            self._bar.update(k)
+            if self.n >= self.total:
+                self.close()
+        elif self.n >= self.total or self._clock() - self._last >= self.LOG_EVERY_S:
+            self._last = self._clock()
+            print(f"needlesim: {self.n} of {self.total} runs done", file=sys.stderr)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def cmd_sweep(args) -> int:
     from . import montecarlo as sweep
     from .errors import ScenarioError
 
@@ -161,10 +194,10 @@ def cmd_sweep(args) -> int:
         args.scenario, args.set or [], args.vary or [], args.runs, args.chunk_size, record
     )
     out = Path(args.out) if args.out else Path("out") / f"{Path(args.scenario).stem}_sweep"
-    bars = []
+    bars: list[_Progress] = []
 
     def start(total, done):
-        bars.append(tqdm(total=total, initial=done, unit="run", file=sys.stderr))
+        bars.append(_Progress(total, done))
 
     def close():
         for b in bars:
@@ -259,17 +292,18 @@ def cmd_plan(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from tqdm import tqdm
-
     from .planning import compare
 
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     out = make_folder(Path(args.out) if args.out else Path("out") / "compare")
     scens = [_load(name, args.set) for name in args.scenarios]
     total = args.runs * len(planners) * len(scens)
-    with tqdm(total=total, unit="run", file=sys.stderr) as bar:
+    bar = _Progress(total)
+    try:
         res = compare.run(scens, planners, args.runs, out, args.workers, args.scheduler,
                           progress=bar.update)  # fmt: skip
+    finally:
+        bar.close()
     print(compare.markdown(res["table"]))
     print(f"{out}: runs.csv, table.md, table.csv, plots/, recordings/")
     return 0

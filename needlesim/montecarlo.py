@@ -592,6 +592,16 @@ def run_sweep(
     all_values = sample(spec.varies, spec.runs, spec.seed)
     # Fail fast on an invalid sample, before any file is written or work sent out.
     build_scenarios(spec, range(spec.runs), all_values, keep=False)
+    client = _connect(scheduler) if scheduler is not None else None  # fails before files
+    try:
+        return _sweep_into(spec, out, all_values, workers, client, progress, max_chunks,
+                           on_start)  # fmt: skip
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _sweep_into(spec, out, all_values, workers, client, progress, max_chunks, on_start):
     with folder_lock(make_folder(out)):  # one process writes a sweep folder at a time
         pending = todo = prepare_out(spec, out)
         skipped = spec.n_chunks - len(pending)
@@ -615,8 +625,8 @@ def run_sweep(
                 progress(len(spec.chunk_runs(c)))
 
         done = 0
-        if scheduler is not None:
-            done = _run_dask(spec, pending, values_of, land, scheduler, out)
+        if client is not None:
+            done = _run_dask(spec, pending, values_of, land, client, out)
         elif workers == 1:
             for c in pending:
                 land(c, *run_chunk(spec, c, values_of(c)))
@@ -688,33 +698,59 @@ def _scheduler_address_ok(address: str) -> bool:
     return bool(m) and (m.group(4) is None or 0 < int(m.group(4)) <= 65535)
 
 
-def _run_dask(spec, pending, values_of, land, address, out) -> int:
-    from distributed import Client, as_completed
+#: Seconds to wait for a scheduler's handshake. Dask's own connect timeout covers the TCP
+#: connection, not the handshake: a service that accepts the connection and never
+#: answers (an HTTP server) would hold the sweep forever.
+CONNECT_TIMEOUT_S = 20.0
+
+
+def _connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
+    """A Dask client of the scheduler at ``address``, or a one-line NeedlesimError."""
+    import threading
+
+    from distributed import Client as client_cls
+
+    got: dict = {}
+
+    def connect():
+        try:
+            got["client"] = client_cls(address, timeout=f"{timeout_s / 2:g}s")
+        except Exception as exc:  # noqa: BLE001 - whatever a non-scheduler makes Dask raise
+            got["error"] = exc
+
+    allowed = "allowed: the address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786"
+    t = threading.Thread(target=connect, daemon=True, name="dask-connect")
+    t.start()
+    t.join(timeout_s)
+    if "client" in got:
+        return got["client"]
+    if t.is_alive():  # connected, and no Dask handshake came back
+        why = f"no Dask scheduler answered at {address} within {timeout_s:g} s"
+    else:
+        exc = got["error"]
+        if isinstance(exc, OSError):  # refused, unroutable, timed out, name unknown
+            why = f"cannot reach the Dask scheduler at {address} ({exc})"
+        else:  # it answered, and not in Dask's protocol (the message can be absurd)
+            why = f"the service at {address} is not a Dask scheduler ({type(exc).__name__})"
+    raise NeedlesimError(f"{why}; {allowed}", file="--scheduler")
+
+
+def _run_dask(spec, pending, values_of, land, client, out) -> int:
+    from distributed import as_completed
 
     done = 0
+    futs = [client.submit(_chunk_task, spec, c, values_of(c), pure=False) for c in pending]
     try:
-        client = Client(address, timeout="10s")
-    except (OSError, ValueError, TypeError) as exc:
-        raise NeedlesimError(
-            f"cannot reach the Dask scheduler ({exc}); allowed: the address of a running "
-            "scheduler, e.g. tcp://127.0.0.1:8786",
-            file="--scheduler",
-        ) from None
-    try:
-        futs = [client.submit(_chunk_task, spec, c, values_of(c), pure=False) for c in pending]
-        try:
-            for f in as_completed(futs):
-                c, text, trajectories = f.result()
-                land(c, text, trajectories)
-                done += 1
-        except (KeyboardInterrupt, NeedlesimError):
-            raise
-        except Exception as exc:  # KilledWorker, lost connection, ...
-            raise _lost(out, spec, exc) from None
-        finally:
-            client.cancel(futs)
+        for f in as_completed(futs):
+            c, text, trajectories = f.result()
+            land(c, text, trajectories)
+            done += 1
+    except (KeyboardInterrupt, NeedlesimError):
+        raise
+    except Exception as exc:  # KilledWorker, lost connection, ...
+        raise _lost(out, spec, exc) from None
     finally:
-        client.close()
+        client.cancel(futs)
     return done
 
 

@@ -14,6 +14,9 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
     or the default ``rerun+http://127.0.0.1:9876/proxy``), ``--serve`` (host gRPC + a web
     viewer), ``--url URL``, ``--save PATH`` (the .rrd path instead of ``DIR/run.rrd``) and
     ``--stdout`` (not supported by needlesim: gives a warning).
+
+    needlesim adds two flags for ``--serve``: ``--bind`` (the address the served viewer
+    listens on, 127.0.0.1 unless asked otherwise) and ``--web-port`` (its HTTP port).
     """
     parser.add_argument("--headless", action="store_true", help="Don't show GUI")
     parser.add_argument("--connect", action="store_true", help="Connect to an external viewer")
@@ -28,4 +31,28 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
         "--stdout",
         action="store_true",
         help="Log data to standard output, to be piped into a Rerun Viewer",
+    )
+    add_serve_args(parser)
+
+
+#: The flags needlesim adds to Rerun's (for --serve); not in rr.script_add_args.
+SERVE_FLAGS = ("--bind", "--web-port")
+
+
+def add_serve_args(parser: argparse.ArgumentParser) -> None:
+    """``--bind`` and ``--web-port``: where ``--serve`` listens (``--url``'s port, else
+    9876, is its gRPC port)."""
+    parser.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="with --serve: the address the served viewer listens on (default 127.0.0.1, "
+        "this machine only; 0.0.0.0 or :: serves other machines too)",
+    )
+    parser.add_argument(
+        "--web-port",
+        type=int,
+        default=9090,
+        metavar="PORT",
+        help="with --serve: the web viewer's HTTP port (default 9090)",
     )

@@ -510,6 +510,64 @@ def test_file_and_live_viewer_at_the_same_time(tmp_path, grpc_proxy):
     )
 
 
+def _stop_pid_group(pid: int, timeout: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL, the session led by ``pid`` (not our child: polled, not reaped)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pid, sig)
+        except ProcessLookupError:
+            return
+        deadline = time.monotonic() + timeout
+        while _group_alive(pid) and time.monotonic() < deadline:
+            try:
+                os.waitpid(pid, os.WNOHANG)  # it is our child here: reap it
+            except ChildProcessError:
+                pass
+            time.sleep(0.05)
+        if not _group_alive(pid):
+            return
+    assert not _group_alive(pid), f"process group {pid} survived SIGKILL"
+
+
+def test_served_viewer_listens_on_localhost_and_outlives_the_run(tmp_path):
+    """--serve: a web viewer on 127.0.0.1 only (issue 11), up after the recording closes."""
+    import re
+    import urllib.request
+
+    import psutil
+
+    grpc, web = _free_port(), _free_port()
+    url = f"rerun+http://127.0.0.1:{grpc}/proxy"
+    rec = Recorder.from_args(args_for("--serve", "--url", url, "--web-port", str(web)), tmp_path)
+    pid = None
+    try:
+        assert len(rec.warnings) == 1, rec.warnings
+        found = re.search(r"kill (\d+)", rec.warnings[0])
+        assert found and f"127.0.0.1:{web}" in rec.warnings[0], rec.warnings
+        pid = int(found.group(1))
+        cols = helix_columns(n=40)
+        rec.log_result(cols)
+        assert rec.close() == []
+        # Still serving after the run's stream is closed, on this machine's loopback only.
+        proc = psutil.Process(pid)
+        assert proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE
+        listening = {(c.laddr.ip, c.laddr.port) for c in proc.net_connections("inet")
+                     if c.status == psutil.CONN_LISTEN}  # fmt: skip
+        assert listening == {("127.0.0.1", grpc), ("127.0.0.1", web)}, listening
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as page:
+            assert page.status == 200 and b"<html" in page.read().lower()
+        # A second run logs to the viewer already served instead of starting another.
+        again = Recorder.from_args(args_for("--serve", "--url", url), tmp_path / "again")
+        assert "already served" in again.warnings[0], again.warnings
+        again.log_result(cols)
+        assert again.close() == []
+        data = read_rrd(tmp_path / "run.rrd")  # the file is written as well, in full
+        assert data["/world/needle/tip"]["step"] == list(range(40))
+    finally:
+        if pid is not None:
+            _stop_pid_group(pid)
+
+
 def test_no_display_gives_a_warning_not_a_crash(tmp_path, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -667,7 +725,7 @@ def test_the_sink_flags_are_rerun_script_add_args():
 
     import rerun as rr
 
-    from needlesim.sink_args import add_sink_args
+    from needlesim.sink_args import SERVE_FLAGS, add_sink_args
 
     def flags(add):
         p = argparse.ArgumentParser()
@@ -675,4 +733,7 @@ def test_the_sink_flags_are_rerun_script_add_args():
         return {(tuple(a.option_strings), a.dest, a.default, type(a).__name__)
                 for a in p._actions}  # fmt: skip
 
-    assert flags(add_sink_args) == flags(rr.script_add_args)
+    ours = flags(add_sink_args)
+    added = {f for f in ours if f[0][0] in SERVE_FLAGS}  # --bind, --web-port: ours
+    assert len(added) == len(SERVE_FLAGS)
+    assert ours - added == flags(rr.script_add_args)

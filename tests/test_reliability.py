@@ -205,3 +205,64 @@ def test_a_full_disk_with_the_recording_on_ends_with_one_line(tmp_path):
         assert not (full / "run" / "summary.json").exists()
     finally:
         subprocess.run(["umount", "-l", str(full)], capture_output=True)
+
+
+class _NotDask:
+    """A TCP service on a free loopback port that is not a Dask scheduler: it accepts
+    connections and either never answers (as an HTTP server waiting for its request
+    line) or answers junk."""
+
+    def __init__(self, answer: bytes | None):
+        import socket
+        import threading
+
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.answer, self.conns = answer, []
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self):
+        while True:
+            try:
+                c, _ = self.sock.accept()
+            except OSError:  # closed
+                return
+            self.conns.append(c)
+            if self.answer is not None:
+                c.sendall(self.answer)
+
+    def close(self):
+        for c in [*self.conns, self.sock]:
+            c.close()
+
+
+def test_a_service_that_is_not_dask_is_a_one_line_error_not_a_hang(tmp_path):
+    junk = _NotDask(bytes(range(256)) * 16)
+    try:
+        r = _cli("sweep", "paper_adaptive", "--runs", "3", "--scheduler", junk.address,
+                 "--out", str(tmp_path / "sw"), timeout=120)  # fmt: skip
+    finally:
+        junk.close()
+    _one_line_error(r, "--scheduler", "is not a Dask scheduler")
+    # Silent (an HTTP server): Dask's connect timeout does not cover the handshake, so
+    # needlesim's own deadline ends the wait (2 s here; CONNECT_TIMEOUT_S on the CLI).
+    from needlesim.errors import NeedlesimError
+    from needlesim.montecarlo import _connect
+
+    silent = _NotDask(None)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(NeedlesimError, match="no Dask scheduler answered .* within 2 s"):
+            _connect(silent.address, timeout_s=2.0)
+        assert time.monotonic() - t0 < 60  # a hang would be stopped by nothing else
+    finally:
+        silent.close()
+
+
+def test_a_sweep_log_holds_plain_progress_lines_not_a_bar(tmp_path):
+    # stderr is a pipe here, as in CI logs: no carriage returns, the final count once.
+    r = _cli("sweep", "paper_adaptive", "--runs", "6", "--chunk-size", "2",
+             "--out", str(tmp_path / "sw"))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "\r" not in r.stderr
+    assert r.stderr.splitlines().count("needlesim: 6 of 6 runs done") == 1, r.stderr

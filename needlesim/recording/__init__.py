@@ -21,12 +21,15 @@ Typical use by the CLI::
     rec.log_events(result.events[0])      # (step, l, text) events once they are known
     # ... or all at once:  rec.log_result(result.run_columns(0), events=result.events[0])
     for w in rec.close(): print(w)
-    rr.script_teardown(args)              # keeps the process alive for --serve
+    # --serve: the served viewer runs in a process of its own and outlives this one
 
 Flags (from ``rr.script_add_args``): no flag spawns a viewer beside the file (when a
 display exists, else a warning); ``--headless`` only the file; ``--connect [--url U]``
 streams to a running viewer (default ``rerun+http://127.0.0.1:9876/proxy``) and writes
-the file; ``--serve`` hosts gRPC on 9876 and a web viewer on 9090 and writes the file;
+the file; ``--serve`` starts ``rerun --serve-web`` in a process of its own, listening on
+``--bind`` (127.0.0.1 unless asked otherwise; gRPC on ``--url``'s port or 9876, the web
+viewer on ``--web-port``, 9090), logs to it and writes the file; the served viewer
+stays up after the run until the user stops it (the note gives its pid);
 ``--save PATH`` writes PATH instead of ``out_dir/run.rrd`` and nothing else.
 
 Timelines

@@ -41,6 +41,52 @@ def grpc_reachable(url: str, timeout: float = 0.5) -> str | None:
         return f"nobody listens at {host}:{port} ({exc.strerror or exc})"
 
 
+def _rerun_binary() -> str:
+    """The ``rerun`` executable itself (not the ``.venv/bin/rerun`` Python wrapper, which
+    runs it as a child and does not pass signals on)."""
+    if "RERUN_CLI_PATH" in os.environ:
+        return os.environ["RERUN_CLI_PATH"]
+    import rerun_cli
+
+    return str(Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform == "win32" else "rerun"))
+
+
+def serve_viewer(bind: str, grpc_port: int, web_port: int, wait_s: float = 20.0) -> tuple[str, str]:
+    """Host a gRPC server and a web viewer on ``bind`` in a process of its own.
+
+    Unlike ``rr.serve_web_viewer`` (which binds 0.0.0.0 and dies with the caller), the
+    served viewer listens on ``bind`` only and stays up after the run, until the user
+    stops it; a viewer already serving at ``bind:grpc_port`` is reused. Returns (the
+    gRPC URL to log to, a one-line note saying where to look and how to stop it).
+    Raises OSError when the server does not come up within ``wait_s``.
+    """
+    import subprocess
+    import time
+
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::", "") else bind
+    url = f"rerun+http://{host}:{grpc_port}/proxy"
+    web = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
+    if grpc_reachable(url) is None:
+        return url, f"rerun: logging to the viewer already served at {url} (web: {web})"
+    proc = subprocess.Popen(
+        [_rerun_binary(), "--serve-web", "--bind", bind, "--port", str(grpc_port),
+         "--web-viewer-port", str(web_port)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,  # not ended by the run's Ctrl-C, nor with its process
+    )  # fmt: skip
+    deadline = time.monotonic() + wait_s
+    while grpc_reachable(url, timeout=0.2) is not None:
+        if proc.poll() is not None:
+            raise OSError(f"rerun --serve-web exited with status {proc.returncode} "
+                          f"(is {bind}:{grpc_port} or :{web_port} taken?)")  # fmt: skip
+        if time.monotonic() > deadline:
+            proc.kill()
+            raise OSError(f"rerun --serve-web did not listen on {bind}:{grpc_port} in {wait_s:g} s")
+        time.sleep(0.1)
+    return url, (f"rerun: web viewer at {web} (listening on {bind}); it stays up after the "
+                 f"run: stop it with `kill {proc.pid}`")  # fmt: skip
+
+
 def _display_available() -> bool:
     if sys.platform in ("darwin", "win32"):
         return True
@@ -82,14 +128,17 @@ def open_stream(
     if get("stdout"):
         warnings.append("rerun: --stdout is not supported by needlesim; use --save or --connect")
     if get("serve"):
+        grpc_port = 9876
+        if get("url"):
+            try:
+                grpc_port = urlparse(get("url")).port or grpc_port
+            except ValueError:
+                pass  # a bad --url: the default port (the CLI has already warned)
         try:
-            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=9876)
-            sinks.append(server)
-            rec.set_sinks(*sinks, default_blueprint=blueprint)
-            rr.serve_web_viewer(open_browser=True, connect_to=DEFAULT_GRPC_URL)
-            return rec, rrd, warnings
-        except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
-            sinks = sinks[:-1]
+            url, note = serve_viewer(get("bind", "127.0.0.1"), grpc_port, get("web_port", 9090))
+            sinks.append(rr.GrpcSink(url))
+            warnings.append(note)
+        except OSError as exc:  # a viewer problem must never stop a run
             warnings.append(f"rerun: could not serve a web viewer ({exc}); writing {rrd} only")
     elif get("connect") or get("url"):
         url = get("url") or DEFAULT_GRPC_URL
