@@ -48,7 +48,8 @@ def _rerun_binary() -> str:
         return os.environ["RERUN_CLI_PATH"]
     import rerun_cli
 
-    return str(Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform == "win32" else "rerun"))
+    name = "rerun.exe" if sys.platform == "win32" else "rerun"
+    return str(Path(rerun_cli.__file__).parent / name)
 
 
 def serve_viewer(bind: str, grpc_port: int, web_port: int, wait_s: float = 20.0) -> tuple[str, str]:
