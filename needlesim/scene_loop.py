@@ -76,13 +76,23 @@ class SceneEnvironment:
             if inside and pr.target_error >= best:
                 events.append("target_reached")
             self.target_error[0] = np.fmin(best, pr.target_error)
-        if k in self.frame_steps and self._imager is not None:
-            self.scene.set_shaft(self.path)
-            self.frames.extend((k, *f) for f in self._imager.frame(p))
+        if k in self.frame_steps:
+            self._keep_frame(k, p)
         # Outside the tissue kappa is NaN for one row only: the event 'left_tissue'
         # stops the run on the same step, before kappa is used.
         cols = {"layer": np.array([float(pr.layer)]), "min_clearance": np.array([clearance])}
         return Query(np.array([pr.kappa]), cols, [(0, e) for e in events])
+
+    def _keep_frame(self, k: int, p: np.ndarray) -> None:
+        if self._imager is not None and (not self.frames or self.frames[-1][0] != k):
+            self.scene.set_shaft(self.path)
+            self.frames.extend((k, *f) for f in self._imager.frame(p))
+
+    def stopped(self, k: int, stopping: np.ndarray) -> None:
+        """A run that stops early (an event, a non-finite state, Ctrl-C) keeps a frame of
+        its last pose too: the evenly spread frame steps would leave a stale last one."""
+        if self.frame_steps and stopping[0] and self._path:
+            self._keep_frame(k, self._path[-1])
 
     def _measure(self, p_delayed: np.ndarray, active) -> np.ndarray:
         return self._imager.measure(p_delayed[0])[0][None, :]

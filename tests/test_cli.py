@@ -191,7 +191,11 @@ def test_scene_run_adds_layer_and_clearance_and_stops_on_event_with_partial_resu
     assert {"layer", "min_clearance"} <= set(cols)
     assert summary["min_clearance"] == pytest.approx(np.nanmin(cols["min_clearance"]))
     assert "target_error" in summary
-    assert len(list((tmp_path / "frames").glob("*.png"))) >= 2
+    # Frames at step 0 and at the stop (not only at the planned end, never reached), one
+    # per imaging camera: the last frame shows where the run ended.
+    stop = summary["events"][0]["step"]
+    steps = sorted({int(p.stem.rsplit("_", 1)[1]) for p in (tmp_path / "frames").glob("*.png")})
+    assert steps[0] == 0 and steps[-1] == stop, steps
 
 
 def test_layered_scene_switches_curvature_at_the_boundary(tmp_path):

@@ -204,15 +204,16 @@ def test_values_round_trip(tmp_path):
     }
     assert expected <= set(data)
 
-    # Scalars are float64 in Rerun: the logged series equal the input exactly.
-    for entity, key in [
-        ("/plots/curvature/estimate", "kappa_hat"),
-        ("/plots/curvature/true", "kappa"),
-        ("/plots/states/x/estimate", "x_hat"),
-        ("/plots/states/gamma/true", "gamma"),
-        ("/plots/control/u", "u"),
+    # Scalars are float64 in Rerun: the logged series equal the input exactly (x and the
+    # clearance in mm, as in the figures: the same product 1e3 * value).
+    for entity, key, unit in [
+        ("/plots/curvature/estimate", "kappa_hat", 1.0),
+        ("/plots/curvature/true", "kappa", 1.0),
+        ("/plots/states/x/estimate", "x_hat", 1e3),
+        ("/plots/states/gamma/true", "gamma", 1.0),
+        ("/plots/control/u", "u", 1.0),
     ]:
-        np.testing.assert_array_equal(scalar_column(data, entity), cols[key])
+        np.testing.assert_array_equal(scalar_column(data, entity), unit * cols[key])
     kh = data["/plots/curvature/estimate"]
     np.testing.assert_array_equal(kh["step"], cols["step"])
     l_logged = np.array(kh["l"], np.int64) * 1e-9  # ns -> m (1 s standing for 1 m)
@@ -223,7 +224,7 @@ def test_values_round_trip(tmp_path):
     clear = data["/plots/clearance/min"]
     np.testing.assert_array_equal(clear["step"], cols["step"][ok])
     np.testing.assert_array_equal(
-        scalar_column(data, "/plots/clearance/min"), cols["min_clearance"][ok]
+        scalar_column(data, "/plots/clearance/min"), 1e3 * cols["min_clearance"][ok]
     )
 
     # Tip pose: translation = (x, y, z); the quaternion turns e3 into the needle axis R e3.
@@ -706,13 +707,16 @@ def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_uncha
     np.testing.assert_array_equal(
         scalar_column(data, "/plots/curvature/estimate"), cols["kappa_hat"]
     )
-    np.testing.assert_array_equal(scalar_column(data, "/plots/states/x/true"), cols["x"])
+    np.testing.assert_array_equal(scalar_column(data, "/plots/states/x/true"), 1e3 * cols["x"])
     np.testing.assert_array_equal(scalar_column(data, "/plots/control/u"), cols["u"])
     np.testing.assert_array_equal(
-        scalar_column(data, "/plots/clearance/min"), cols["min_clearance"]
+        scalar_column(data, "/plots/clearance/min"), 1e3 * cols["min_clearance"]
     )
-    # The scene's own geometry is there, static: tissue, the three obstacles, the target.
+    # The scene's own geometry is there, static: tissue, the three obstacles, the target
+    # and its tolerance ball (3 mm, site user[0]).
     static = {k for k in data if k.endswith("#static")}
+    tol = data["/world/target/tolerance#static"]
+    assert np.allclose(np.asarray(tol["Ellipsoids3D:half_sizes"]).ravel(), 0.003), tol.keys()
     assert any(k.startswith("/world/tissue/") for k in static)
     assert sum(k.startswith("/world/obstacles/") for k in static) >= 3
     assert any(k.startswith("/world/target") for k in static)
@@ -737,3 +741,26 @@ def test_the_sink_flags_are_rerun_script_add_args():
     added = {f for f in ours if f[0][0] in SERVE_FLAGS}  # --bind, --web-port: ours
     assert len(added) == len(SERVE_FLAGS)
     assert ours - added == flags(rr.script_add_args)
+
+
+def test_the_3d_view_frames_the_tissue_and_the_target():
+    # scene_obstacles.xml: tissue_gel x in [-0.1, 0.1], y in [-0.3, 0.3], z in [0, 0.35]
+    # (its header comment), target inside it; the frame is that box, to rounding.
+    from needlesim.recording.blueprint import EYE_DISTANCE, eye_for
+    from needlesim.recording.scene import scene_bounds, target_tolerance
+    from needlesim.scene import Scene
+
+    scene = Scene.from_file(ROOT / "models" / "scene_obstacles.xml")
+    lo, hi = scene_bounds(scene.model, scene.data)
+    np.testing.assert_allclose(lo, [-0.1, -0.3, 0.0], atol=1e-12)
+    np.testing.assert_allclose(hi, [0.1, 0.3, 0.35], atol=1e-12)
+    centre, tol = target_tolerance(scene.model, scene.data)
+    np.testing.assert_allclose(centre, [0.0, -0.149, 0.246], atol=1e-12)
+    assert tol == 0.003
+    eye = eye_for((lo, hi))  # looks at the box's centre from EYE_DISTANCE half-diagonals
+    pos = np.asarray(eye.position.as_arrow_array().to_pylist()[0])
+    target = np.asarray(eye.look_target.as_arrow_array().to_pylist()[0])
+    np.testing.assert_allclose(target, (lo + hi) / 2)
+    half_diag = np.linalg.norm(hi - lo) / 2
+    assert np.linalg.norm(pos - target) == pytest.approx(EYE_DISTANCE * half_diag)
+    assert pos[0] > hi[0] and pos[2] < lo[2]  # outside the box, on the +x side, above the skin

@@ -247,6 +247,8 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         h_run = np.where(stopping, 0.0, h)
         _summarise_all(active, l, pos[:, 0], ang[:, 1], g_reg, th, u, h_run, b.params, M)
         stop_index[stopping] = k
+        if stopping.any():
+            env.stopped(k, stopping)  # e.g. a camera frame at the stop
         active &= ~stopping
         done = k == K or not active.any()
         if (

@@ -4,6 +4,8 @@
 trajectory columns and the events that stop a run, from one pass of geometry. An
 environment may also image the tip (``imager``), keep imaging ``frames`` and the
 inserted ``path``, and add summary fields (``target_error``, ``min_clearance``).
+``stopped(k, stopping)`` is told the runs (a boolean mask) that stop at step k, after
+that step's query (the imaging environment keeps a frame there).
 ``compiled`` tells the driver that the kernel can run it (homogeneous tissue: the
 curvature is a per-run constant, nothing else happens).
 """
@@ -35,6 +37,9 @@ class Homogeneous:
 
     def query(self, k, quat, pos, active) -> Query:
         return Query(self.kappa, {}, [])
+
+    def stopped(self, k: int, stopping: np.ndarray) -> None:
+        pass
 
     def summary(self) -> dict[str, np.ndarray]:
         n = self.kappa.shape[0]

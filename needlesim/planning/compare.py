@@ -204,6 +204,7 @@ def _pictures(out: Path, scens, planners, runs, vary_of) -> dict[str, Path]:
 
     from .. import recording
     from ..recording.blueprint import make_blueprint
+    from ..recording.scene import scene_bounds
     from ..recording.sinks import open_stream
     from ..scene_loop import environment_for
     from ..simulation import simulate
@@ -234,6 +235,9 @@ def _pictures(out: Path, scens, planners, runs, vary_of) -> dict[str, Path]:
                 if j == 0:
                     env = environment_for(s0, 1)
                     recording.Recorder(stream).log_scene(env.scene.model, env.scene.data)
+                    frame = scene_bounds(env.scene.model, env.scene.data)
+                    stream.send_blueprint(make_blueprint(prefixes, with_clearance=True,
+                                                         frame=frame))  # fmt: skip
                     env.close()
                 sub.log_result(r.columns, events=[(e.step, e.l, e.event) for e in
                                                   r.summary.events])  # fmt: skip

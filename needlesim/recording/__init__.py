@@ -45,16 +45,17 @@ Entity paths (all below an optional ``prefix``, used to overlay several runs)
 ``world/tissue/<geom>``                   tissue layers from the MJCF model, translucent
 ``world/obstacles/<geom>``                obstacles (vessels, bones, organs)
 ``world/target`` or ``world/target/<geom>`` the target
+``world/target/tolerance``                a translucent ball of the target's tolerance (m)
 ``world/other/<geom>``                    geoms the classifier does not recognise
 ``world/needle/tip``                      Transform3D per step (+ static axes)
 ``world/needle/path``                     the inserted path: one 2-point segment per step
 ``world/needle/path_estimate``            the observer's path (x_hat, y, z): a Points3D bead
                                           at the first row of every 2 mm of insertion
 ``world/planned/<name>``                  planned paths (:meth:`Recorder.log_planned_path`)
-``plots/states/{x,beta,gamma}/{true,estimate}``  Scalars
+``plots/states/{x,beta,gamma}/{true,estimate}``  Scalars: x in mm (as the figures), angles rad
 ``plots/curvature/{true,estimate}``       kappa and kappa_hat
 ``plots/control/u``                       spin input u (rad/m)
-``plots/clearance/min``                   min_clearance (m), steps with nan skipped
+``plots/clearance/min``                   min_clearance in mm, steps with nan skipped
 ``plots/layer``                           tissue layer index (when given)
 ``cameras/<camera>/image``, ``cameras/<camera>/image/tip``   imaging frames + detected tip
 ``events``                                TextLog

@@ -14,20 +14,22 @@ from needlesim.kinematics import quat_from_euler
 from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 
 from .blueprint import _join, make_blueprint
-from .scene import scene_archetypes
+from .scene import scene_archetypes, scene_bounds, target_tolerance
 from .sinks import STUCK, close_stream, open_stream
 
 #: The trajectory columns a recording needs (the core ones up to the estimates).
 REQUIRED_COLUMNS = COLUMNS[: COLUMNS.index("gamma_hat") + 1]
 OPTIONAL_COLUMNS = SCENE_COLUMNS
 
-# (true column, estimate column or None, entity below plots/)
+# (true column, estimate column or None, entity below plots/, plotted unit per SI unit)
 _STATE_SERIES = (
-    ("x", "x_hat", "states/x"),
-    ("beta", "beta_hat", "states/beta"),
-    ("gamma", "gamma_hat", "states/gamma"),
-    ("kappa", "kappa_hat", "curvature"),
+    ("x", "x_hat", "states/x", 1e3),  # mm, as in the figures
+    ("beta", "beta_hat", "states/beta", 1.0),
+    ("gamma", "gamma_hat", "states/gamma", 1.0),
+    ("kappa", "kappa_hat", "curvature", 1.0),
 )  # the legend names are the column names
+#: The clearance plot's unit per m (mm).
+CLEARANCE_SCALE = 1e3
 
 _TRUE_COLOR = (31, 119, 180)
 _ESTIMATE_COLOR = (255, 127, 14)
@@ -182,7 +184,7 @@ class Recorder:
         true_color = self._color or _TRUE_COLOR
         # Overlaid runs: each run's estimates in a lighter shade of its colour.
         est_color = _ESTIMATE_COLOR if self._color is None else _lighter(self._color)
-        for true, est, sub in _STATE_SERIES:
+        for true, est, sub, _ in _STATE_SERIES:
             log(
                 self._p("plots", sub, "true"),
                 rr.SeriesLines(colors=[true_color], names=[f"{true}{tag}"]),
@@ -208,6 +210,11 @@ class Recorder:
         Returns the names of geoms that could not be drawn (also added to ``warnings``).
         """
         self._log_static()
+        if data is None:
+            import mujoco
+
+            data = mujoco.MjData(model)
+            mujoco.mj_forward(model, data)
         parts, skipped = scene_archetypes(model, data)
         for category, name, arch in parts:
             if category == "target" and name.lower() == "target":
@@ -215,6 +222,21 @@ class Recorder:
             else:
                 path = self._p("world", category, name)
             self.stream.log(path, arch, static=True)
+        tol = target_tolerance(model, data)
+        if tol is not None:  # the ball within which the target counts as reached
+            self.stream.log(
+                self._p("world/target/tolerance"),
+                rr.Ellipsoids3D(
+                    centers=[tol[0]], half_sizes=[[tol[1]] * 3], colors=[(60, 220, 90, 70)],
+                    labels=[f"target ± {tol[1] * 1e3:g} mm"], show_labels=True,
+                    fill_mode=rr.components.FillMode.TransparentFillMajorWireframe,
+                ),
+                static=True,
+            )  # fmt: skip
+        bounds = scene_bounds(model, data)
+        if bounds is not None and self._blueprint_kwargs is not None:
+            self._blueprint_kwargs["frame"] = bounds  # frame the tissue and the target
+            self.stream.send_blueprint(make_blueprint(**self._blueprint_kwargs))
         notes = [f"rerun: geom not drawn: {s}" for s in skipped]
         self.warnings.extend(notes)
         return notes
@@ -296,15 +318,16 @@ class Recorder:
             ls = c["l"].astype(float)
             self._l_by_step.update(zip(steps.tolist(), ls.tolist(), strict=True))
             self._log_pose_and_paths(c, steps, ls)
-            for true, est, sub in _STATE_SERIES:
-                self._series(self._p("plots", sub, "true"), steps, ls, c[true])
-                self._series(self._p("plots", sub, "estimate"), steps, ls, c[est])
+            for true, est, sub, scale in _STATE_SERIES:
+                self._series(self._p("plots", sub, "true"), steps, ls, scale * c[true])
+                self._series(self._p("plots", sub, "estimate"), steps, ls, scale * c[est])
             self._series(self._p("plots/control/u"), steps, ls, c["u"])
             if "min_clearance" in c:
                 v = c["min_clearance"].astype(float)
                 ok = np.isfinite(v)
                 if ok.any():
-                    self._series(self._p("plots/clearance/min"), steps[ok], ls[ok], v[ok])
+                    self._series(self._p("plots/clearance/min"), steps[ok], ls[ok],
+                                 CLEARANCE_SCALE * v[ok])  # fmt: skip
                     self._show_clearance()
             if "layer" in c:
                 self._series(self._p("plots/layer"), steps, ls, c["layer"])

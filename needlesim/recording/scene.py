@@ -139,3 +139,37 @@ def scene_archetypes(model, data=None, *, plane_half_size: float = 0.1):
                 continue
             out.append((category, name, arch))
     return out, skipped
+
+
+def scene_bounds(model, data) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lo, hi) corners (m) of a box holding the tissue geoms and the target: what the
+    3D view frames. A box counts by its extent, other geoms by their bounding sphere
+    (MuJoCo's ``geom_rbound``); infinite planes (rbound 0) do not count. None when there is nothing to frame."""
+    import mujoco
+
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for i in range(model.ngeom):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or f"geom_{i}"
+        r = float(model.geom_rbound[i])
+        if classify_geom(name, int(model.geom_group[i])) != "tissue" or r <= 0:
+            continue
+        if model.geom_type[i] == mujoco.mjtGeom.mjGEOM_BOX:  # its exact world extent
+            ext = np.abs(data.geom_xmat[i].reshape(3, 3)) @ model.geom_size[i]
+        else:
+            ext = np.full(3, r)
+        lo = np.minimum(lo, data.geom_xpos[i] - ext)
+        hi = np.maximum(hi, data.geom_xpos[i] + ext)
+    t = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target")
+    if t >= 0:
+        lo, hi = np.minimum(lo, data.site_xpos[t]), np.maximum(hi, data.site_xpos[t])
+    return (lo, hi) if np.isfinite(lo).all() else None
+
+
+def target_tolerance(model, data) -> tuple[np.ndarray, float] | None:
+    """The target site's position (m) and tolerance (its ``user[0]``, m), or None."""
+    import mujoco
+
+    t = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target")
+    if t < 0 or model.nuser_site < 1 or not model.site_user[t, 0] > 0:
+        return None
+    return data.site_xpos[t].copy(), float(model.site_user[t, 0])
