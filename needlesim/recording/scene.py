@@ -144,7 +144,8 @@ def scene_archetypes(model, data=None, *, plane_half_size: float = 0.1):
 def scene_bounds(model, data) -> tuple[np.ndarray, np.ndarray] | None:
     """(lo, hi) corners (m) of a box holding the tissue geoms and the target: what the
     3D view frames. A box counts by its extent, other geoms by their bounding sphere
-    (MuJoCo's ``geom_rbound``); infinite planes (rbound 0) do not count. None when there is nothing to frame."""
+    (MuJoCo's ``geom_rbound``); infinite planes (rbound 0) do not count. None when
+    there is nothing to frame."""
     import mujoco
 
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
