@@ -117,3 +117,28 @@ def folder_lock(folder: str | Path, field: str = "--out") -> Iterator[None]:
     finally:
         del _held[lock]
         lock.unlink(missing_ok=True)
+
+
+@contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) until the block ends, then raise it (KeyboardInterrupt).
+
+    For the last, short part of a run once its results are on disk (events, frames,
+    closing the recording): an interrupt there would leave the recording without them
+    and report a finished run as interrupted. Only in the main thread (where signal
+    handlers live); elsewhere the block runs unprotected.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -40,7 +41,14 @@ def cmd_run(args) -> int:
     from . import runner
 
     _render_note(scen)
-    result = runner.run(scen, out, sinks=sinks, warn=_warn)
+    try:
+        result = runner.run(scen, out, sinks=sinks, warn=_warn)
+    except KeyboardInterrupt:
+        if (out / "summary.json").exists():  # removed at the start, written last
+            print(f"needlesim: interrupted after the run ended; its results in {out} are "
+                  "complete", file=sys.stderr)  # fmt: skip
+            return 130
+        raise
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
         err, clear, xm = summary["target_error"], summary["min_clearance"], summary["max_abs"]["x"]
@@ -414,6 +422,9 @@ def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         rc = _main(args)
+    if argv is None:  # the command's work is done: a Ctrl-C now would only turn a
+        # finished run's exit status into death by SIGINT, during the interpreter's exit
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     if "rerun" in sys.modules and argv is None:
         from .recording.sinks import STUCK
 

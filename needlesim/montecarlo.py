@@ -757,6 +757,15 @@ def _run_dask(spec, pending, values_of, land, client, out) -> int:
 # ----------------------------------------------------------------- results
 
 
+def _unit_of(key: str) -> str:
+    """The unit of a scenario field ("needle.kappa" -> "1/m"), "" if it has none."""
+    from .scenario import SCHEMA
+
+    section, _, name = key.rpartition(".")
+    field = SCHEMA.get(section, {}).get(name)  # section "" holds the top-level fields
+    return getattr(field, "unit", "") or ""
+
+
 def read_table(path: Path) -> dict[str, np.ndarray]:
     """Read runs.csv (or a chunk) into columns: numbers as float, flags as bool."""
     with open(path, newline="") as fh:
@@ -919,7 +928,8 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
             ax.legend(fontsize=7)
         if labels is not None:
             ax.set_xticks(range(len(labels)), labels, fontsize=7, rotation=20)
-        ax.set_xlabel(v.key)
+        unit = _unit_of(v.key)
+        ax.set_xlabel(f"{v.key} ({unit})" if unit else v.key)
         ax.set_ylabel("settle length (m)")
         fig.tight_layout()
         p = folder / f"settle_vs_{_safe(v.key)}.png"

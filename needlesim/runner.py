@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import folder_lock, make_folder, write_atomic
+from ._io import deferred_interrupt, folder_lock, make_folder, write_atomic
 from .loop.result import Result
 from .simulation import simulate
 
@@ -57,6 +57,17 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Resul
                           environment=env)  # fmt: skip
         if on_rows is not None:
             on_rows.flush()  # every row before the frames and events that refer to them
+        done_rec, done_env, rec, env = rec, env, None, None  # _finish closes them
+        with deferred_interrupt():  # the results and the recording's end, whole
+            _finish(out, scenario, result, done_rec, done_env, on_rows, warn)
+    finally:  # what was computed stays in the file, whatever stopped the run
+        _close(rec, env, on_rows, warn)
+    return result
+
+
+def _finish(out, scenario, result, rec, env, on_rows, warn) -> None:
+    """Write the results, log the events, frames and plans, close the recording."""
+    try:
         result.save(out)
         if result.plans:
             write_plans(out, scenario, result)
@@ -71,16 +82,19 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Resul
                 if j == 0:
                     rec.log_planned_path("initial", pts)
                 rec.log_planned_path("current", pts, l=l)
-    finally:  # what was computed stays in the file, whatever stopped the run
-        if env is not None:
-            env.close()
-        if rec is not None:
-            try:
-                on_rows.flush()
-            finally:
-                for w in rec.close():
-                    warn(w)
-    return result
+    finally:
+        _close(rec, env, on_rows, warn)
+
+
+def _close(rec, env, on_rows, warn) -> None:
+    if env is not None:
+        env.close()
+    if rec is not None:
+        try:
+            on_rows.flush()
+        finally:
+            for w in rec.close():
+                warn(w)
 
 
 def write_plans(out: Path, scenario, result: Result) -> None:

@@ -12,6 +12,7 @@ import copy
 import json
 import math
 import numbers
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -25,6 +26,11 @@ from .errors import ScenarioError
 PI_2 = math.pi / 2
 # Control steps per run at most: 5e6 rows of ~20 float columns are ~0.8 GB.
 MAX_STEPS = 5_000_000
+
+
+#: A unit as the field descriptions give it: after a comma, before a stop, a colon or a
+#: parenthesis ("Insertion length, m.", "curvature ..., 1/m (radius ...", "latency, s:").
+_UNIT_RE = re.compile(r",\s*((?:1/m|rad/m|m/s|rad|Hz|px|m|s)(?: per sqrt\(m\))?)(?=[\s.:;(]|$)")
 
 
 @dataclass(frozen=True)
@@ -41,6 +47,13 @@ class Field:
     choices: tuple[str, ...] | None = None
     allow_none: bool = False
     why: str = ""  # the reason for the range, shown with it
+
+    @property
+    def unit(self) -> str:
+        """The SI unit the description gives after a comma (", m.", ", 1/m (...", ", s:"),
+        or "" (a dimensionless or non-numeric field)."""
+        m = _UNIT_RE.search(self.doc)
+        return m.group(1) if m else ""
 
     def allowed(self) -> str:
         if self.choices:

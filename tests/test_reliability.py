@@ -66,6 +66,29 @@ def test_every_numeric_field_has_a_finite_range_with_a_reason():
                 assert f.lo is not None and f.hi is not None and f.why, f"{section}.{key}"
 
 
+#: Numeric fields that are dimensionless (counts, ratios, gains, polynomial
+#: coefficients, tolerances relative to each state's own unit).
+_DIMENSIONLESS = {
+    ".seed", "controller.direction", "controller.adaptation_gain", "controller.q",
+    "observer.a", "observer.ekf_kappa_rel_std", "measurement.rtol", "measurement.atol",
+    "imaging.save_frames", "uncertainty.kappa_error",
+}  # fmt: skip
+
+
+def test_every_numeric_field_states_its_unit():
+    # The unit comes from the description (", m.", ", 1/m (...") and labels sweep plots.
+    from needlesim.montecarlo import _unit_of
+
+    for section, fields in scenario.SCHEMA.items():
+        for key, f in fields.items():
+            if f.kind in ("float", "int", "list3", "list"):
+                name = f"{section}.{key}"
+                assert bool(f.unit) != (name in _DIMENSIONLESS), (name, f.unit, f.doc)
+    assert _unit_of("needle.kappa") == "1/m" and _unit_of("observer.eps") == "m"
+    assert _unit_of("observer.ekf_angle_walk") == "rad per sqrt(m)"
+    assert _unit_of("imaging.latency") == "s" and _unit_of("seed") == ""
+
+
 def test_a_deeply_nested_toml_and_a_multiline_set_are_one_line_errors(tmp_path):
     deep = tmp_path / "deep.toml"
     deep.write_text("[a]\nb = " + "[" * 20000 + "]" * 20000 + "\n")
@@ -158,6 +181,33 @@ def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
     # A killed writer's temporary file (hidden, never read) is removed by the next one.
     ok = _cli("run", "paper_adaptive", "--no-recording", "--out", str(out))
     assert ok.returncode == 0 and not list(out.glob(".*.tmp*")) and not (out / LOCK_NAME).exists()
+
+
+def test_a_ctrl_c_around_the_end_of_a_run_never_kills_it_silently(tmp_path):
+    # SIGINT at moments around summary.json's appearance (with the recording on, whose
+    # closing comes after): the process either finishes (0, its result line) or says it
+    # was interrupted (130, one line); never death by the signal, never a silent exit.
+    for j, delay in enumerate((0.0, 0.005, 0.02, 0.05, 0.1, 0.2, 0.4)):
+        out = tmp_path / f"run{j}"  # a new folder: no summary.json before this run's
+        p = subprocess.Popen([sys.executable, "-m", "needlesim", "run", "paper_adaptive",
+                              "--headless", "--out", str(out)], cwd=ROOT, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not (out / "summary.json").exists() and p.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.002)
+        time.sleep(delay)
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=120)
+        assert p.returncode in (0, 130), (delay, p.returncode, stderr)
+        if p.returncode == 0:
+            assert "completed at l = 0.4 m" in stdout and stderr == "", (delay, stderr)
+        else:
+            assert len(stderr.strip().splitlines()) == 1 and "interrupted" in stderr, stderr
+        if (out / "summary.json").exists():  # a whole run beside it
+            data = json.loads((out / "summary.json").read_text())
+            assert data["final_l"] == read_trajectory(out / "trajectory.csv")["l"][-1]
 
 
 def test_sweep_workers_die_with_their_parent(tmp_path):
