@@ -214,7 +214,7 @@ def cmd_sweep(args) -> int:
     try:
         res = sweep.run_sweep(
             spec, out, args.workers, args.scheduler, progress=lambda k: bars[0].update(k),
-            max_chunks=args.max_chunks, on_start=start,
+            max_chunks=args.max_chunks, on_start=start, plots=not args.no_plots,
         )  # fmt: skip
     except KeyboardInterrupt:
         close()
@@ -261,6 +261,8 @@ def _add_sweep_parser(sub) -> None:
     p.add_argument(
         "--record", metavar="RUNS", help="write the full trajectories of these runs, e.g. 0,17"
     )
+    p.add_argument("--no-plots", action="store_true",
+                   help="write the tables only, no plots/ (saves ~1.5 s on 10,000 runs)")  # fmt: skip
     p.set_defaults(func=cmd_sweep)
 
 

@@ -247,7 +247,6 @@ class SweepSpec:
     runs: int
     chunk_size: int = 200
     record: tuple[int, ...] = ()
-    base_raw: dict = field(default_factory=dict, repr=False)
     base: scn.Scenario | None = field(default=None, repr=False)
 
     source_sha256: str = ""
@@ -301,7 +300,7 @@ class SweepSpec:
             raise ScenarioError(
                 f"got run {bad[0]!r}; allowed: run indices 0 .. {runs - 1}", file="--record"
             )
-        return cls(str(path), list(overrides), varies, runs, chunk_size, record, raw, base, sha)
+        return cls(str(path), list(overrides), varies, runs, chunk_size, record, base, sha)
 
     @property
     def seed(self) -> int:
@@ -364,23 +363,21 @@ def sample(varies: list[Vary], runs: int, seed: int) -> dict[str, list]:
     return {v.key: out[v.key] for v in varies}
 
 
-def run_raw(spec: SweepSpec, values: dict[str, list], pos: int, seed: int) -> dict:
-    """The raw scenario mapping of one run: base + sampled values + its seed."""
-    raw = scn.apply_overrides(spec.base_raw, [], spec.scenario_path)  # deep copy
-    raw["seed"] = int(seed)
+def run_changes(spec: SweepSpec, values: dict[str, list], pos: int, seed: int) -> dict:
+    """One run's fields that differ from the base: {dotted field: value} of its sampled
+    values and its seed (list fields whole: an indexed vary sets one element)."""
+    changes: dict = {"seed": int(seed)}
     for v in spec.varies:
         val = values[v.key][pos]
-        section, name = scn.split_field(v.field)
-        dst = raw if section == "" else raw.setdefault(section, {})
         if v.is_list_field:
             if v.index is not None:
-                cur = list(dst.get(name, spec.base.get_field(v.field)))
+                cur = list(changes.get(v.field, spec.base.get_field(v.field)))
                 cur[v.index] = val
                 val = cur
             elif not isinstance(val, list):
                 val = [val] * 3
-        dst[name] = val
-    return raw
+        changes[v.field] = val
+    return changes
 
 
 def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None, keep=True):
@@ -396,9 +393,9 @@ def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None
     seeds = run_seeds(spec.seed, runs)
     out = []
     for pos, i in enumerate(runs):
-        raw = run_raw(spec, values, pos, seeds[pos])
-        try:
-            s = scn.validate(raw, spec.scenario_path)
+        changes = run_changes(spec, values, pos, seeds[pos])
+        try:  # the base is valid: only what the run changes is checked again
+            s = scn.validate_changes(spec.base, list(changes.items()), spec.scenario_path)
             if keep:
                 out.append(s)
         except ScenarioError as exc:
@@ -566,6 +563,7 @@ def run_sweep(
     progress: Callable[[int], None] | None = None,
     max_chunks: int | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    plots: bool = True,
 ) -> SweepResult:
     """Run (or resume) a sweep into ``out``.
 
@@ -575,6 +573,7 @@ def run_sweep(
     max_chunks : run at most this many new chunks, then return (complete=False).
     on_start : called as on_start(total_runs, runs_already_on_disk) once the
         arguments are validated, before any chunk runs.
+    plots : write plots/ (matplotlib; ~1.5 s on 10,000 runs) with the tables.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
@@ -595,13 +594,13 @@ def run_sweep(
     client = _connect(scheduler) if scheduler is not None else None  # fails before files
     try:
         return _sweep_into(spec, out, all_values, workers, client, progress, max_chunks,
-                           on_start)  # fmt: skip
+                           on_start, plots)  # fmt: skip
     finally:
         if client is not None:
             client.close()
 
 
-def _sweep_into(spec, out, all_values, workers, client, progress, max_chunks, on_start):
+def _sweep_into(spec, out, all_values, workers, client, progress, max_chunks, on_start, plots):
     with folder_lock(make_folder(out)):  # one process writes a sweep folder at a time
         pending = todo = prepare_out(spec, out)
         skipped = spec.n_chunks - len(pending)
@@ -636,7 +635,7 @@ def _sweep_into(spec, out, all_values, workers, client, progress, max_chunks, on
         complete = skipped + done == spec.n_chunks
         res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
         if complete:
-            res.table, res.aggregates = finish(spec, out)
+            res.table, res.aggregates = finish(spec, out, plots)
         return res
 
 
@@ -939,8 +938,8 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
     return paths
 
 
-def finish(spec: SweepSpec, out: Path):
-    """Concatenate the chunks into runs.csv; write aggregates and plots."""
+def finish(spec: SweepSpec, out: Path, plots: bool = True):
+    """Concatenate the chunks into runs.csv; write aggregates and (``plots``) plots."""
     parts = []
     for c in range(spec.n_chunks):
         text = _chunk_path(out, c).read_text()
@@ -950,5 +949,6 @@ def finish(spec: SweepSpec, out: Path):
     agg = aggregate(table, spec)
     write_atomic(out / "aggregates.json", json.dumps(agg, indent=2) + "\n")
     write_atomic(out / "aggregates.md", _markdown(agg))
-    plot(table, spec, out / "plots")
+    if plots:
+        plot(table, spec, out / "plots")
     return table, agg

@@ -690,6 +690,18 @@ class Scenario(_Frozen):
         )
         object.__setattr__(self, "path", str(path))
 
+    @classmethod
+    def _from_frozen(cls, frozen: dict, path: str) -> Scenario:
+        """From data already frozen (section dicts of frozen values), as validate_changes
+        builds it."""
+        self = object.__new__(cls)
+        object.__setattr__(self, "_data", frozen)
+        object.__setattr__(
+            self, "_sections", {k: Section(v) for k, v in frozen.items() if isinstance(v, dict)}
+        )
+        object.__setattr__(self, "path", str(path))
+        return self
+
     def __getitem__(self, key):
         if key in self._sections:
             return self._sections[key]
@@ -997,6 +1009,38 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
         out[key] = check(raw[key], out, file) if raw.get(key) else {}
     _cross_checks(out, file)
     return Scenario(out, file)
+
+
+def validate_changes(base: Scenario, changes: list[tuple[str, Any]], file: str | None = None
+                     ) -> Scenario:  # fmt: skip
+    """``base`` with dotted fields changed, validated: the same Scenario as
+    ``validate(apply_overrides(base.to_dict(), changes, file), file)`` (a test holds
+    them equal) at a fraction of its cost, for a sweep's many runs of one base.
+
+    ``base`` is valid already, and a field's own check depends on that field alone, so
+    only the changed fields and the cross-field checks are checked again. A base with
+    tables ([planar], whose checks read other fields), or a change that names a table
+    or no field, goes through the full validation instead (and its usual errors).
+    """
+    file = base.path if file is None else file
+
+    def plain(dotted: str) -> bool:
+        section, key = split_field(dotted)
+        return section in SCHEMA and key in SCHEMA[section] and not (section == "" and key
+                                                                     in SCHEMA)  # fmt: skip
+
+    if any(base._data.get(t) for t in TABLES) or not all(plain(d) for d, _ in changes):
+        return validate(apply_overrides(base.to_dict(), changes, file), file)
+    data = dict(base._data)  # frozen values: shared, never changed in place
+    for dotted, value in changes:
+        section, key = split_field(dotted)
+        checked = _freeze(_check_value(file, dotted, SCHEMA[section][key], copy.deepcopy(value)))
+        if section == "":
+            data[key] = checked
+        else:
+            data[section] = {**data[section], key: checked}
+    _cross_checks(data, file)
+    return Scenario._from_frozen(data, file)
 
 
 def parse_override(text: str, file: str = "--set") -> tuple[str, Any]:

@@ -127,3 +127,39 @@ def test_a_latency_varied_sweep_groups_runs_and_each_row_equals_its_run(tmp_path
     table = needlesim.sweep(h, vary, runs=4, out=tmp_path / "lat2")
     spec = sw.SweepSpec.build(h, [], vary, 4)
     _assert_rows_equal(table, spec, sw.sample(spec.varies, spec.runs, spec.seed))
+
+
+def _full(base, changes):
+    return scn.validate(scn.apply_overrides(base.to_dict(), changes, base.path), base.path)
+
+
+@pytest.mark.parametrize("name", ["paper_adaptive", "obstacles_ekf", "planar/cluttered"])
+def test_validating_only_the_changes_gives_the_full_validation(name):
+    # A sweep checks only the fields a run changes (and the cross-field rules) against
+    # its valid base: the scenario must be the one a full validation gives, and so must
+    # the error, for good values, out-of-range ones and cross-field violations.
+    base = needlesim.load(name)
+    good = [
+        [("seed", 7), ("needle.kappa", 5.5)],
+        [("controller.poles", [-15.0, -20.0, -25.0]), ("initial.x", 1e-3)],
+        [("measurement.rate", 10), ("controller.kappa_nominal", 4.2)],
+    ]
+    for changes in good:
+        fast = scn.validate_changes(base, changes)
+        assert fast == _full(base, changes) and fast.to_dict() == _full(base, changes).to_dict()
+    bad = [
+        [("needle.kappa", 1e308)],  # a field's own range
+        [("controller.kappa_min", 9.0), ("controller.kappa_max", 8.0)],  # a cross-field rule
+        [("observer.a", [1.0, 1.0, 5.0])],  # not Hurwitz (checked with the high-gain observer)
+        [("imaging.mode", "render"), ("measurement.mode", "continuous")],
+        [("nosuch.key", 1)],  # no such field: the full validation's error
+    ]
+    for changes in bad:
+        try:
+            _full(base, changes)
+        except scn.ScenarioError as exc:
+            with pytest.raises(scn.ScenarioError) as fast_exc:
+                scn.validate_changes(base, changes)
+            assert str(fast_exc.value) == str(exc)
+        else:
+            assert scn.validate_changes(base, changes) == _full(base, changes)

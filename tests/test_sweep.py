@@ -170,6 +170,10 @@ def test_end_to_end_files_and_run_alone(tmp_path):
     pngs = sorted(p.name for p in (out / "plots").glob("*.png"))
     assert len(pngs) == 3 + 1 + len(VARY)  # 3 histograms, kappa_hat vs kappa, one per key
     assert all((out / "plots" / p).read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    # plots=False: the same tables, no plots/
+    bare = sweep.run_sweep(spec, tmp_path / "bare", plots=False)
+    assert bare.complete and not (tmp_path / "bare" / "plots").exists()
+    assert _table_text(tmp_path / "bare") == _table_text(out)
     # row i equals run i simulated alone
     scens, seeds = sweep.build_scenarios(spec, [0, 17, 39])
     for s, i in zip(scens, (0, 17, 39), strict=True):
