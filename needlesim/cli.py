@@ -261,8 +261,9 @@ def _add_sweep_parser(sub) -> None:
     p.add_argument(
         "--record", metavar="RUNS", help="write the full trajectories of these runs, e.g. 0,17"
     )
-    p.add_argument("--no-plots", action="store_true",
-                   help="write the tables only, no plots/ (saves ~1.5 s on 10,000 runs)")  # fmt: skip
+    p.add_argument(
+        "--no-plots", action="store_true", help="write the tables only, no plots/ (~1.5 s less)"
+    )
     p.set_defaults(func=cmd_sweep)
 
 
