@@ -253,7 +253,8 @@ def _add_sweep_parser(sub) -> None:
     )
     p.add_argument("--runs", type=int, help="number of runs (default: the grid's size)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
-    p.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="local processes, this one included (default 1)")  # fmt: skip
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
     p.add_argument("--out", help="results folder (default: out/<scenario>_sweep)")
     p.add_argument("--chunk-size", type=int, default=200, help="runs per chunk file")
@@ -358,7 +359,8 @@ def _add_planning_parsers(sub) -> None:
     c.add_argument("--planners", default="rrt,smr", help="comma-separated: rrt, smr, ompl")
     c.add_argument("--runs", type=int, default=20, help="runs per scenario and planner")
     c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
-    c.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    c.add_argument("--workers", type=int, default=1,
+                   help="local processes, this one included (default 1)")  # fmt: skip
     c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
     c.add_argument("--out", help="results folder (default: out/compare)")
     c.set_defaults(func=cmd_compare)

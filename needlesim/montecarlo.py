@@ -567,8 +567,9 @@ def run_sweep(
 ) -> SweepResult:
     """Run (or resume) a sweep into ``out``.
 
-    workers : local processes (1 = in this process). scheduler : address of a Dask
-    distributed scheduler ("tcp://host:port"); chunks go there instead.
+    workers : local processes, this one included (1: chunks run here only; N: here and
+        in N - 1 spawned processes). scheduler : address of a Dask distributed
+        scheduler ("tcp://host:port"); chunks go there instead.
     progress : called with the number of runs of each chunk as it lands on disk.
     max_chunks : run at most this many new chunks, then return (complete=False).
     on_start : called as on_start(total_runs, runs_already_on_disk) once the
@@ -588,19 +589,30 @@ def run_sweep(
                 f"got {max_chunks!r}; allowed: an integer >= 1", file="--max-chunks"
             )
     out = Path(out)
-    all_values = sample(spec.varies, spec.runs, spec.seed)
-    # Fail fast on an invalid sample, before any file is written or work sent out.
-    build_scenarios(spec, range(spec.runs), all_values, keep=False)
-    client = _connect(scheduler) if scheduler is not None else None  # fails before files
+    # Spawned workers start now: they import and load the compiled kernel while this
+    # process samples and validates (a spawned worker's start is ~1 s).
+    pool = _start_pool(spec, workers - 1) if workers > 1 and scheduler is None else None
+    client = None
     try:
-        return _sweep_into(spec, out, all_values, workers, client, progress, max_chunks,
-                           on_start, plots)  # fmt: skip
+        all_values = sample(spec.varies, spec.runs, spec.seed)
+        # Fail fast on an invalid sample, before any file is written or work sent out.
+        build_scenarios(spec, range(spec.runs), all_values, keep=False)
+        client = _connect(scheduler) if scheduler is not None else None  # before files
+        res = _sweep_into(spec, out, all_values, pool, client, progress, max_chunks,
+                          on_start, plots)  # fmt: skip
+    except BaseException:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise
     finally:
         if client is not None:
             client.close()
+    if pool is not None:
+        pool.shutdown()
+    return res
 
 
-def _sweep_into(spec, out, all_values, workers, client, progress, max_chunks, on_start, plots):
+def _sweep_into(spec, out, all_values, pool, client, progress, max_chunks, on_start, plots):
     with folder_lock(make_folder(out)):  # one process writes a sweep folder at a time
         pending = todo = prepare_out(spec, out)
         skipped = spec.n_chunks - len(pending)
@@ -626,12 +638,8 @@ def _sweep_into(spec, out, all_values, workers, client, progress, max_chunks, on
         done = 0
         if client is not None:
             done = _run_dask(spec, pending, values_of, land, client, out)
-        elif workers == 1:
-            for c in pending:
-                land(c, *run_chunk(spec, c, values_of(c)))
-                done += 1
         else:
-            done = _run_processes(spec, pending, values_of, land, workers, out)
+            done = _run_local(spec, pending, values_of, land, pool, out)
         complete = skipped + done == spec.n_chunks
         res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
         if complete:
@@ -664,27 +672,71 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _run_processes(spec, pending, values_of, land, workers, out) -> int:
+def _start_pool(spec: SweepSpec, workers: int):
+    """A pool of ``workers`` spawned processes, each warming up (:func:`_warm_up`) at
+    once; the pool keeps its size in ``pool.n_workers``."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_die_with_parent, initargs=(os.getpid(),))  # fmt: skip
+    for _ in range(workers):  # one task each: the pool spawns a process per waiting task
+        pool.submit(_warm_up, spec.base)
+    pool.n_workers = workers
+    return pool
+
+
+#: Insertion length of a worker's warm-up run, m: a few dozen control steps.
+WARM_UP_LENGTH = 0.005
+
+
+def _warm_up(base: scn.Scenario) -> None:
+    """Import the simulation and load its compiled kernel (numba's cache) with one short
+    run of the sweep's base, so a worker's first chunk pays none of it. Best effort: a
+    base that cannot be shortened (or a planar one, whose run would plan) only imports."""
+    if base["planar"]:
+        return
+    try:
+        short = base.replace(insertion={"length": WARM_UP_LENGTH}, imaging={"save_frames": 0})
+        simulate(short)
+    except Exception:  # noqa: BLE001 - the chunks report any real problem
+        pass
+
+
+#: Chunks kept queued per spawned worker: one running and one waiting, so a worker
+#: never idles while this process is busy with a chunk of its own.
+IN_FLIGHT_PER_WORKER = 2
+
+
+def _run_local(spec, pending, values_of, land, pool, out) -> int:
+    """Run the pending chunks in this process and, given a pool, in its workers too:
+    one code path for one worker and for several. This process keeps each pool worker
+    IN_FLIGHT_PER_WORKER chunks ahead, lands what they finished, and otherwise runs the
+    next chunk itself. Which process runs a chunk changes no number in it."""
+    from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
+    queue = list(pending)
+    inflight: set = set()
     done = 0
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                             initializer=_die_with_parent, initargs=(os.getpid(),))  # fmt: skip
+    room = IN_FLIGHT_PER_WORKER * pool.n_workers if pool is not None else 0
     try:
-        futs = [ex.submit(_chunk_task, spec, c, values_of(c)) for c in pending]
-        for f in as_completed(futs):
-            c, text, trajectories = f.result()
-            land(c, text, trajectories)
-            done += 1
+        while queue or inflight:
+            for f in [f for f in inflight if f.done()]:
+                inflight.discard(f)
+                land(*f.result())
+                done += 1
+            while queue and len(inflight) < room:
+                c = queue.pop(0)
+                inflight.add(pool.submit(_chunk_task, spec, c, values_of(c)))
+            if queue:
+                c = queue.pop(0)
+                land(c, *run_chunk(spec, c, values_of(c)))
+                done += 1
+            elif inflight:
+                wait(inflight, return_when=FIRST_COMPLETED)
     except BrokenProcessPool as exc:
-        ex.shutdown(wait=False, cancel_futures=True)
         raise _lost(out, spec, exc) from None
-    except BaseException:
-        ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    ex.shutdown()
     return done
 
 

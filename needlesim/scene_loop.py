@@ -11,12 +11,16 @@ projection, or rendered and segmented images). A scene runs one run at a time.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .errors import ModelError
-from .imaging import Imager
 from .loop.environment import Query
-from .scene import Scene, resolve_model_path
+
+if TYPE_CHECKING:  # MuJoCo comes in with a scene only (a homogeneous run never loads it)
+    from .imaging import Imager
+    from .scene import Scene
 
 
 class SceneEnvironment:
@@ -116,6 +120,8 @@ def environment_for(scenario, steps: int) -> SceneEnvironment | None:
     name = scenario["scene"]["model"]
     if not name and not scenario["planar"]:
         return None
+    from .imaging import Imager
+    from .scene import Scene, resolve_model_path
     try:
         if name:
             scene = Scene.from_file(resolve_model_path(name, scenario.path))

@@ -211,11 +211,12 @@ def test_a_ctrl_c_around_the_end_of_a_run_never_kills_it_silently(tmp_path):
 
 
 def test_sweep_workers_die_with_their_parent(tmp_path):
-    # SIGKILL of `sweep --workers 2`: the workers (and so the resource tracker, whose
-    # pipe they hold) must not live on holding the caller's stdout/stderr.
+    # SIGKILL of `sweep --workers 3` (this process and two spawned ones): the workers
+    # (and so the resource tracker, whose pipe they hold) must not live on holding the
+    # caller's stdout/stderr.
     import psutil
 
-    args = ["sweep", "paper_adaptive", "--runs", "20000", "--workers", "2", "--chunk-size",
+    args = ["sweep", "paper_adaptive", "--runs", "20000", "--workers", "3", "--chunk-size",
             "50", "--vary", "needle.kappa=uniform(4, 8)", "--out", str(tmp_path)]  # fmt: skip
     p = subprocess.Popen([sys.executable, "-m", "needlesim", *args], cwd=ROOT,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
