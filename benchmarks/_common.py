@@ -76,14 +76,15 @@ def best_of(fn, repeat: int):
     return best, out
 
 
-def whole_process(argv: list[str], repeat: int) -> float:
-    """Best-of-``repeat`` wall time of a fresh Python process (imports included)."""
+def whole_process(argv: list[str], repeat: int, quiet: bool = False) -> float:
+    """Best-of-``repeat`` wall time of a fresh Python process (imports included);
+    ``quiet`` also drops its stderr (progress lines)."""
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    err = subprocess.DEVNULL if quiet else None
 
     def go():
-        subprocess.run(
-            [sys.executable, *argv], check=True, env=env, cwd=HERE, stdout=subprocess.DEVNULL
-        )
+        subprocess.run([sys.executable, *argv], check=True, env=env, cwd=HERE,
+                       stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
 
     return best_of(go, repeat)[0]
 

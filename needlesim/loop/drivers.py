@@ -131,12 +131,10 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
         seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
     if stop.enabled:  # answer a Ctrl-C within ~1e6 run-steps (about a second)
         seg = min(seg, max(16, (1 << 20) // max(n, 1)))
-    segment = kk.run_segment
-    if threads > 1 and n > 1:
-        import numba
+    import numba
 
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-        segment = kk.run_segment_parallel
+    numba.set_num_threads(max(1, min(threads if n > 1 else 1, numba.config.NUMBA_NUM_THREADS)))
+    segment = kk.run_segment
     lengths = b.lengths
     use_last = sampled and b.short_last_step
     flushed, interrupted = 0, False

@@ -15,7 +15,6 @@ batch has one and the tissue is homogeneous, and the per-step driver otherwise.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import njit, prange
@@ -407,29 +406,20 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     return out
 
 
-def _segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
-             P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
+@njit(cache=True, error_model="numpy", parallel=True)
+def run_segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
+                P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Advance every active run through control steps k0 .. k1-1, state in place.
 
     noise[i, d - noise_d0] is run i's x noise of draw d (draw k + 1 at step k);
     rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1).
+
+    One build for every thread count: the runs spread over numba's threads (as many as
+    ``numba.set_num_threads`` allows, one included). Measured in
+    benchmarks/kernel_limit.py, this build on one thread is also ~1.3x faster per step
+    than the same body compiled without ``parallel`` (390 against 502 ns per RK4
+    run-step), so there is no serial twin.
     """
     for i in prange(active.shape[0]):
         _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise,
                  noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec)  # fmt: skip
-
-
-def _twin(fn, name: str):
-    """The same function under another name: numba's on-disk cache is keyed by the
-    qualified name, so the serial and the parallel compilation of one body never mix."""
-    twin = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
-    twin.__qualname__ = name
-    twin.__doc__ = fn.__doc__
-    return twin
-
-
-#: One body compiled twice: serial (prange is range) and over numba's threads.
-run_segment = _jit(_twin(_segment, "run_segment"))
-run_segment_parallel = njit(cache=True, error_model="numpy", parallel=True)(
-    _twin(_segment, "run_segment_parallel")
-)
