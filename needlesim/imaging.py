@@ -221,16 +221,15 @@ class Imager:
     def frame(self, p_true) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """Render every imaging camera with the tip at ``p_true``.
 
-        Returns [(camera name, HxWx3 uint8 image of the whole scene, detected tip
-        pixel (u, v) or NaN)], the detection being the render-mode one.
+        Returns [(camera name, HxWx3 uint8 image of the whole scene, the tip's pixel
+        (u, v) as this imager finds it, noise-free: projected in analytic mode, detected
+        in the masked render in render mode; NaN when not found)]. Analytic mode renders
+        each camera once, render mode twice (the detection, then the whole scene).
         """
         p_true = np.asarray(p_true, dtype=float).reshape(3)
+        pixels = self.pixels_true(p_true)  # the tip as this imager measures it
         self.scene.move_tip(p_true)
-        out = []
-        for c in self.cameras:
-            uv = detect_tip(self.render(c.name, self._measure_opt))
-            out.append((c.name, self.render(c.name).copy(), uv))
-        return out
+        return [(c.name, self.render(c.name).copy(), pixels[c.name]) for c in self.cameras]
 
     def save_frame(self, folder: str | Path, p_true, index: int) -> list[Path]:
         """Save one PNG per imaging camera showing the whole scene with the detected tip
@@ -239,10 +238,36 @@ class Imager:
         return write_frames(folder, self.frame(p_true), index)
 
 
+def write_png(path: str | Path, rgb: np.ndarray, level: int = 6) -> None:
+    """An (H, W, 3) uint8 image as an 8-bit RGB PNG (no filter, zlib), written atomically.
+
+    ~4 ms for 640 x 480 where matplotlib's imsave takes ~45 ms and ~0.3 s to import.
+    """
+    import struct
+    import zlib
+
+    from ._io import atomic_open
+
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"an image of shape {rgb.shape}; allowed: (H, W, 3) uint8")
+    h, w = rgb.shape[:2]
+    rows = np.zeros((h, 1 + 3 * w), np.uint8)  # each row: filter type 0, then its pixels
+    rows[:, 1:] = rgb.reshape(h, 3 * w)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(
+            ">I", zlib.crc32(kind + data) & 0xFFFFFFFF
+        )
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8 bits, truecolour, no interlace
+    with atomic_open(path, "wb") as fh:
+        fh.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
+                 + chunk(b"IDAT", zlib.compress(rows.tobytes(), level)) + chunk(b"IEND", b""))  # fmt: skip
+
+
 def write_frames(folder: str | Path, frames, index: int) -> list[Path]:
     """Write frames from :meth:`Imager.frame` as ``<camera>_<index:04d>.png``."""
-    import matplotlib.image
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = []
@@ -251,7 +276,7 @@ def write_frames(folder: str | Path, frames, index: int) -> list[Path]:
         if np.all(np.isfinite(uv)):
             _draw_cross(img, uv, color=(0, 255, 0))
         path = folder / f"{name}_{index:04d}.png"
-        matplotlib.image.imsave(path, img)
+        write_png(path, img)
         out.append(path)
     return out
 

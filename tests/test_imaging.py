@@ -141,3 +141,19 @@ def test_render_mode_follows_scene_state(scene, render_imager):
         mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_BODY, "needle_tip")
     ]
     np.testing.assert_allclose(scene.data.mocap_pos[mocap], [0.0, -0.05, 0.15])
+
+
+def test_write_png_round_trips_through_an_independent_decoder(tmp_path):
+    # needlesim's own PNG writer, read back by matplotlib (Pillow's decoder): every
+    # pixel exactly, odd sizes included.
+    from needlesim.imaging import write_png
+
+    rng = np.random.default_rng(3)
+    for h, w in ((480, 640), (7, 5), (1, 1)):
+        img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        write_png(tmp_path / f"i{h}.png", img)
+        back = matplotlib.image.imread(tmp_path / f"i{h}.png")  # floats in [0, 1]
+        np.testing.assert_array_equal(np.round(back * 255).astype(np.uint8), img)
+    with pytest.raises(ValueError, match="allowed: \\(H, W, 3\\) uint8"):
+        write_png(tmp_path / "bad.png", np.zeros((4, 4)))
+    assert not list(tmp_path.glob(".*tmp*"))  # nothing half-written left behind
