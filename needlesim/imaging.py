@@ -261,9 +261,9 @@ def write_png(path: str | Path, rgb: np.ndarray, level: int = 6) -> None:
         )
 
     header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8 bits, truecolour, no interlace
+    data = chunk(b"IDAT", zlib.compress(rows.tobytes(), level))
     with atomic_open(path, "wb") as fh:
-        fh.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
-                 + chunk(b"IDAT", zlib.compress(rows.tobytes(), level)) + chunk(b"IEND", b""))  # fmt: skip
+        fh.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + data + chunk(b"IEND", b""))
 
 
 def write_frames(folder: str | Path, frames, index: int) -> list[Path]:
