@@ -263,7 +263,7 @@ def _add_sweep_parser(sub) -> None:
         "--record", metavar="RUNS", help="write the full trajectories of these runs, e.g. 0,17"
     )
     p.add_argument(
-        "--no-plots", action="store_true", help="write the tables only, no plots/ (~1.5 s less)"
+        "--no-plots", action="store_true", help="write the tables only, no plots/ (~1 s less)"
     )
     p.set_defaults(func=cmd_sweep)
 

@@ -574,7 +574,7 @@ def run_sweep(
     max_chunks : run at most this many new chunks, then return (complete=False).
     on_start : called as on_start(total_runs, runs_already_on_disk) once the
         arguments are validated, before any chunk runs.
-    plots : write plots/ (matplotlib; ~1.5 s on 10,000 runs) with the tables.
+    plots : write plots/ (matplotlib: ~1 s, its import included) with the tables.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
@@ -693,8 +693,11 @@ WARM_UP_LENGTH = 0.005
 def _warm_up(base: scn.Scenario) -> None:
     """Import the simulation and load its compiled kernel (numba's cache) with one short
     run of the sweep's base, so a worker's first chunk pays none of it. Best effort: a
-    base that cannot be shortened (or a planar one, whose run would plan) only imports."""
-    if base["planar"]:
+    base that cannot be shortened only imports; a scene or planar base (the per-step
+    driver, no kernel to load; a render or a plan would only delay the chunks) imports
+    the scene modules."""
+    if base["planar"] or base["scene"]["model"]:
+        from . import scene_loop  # noqa: F401 - MuJoCo and the imaging
         return
     try:
         short = base.replace(insertion={"length": WARM_UP_LENGTH}, imaging={"save_frames": 0})

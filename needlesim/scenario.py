@@ -684,6 +684,9 @@ class Scenario(_Frozen):
             k: ({kk: _freeze(vv) for kk, vv in v.items()} if isinstance(v, dict) else v)
             for k, v in data.items()
         }
+        self._hold(frozen, path)
+
+    def _hold(self, frozen: dict, path: str) -> None:
         object.__setattr__(self, "_data", frozen)
         object.__setattr__(
             self, "_sections", {k: Section(v) for k, v in frozen.items() if isinstance(v, dict)}
@@ -695,11 +698,7 @@ class Scenario(_Frozen):
         """From data already frozen (section dicts of frozen values), as validate_changes
         builds it."""
         self = object.__new__(cls)
-        object.__setattr__(self, "_data", frozen)
-        object.__setattr__(
-            self, "_sections", {k: Section(v) for k, v in frozen.items() if isinstance(v, dict)}
-        )
-        object.__setattr__(self, "path", str(path))
+        self._hold(frozen, path)
         return self
 
     def __getitem__(self, key):
