@@ -448,22 +448,28 @@ def _group_alive(pgid: int) -> bool:
     return True
 
 
-def _stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    """SIGTERM the process group of ``proc``, SIGKILL what is left, wait until it is empty."""
-    pgid = proc.pid  # start_new_session=True: the group id is the leader's pid
+def _stop_session(pid: int, reap, timeout: float = 10.0) -> None:
+    """SIGTERM the process group led by ``pid`` (a session of its own), SIGKILL what is
+    left, wait until it is empty; ``reap()`` collects the leader once it exits, so it
+    does not linger as a zombie."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
         try:
-            os.killpg(pgid, sig)
+            os.killpg(pid, sig)
         except ProcessLookupError:
             break
         deadline = time.monotonic() + timeout
-        while _group_alive(pgid) and time.monotonic() < deadline:
-            proc.poll()  # reap the leader once it exits, so it does not linger as a zombie
+        while _group_alive(pid) and time.monotonic() < deadline:
+            reap()
             time.sleep(0.05)
-        if not _group_alive(pgid):
+        if not _group_alive(pid):
             break
+    assert not _group_alive(pid), f"process group {pid} survived SIGKILL"
+
+
+def _stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Stop the session ``proc`` leads (start_new_session=True: its pid is the group's)."""
+    _stop_session(proc.pid, proc.poll, timeout)
     proc.wait(timeout=timeout)
-    assert not _group_alive(pgid), f"process group {pgid} survived SIGKILL"
 
 
 @pytest.fixture
@@ -511,23 +517,16 @@ def test_file_and_live_viewer_at_the_same_time(tmp_path, grpc_proxy):
     )
 
 
-def _stop_pid_group(pid: int, timeout: float = 10.0) -> None:
-    """SIGTERM, then SIGKILL, the session led by ``pid`` (not our child: polled, not reaped)."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
+def _stop_pid_group(pid: int) -> None:
+    """Stop the session led by ``pid``: a child of this process without a Popen here."""
+
+    def reap():
         try:
-            os.killpg(pid, sig)
-        except ProcessLookupError:
-            return
-        deadline = time.monotonic() + timeout
-        while _group_alive(pid) and time.monotonic() < deadline:
-            try:
-                os.waitpid(pid, os.WNOHANG)  # it is our child here: reap it
-            except ChildProcessError:
-                pass
-            time.sleep(0.05)
-        if not _group_alive(pid):
-            return
-    assert not _group_alive(pid), f"process group {pid} survived SIGKILL"
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:  # already reaped, or not ours
+            pass
+
+    _stop_session(pid, reap)
 
 
 def test_served_viewer_listens_on_localhost_and_outlives_the_run(tmp_path):
