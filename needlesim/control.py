@@ -45,6 +45,7 @@ import numpy as np
 from numba import njit
 
 from . import core
+from .kinematics import per_run
 
 _jit = njit(cache=True, error_model="numpy")
 
@@ -183,8 +184,7 @@ def _phi_all(trig, u, th):
     return out
 
 
-def _n(n, v) -> np.ndarray:
-    return np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (n,)))
+_n = per_run  # a scalar or an (N,) array as a contiguous float (N,) array
 
 
 def trig(p: np.ndarray) -> np.ndarray:

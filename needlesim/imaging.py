@@ -35,6 +35,7 @@ camera and a NaN 3D measurement: the caller treats it as a missed frame.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -76,25 +77,36 @@ class Camera:
         self.f = 0.5 * self.height / np.tan(0.5 * self.fovy)
         self.cx = 0.5 * self.width
         self.cy = 0.5 * self.height
+        self._R = tuple(tuple(float(v) for v in row) for row in self.R)  # for project, ray
+        self._c = tuple(float(v) for v in self.center)
 
-    def project(self, p: np.ndarray) -> np.ndarray:
-        """Pixel (u, v) of world point(s) p (..., 3); NaN behind the camera or off-image."""
-        pc = (np.asarray(p, dtype=float) - self.center) @ self.R  # world -> camera coords
-        depth = -pc[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = self.cx + self.f * pc[..., 0] / depth
-            v = self.cy - self.f * pc[..., 1] / depth
-        uv = np.stack([u, v], axis=-1)
-        bad = (depth <= 0) | (u < 0) | (u > self.width) | (v < 0) | (v > self.height)
-        uv[bad] = np.nan
-        return uv
+    def project(self, p) -> np.ndarray:
+        """Pixel (u, v) of the world point p (3,); NaN behind the camera or off-image.
 
-    def ray(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Plain floats (one point per control step: numpy's per-call cost would be most of
+        it)."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R
+        x, y, z = (float(p[0]) - self._c[0], float(p[1]) - self._c[1],
+                   float(p[2]) - self._c[2])  # fmt: skip
+        # camera coordinates: pc = R^T (p - c), the columns of R being the camera axes
+        px = r00 * x + r10 * y + r20 * z
+        py = r01 * x + r11 * y + r21 * z
+        depth = -(r02 * x + r12 * y + r22 * z)
+        if not depth > 0:
+            return np.array([np.nan, np.nan])
+        u = self.cx + self.f * px / depth
+        v = self.cy - self.f * py / depth
+        if not (0 <= u <= self.width and 0 <= v <= self.height):
+            return np.array([np.nan, np.nan])
+        return np.array([u, v])
+
+    def ray(self, uv) -> tuple[np.ndarray, np.ndarray]:
         """Viewing ray of pixel uv: (origin (3,), unit direction (3,)) in world."""
-        u, v = uv
-        dc = np.array([(u - self.cx) / self.f, -(v - self.cy) / self.f, -1.0])
-        dw = self.R @ dc
-        return self.center, dw / np.linalg.norm(dw)
+        a, b = (float(uv[0]) - self.cx) / self.f, -(float(uv[1]) - self.cy) / self.f
+        R = self._R  # direction R (a, b, -1), normalised
+        d = [R[i][0] * a + R[i][1] * b - R[i][2] for i in range(3)]
+        n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        return self.center, np.array([d[0] / n, d[1] / n, d[2] / n])
 
     def pixel_size_at(self, p) -> float:
         """Metres per pixel at the depth of point p."""
@@ -105,16 +117,35 @@ class Camera:
 def triangulate(rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """Least-squares point closest to all rays (origin, unit direction).
 
-    Minimises the sum of squared perpendicular distances: sum_i (I - d_i d_i^T)(p - c_i) = 0.
-    For two rays this is the midpoint of their common perpendicular.
+    Minimises the sum of squared perpendicular distances: sum_i (I - d_i d_i^T)(p - c_i) = 0,
+    the 3 x 3 system A p = b solved by Cramer's rule in plain floats (A is symmetric and
+    positive definite unless the rays are parallel: then NaN). For two rays this is the
+    midpoint of their common perpendicular.
     """
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
+    a = [[0.0] * 3 for _ in range(3)]
+    b = [0.0, 0.0, 0.0]
     for c, d in rays:
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ c
-    return np.linalg.solve(A, b)
+        c = [float(v) for v in c]
+        d = [float(v) for v in d]
+        dc = d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
+        for i in range(3):
+            for j in range(3):
+                a[i][j] += (1.0 if i == j else 0.0) - d[i] * d[j]
+            b[i] += c[i] - d[i] * dc
+
+    def det(m):
+        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))  # fmt: skip
+
+    den = det(a)
+    if not abs(den) > 1e-12:  # parallel rays: no single closest point
+        return np.full(3, np.nan)
+    out = []
+    for k in range(3):
+        mk = [[b[i] if j == k else a[i][j] for j in range(3)] for i in range(3)]
+        out.append(det(mk) / den)
+    return np.array(out)
 
 
 def detect_tip(image: np.ndarray) -> np.ndarray:

@@ -71,9 +71,21 @@ def wrap(a) -> np.ndarray:
     return _wrap_all(np.ascontiguousarray(a.reshape(-1))).reshape(a.shape)
 
 
+def per_run(n: int, v) -> np.ndarray:
+    """A scalar or an (N,) array as a contiguous float (N,) array (the array itself when
+    it is one already; the per-step driver calls this several times a step, and numpy's
+    broadcast_to alone costs ~5 us)."""
+    if type(v) is np.ndarray and v.shape == (n,) and v.dtype == np.float64 and v.flags.c_contiguous:
+        return v
+    a = np.asarray(v, float)
+    if a.ndim == 0:
+        return np.full(n, float(a))
+    return np.ascontiguousarray(np.broadcast_to(a, (n,)))
+
+
 def _per_run(n: int, *values) -> list[np.ndarray]:
     """Scalars or (N,) arrays as contiguous float (N,) arrays."""
-    return [np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (n,))) for v in values]
+    return [per_run(n, v) for v in values]
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
