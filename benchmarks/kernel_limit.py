@@ -17,7 +17,9 @@ recorded) on N paper_adaptive runs with sampled curvature and initial state:
 - continuous dopri5 (the default): ns per output row, and per right-hand-side
   evaluation;
 - sampled mode (7.5 Hz): ns per run and control step;
-- the same on two threads (one build serves every thread count).
+- the same body compiled with numba's ``parallel=True``, held to one thread: faster
+  per step, but it starts numba's threading layer, so it serves only ``threads > 1``
+  (see ``needlesim/loop/kernel.py``); and that build on two threads.
 
     python benchmarks/kernel_limit.py [--runs 200] [--repeat 7]
 """
@@ -31,6 +33,7 @@ from _common import best_of, machine, sampled_scenarios
 from numba import njit
 
 from needlesim import controllers, estimators
+from needlesim.loop import kernel as kk
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
 
@@ -89,13 +92,24 @@ def op_mix(n: int, seed: float) -> float:
     return a + b + c + d + p0 + p1 + p2 + p3 + p4 + p5
 
 
-def kernel_ns(scens, repeat: int, threads: int = 1) -> tuple[float, Batch]:
-    """Best wall time (s) of the kernel alone on ``scens``."""
+def kernel_ns(scens, repeat: int, threads: int = 1, parallel_build: bool = False
+              ) -> tuple[float, Batch]:  # fmt: skip
+    """Best wall time (s) of the kernel alone on ``scens``; ``parallel_build``: the same
+    body compiled with numba's parallel=True, held to one thread (a diagnostic)."""
     b = Batch.from_scenarios(scens)
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
-    t, _ = best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, threads, StopFlag(False)),
-                   repeat)  # fmt: skip
+    saved = kk.run_segment
+    if parallel_build:
+        import numba
+
+        numba.set_num_threads(1)
+        kk.run_segment = kk.run_segment_parallel
+    try:
+        t, _ = best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, threads,
+                                          StopFlag(False)), repeat)  # fmt: skip
+    finally:
+        kk.run_segment = saved
     return t, b
 
 
@@ -118,11 +132,13 @@ def main(argv=None) -> int:
     for scens in (rk4, dp, samp):  # compile / load the cache outside the timing
         kernel_ns(scens[:2], 1)
     t_rk4, b_rk4 = kernel_ns(rk4, args.repeat)
+    t_p1, _ = kernel_ns(rk4, args.repeat, parallel_build=True)
     t_par, _ = kernel_ns(rk4, args.repeat, threads=2)
     t_dp, b_dp = kernel_ns(dp, args.repeat)
     t_s, b_s = kernel_ns(samp, args.repeat)
     per_rk4 = t_rk4 / (n * b_rk4.steps) * 1e9
     per_par = t_par / (n * b_rk4.steps) * 1e9
+    per_p1 = t_p1 / (n * b_rk4.steps) * 1e9
     per_row = t_dp / (n * b_dp.steps) * 1e9
     per_s = t_s / (n * b_s.steps) * 1e9
     print(f"\nkernel alone, {n} paper_adaptive runs (sampled kappa and start), {length} m, "
@@ -131,6 +147,8 @@ def main(argv=None) -> int:
     print("| --- | --- | --- | --- |")
     print(f"| continuous RK4 (step 1e-4 m) | run and RK4 step | {per_rk4:.0f} | "
           f"{per_rk4 / limit:.2f} |")
+    print(f"| continuous RK4, the parallel build held to 1 thread (not the default) | run and "
+          f"RK4 step | {per_p1:.0f} | {per_p1 / limit:.2f} |")
     print(f"| continuous RK4 on 2 threads (wall time over runs x steps) | run and RK4 step | "
           f"{per_par:.0f} | {per_par / limit:.2f} |")
     print(f"| continuous dopri5 (rtol 1e-8, rows every 1e-4 m) | run and output row | "

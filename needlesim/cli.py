@@ -427,8 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         rc = _main(args)
-    if argv is None:  # the command's work is done: a Ctrl-C now would only turn a
-        # finished run's exit status into death by SIGINT, during the interpreter's exit
+    if argv is None and rc == 0:  # the command's work is done: a Ctrl-C now would only
+        # turn a finished run's exit status into death by SIGINT, in the interpreter's exit
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     if "rerun" in sys.modules and argv is None:
         from .recording.sinks import STUCK

@@ -119,8 +119,9 @@ def triangulate(rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
 
     Minimises the sum of squared perpendicular distances: sum_i (I - d_i d_i^T)(p - c_i) = 0,
     the 3 x 3 system A p = b solved by Cramer's rule in plain floats (A is symmetric and
-    positive definite unless the rays are parallel: then NaN). For two rays this is the
-    midpoint of their common perpendicular.
+    positive definite unless there is one ray or the rays are parallel: then NaN). For
+    two rays this is the midpoint of their common perpendicular (det A = 2 sin^2 of the
+    angle between them: nearly parallel rays give a poorly conditioned point).
     """
     a = [[0.0] * 3 for _ in range(3)]
     b = [0.0, 0.0, 0.0]
@@ -139,7 +140,7 @@ def triangulate(rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
                 + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))  # fmt: skip
 
     den = det(a)
-    if not abs(den) > 1e-12:  # parallel rays: no single closest point
+    if not (den != 0.0 and math.isfinite(den)):  # one ray, or parallel ones: no single point
         return np.full(3, np.nan)
     out = []
     for k in range(3):
@@ -279,9 +280,11 @@ def write_png(path: str | Path, rgb: np.ndarray, level: int = 6) -> None:
 
     from ._io import atomic_open
 
-    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"an image of shape {rgb.shape}; allowed: (H, W, 3) uint8")
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3 or 0 in rgb.shape:
+        raise ValueError(f"an image of shape {rgb.shape}, {rgb.dtype}; allowed: (H, W, 3) "
+                         "uint8, H, W >= 1")  # fmt: skip
+    rgb = np.ascontiguousarray(rgb)
     h, w = rgb.shape[:2]
     rows = np.zeros((h, 1 + 3 * w), np.uint8)  # each row: filter type 0, then its pixels
     rows[:, 1:] = rgb.reshape(h, 3 * w)

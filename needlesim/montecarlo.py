@@ -602,13 +602,13 @@ def run_sweep(
                           on_start, plots)  # fmt: skip
     except BaseException:
         if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+            _kill_pool(pool)
         raise
     finally:
         if client is not None:
             client.close()
-    if pool is not None:
-        pool.shutdown()
+    if pool is not None:  # every chunk has landed: a worker still warming up is not needed
+        _kill_pool(pool)
     return res
 
 
@@ -672,6 +672,15 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
+def _kill_pool(pool) -> None:
+    """End a pool now: a sweep that finished, failed or was interrupted must not wait for
+    the chunks its workers are computing or have queued (nobody would write them), nor
+    for their warm-up. ``shutdown`` alone cannot cancel a task a worker has taken."""
+    for p in list(getattr(pool, "_processes", {}).values()):  # the executor's own record
+        p.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _start_pool(spec: SweepSpec, workers: int):
     """A pool of ``workers`` spawned processes, each warming up (:func:`_warm_up`) at
     once; the pool keeps its size in ``pool.n_workers``."""
@@ -729,7 +738,7 @@ def _run_local(spec, pending, values_of, land, pool, out) -> int:
                 inflight.discard(f)
                 land(*f.result())
                 done += 1
-            while queue and len(inflight) < room:
+            while len(queue) > 1 and len(inflight) < room:  # one is always left for here
                 c = queue.pop(0)
                 inflight.add(pool.submit(_chunk_task, spec, c, values_of(c)))
             if queue:
@@ -765,20 +774,29 @@ def _connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
     from distributed import Client as client_cls
 
     got: dict = {}
+    lock = threading.Lock()
 
     def connect():
         try:
-            got["client"] = client_cls(address, timeout=f"{timeout_s / 2:g}s")
-        except Exception as exc:  # noqa: BLE001 - whatever a non-scheduler makes Dask raise
+            client = client_cls(address, timeout=f"{timeout_s / 2:g}s", set_as_default=False)
+        except BaseException as exc:  # noqa: BLE001 - whatever a non-scheduler makes Dask raise
             got["error"] = exc
+            return
+        with lock:
+            if got.get("abandoned"):  # it answered after the deadline: nobody will use it
+                client.close()
+            else:
+                got["client"] = client
 
     allowed = "allowed: the address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786"
     t = threading.Thread(target=connect, daemon=True, name="dask-connect")
     t.start()
     t.join(timeout_s)
-    if "client" in got:
-        return got["client"]
-    if t.is_alive():  # connected, and no Dask handshake came back
+    with lock:
+        if "client" in got:
+            return got["client"]
+        got["abandoned"] = True
+    if "error" not in got:  # connected, and no Dask handshake came back
         why = f"no Dask scheduler answered at {address} within {timeout_s:g} s"
     else:
         exc = got["error"]

@@ -30,6 +30,9 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
     """
     out = make_folder(out)
     with folder_lock(out):  # a second process writing to out is refused
+        # An earlier run's summary.json must not stand beside this run's files, not even
+        # while this one computes (written last, it marks a finished run).
+        (out / "summary.json").unlink(missing_ok=True)
         return _run(scenario, out, sinks, warn or (lambda _message: None), engine, interrupt)
 
 
@@ -57,8 +60,8 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Resul
                           environment=env)  # fmt: skip
         if on_rows is not None:
             on_rows.flush()  # every row before the frames and events that refer to them
-        done_rec, done_env, rec, env = rec, env, None, None  # _finish closes them
         with deferred_interrupt():  # the results and the recording's end, whole
+            done_rec, done_env, rec, env = rec, env, None, None  # _finish closes them
             _finish(out, scenario, result, done_rec, done_env, on_rows, warn)
     finally:  # what was computed stays in the file, whatever stopped the run
         _close(rec, env, on_rows, warn)

@@ -1031,13 +1031,18 @@ def validate_changes(base: Scenario, changes: list[tuple[str, Any]], file: str |
     if any(base._data.get(t) for t in TABLES) or not all(plain(d) for d, _ in changes):
         return validate(apply_overrides(base.to_dict(), changes, file), file)
     data = dict(base._data)  # frozen values: shared, never changed in place
-    for dotted, value in changes:
-        section, key = split_field(dotted)
-        checked = _freeze(_check_value(file, dotted, SCHEMA[section][key], copy.deepcopy(value)))
-        if section == "":
-            data[key] = checked
-        else:
-            data[section] = {**data[section], key: checked}
+    wanted = {split_field(d): v for d, v in changes}  # a field set twice: the last wins
+    for section, fields in SCHEMA.items():  # in the schema's order, as validate checks
+        for key, field in fields.items():
+            if (section, key) not in wanted:
+                continue
+            dotted = key if section == "" else f"{section}.{key}"
+            value = copy.deepcopy(wanted[section, key])
+            checked = _freeze(_check_value(file, dotted, field, value))
+            if section == "":
+                data[key] = checked
+            else:
+                data[section] = {**data[section], key: checked}
     _cross_checks(data, file)
     return Scenario._from_frozen(data, file)
 

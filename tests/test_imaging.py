@@ -154,6 +154,7 @@ def test_write_png_round_trips_through_an_independent_decoder(tmp_path):
         write_png(tmp_path / f"i{h}.png", img)
         back = matplotlib.image.imread(tmp_path / f"i{h}.png")  # floats in [0, 1]
         np.testing.assert_array_equal(np.round(back * 255).astype(np.uint8), img)
-    with pytest.raises(ValueError, match="allowed: \\(H, W, 3\\) uint8"):
-        write_png(tmp_path / "bad.png", np.zeros((4, 4)))
+    for bad in (np.zeros((4, 4), np.uint8), np.zeros((4, 4, 3)), np.zeros((0, 4, 3), np.uint8)):
+        with pytest.raises(ValueError, match="allowed: \\(H, W, 3\\) uint8"):
+            write_png(tmp_path / "bad.png", bad)  # no silent wrap of floats or wrong shapes
     assert not list(tmp_path.glob(".*tmp*"))  # nothing half-written left behind

@@ -190,11 +190,42 @@ def test_settle_and_saturated_lengths_match_an_independent_count():
 
 
 def test_kernel_threads_give_the_same_numbers():
+    import numba
+
     scens = _varied("paper_adaptive", "sampled", 8, 0.02, True)
     one = needlesim.simulate(scens, engine="kernel")
+    before = numba.get_num_threads()
     two = needlesim.simulate(scens, engine="kernel", threads=2)
+    assert numba.get_num_threads() == before  # the caller's setting is restored
     for a, b in zip(one, two, strict=True):
         assert_same(a, b)
+
+
+def test_the_default_kernel_runs_from_several_python_threads():
+    # threads=1 uses the serial build: no numba threading layer, so concurrent calls
+    # from Python threads (a Dask worker with nthreads > 1) are safe, and so is a fork.
+    import threading
+
+    scens = _varied("paper_adaptive", "continuous", 4, 0.02, False)
+    ref = needlesim.simulate(scens)
+    got, errors = [], []
+
+    def go():
+        try:
+            for _ in range(5):
+                got.append(needlesim.simulate(scens))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    ts = [threading.Thread(target=go) for _ in range(3)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert not errors and len(got) == 15
+    for rs in got:
+        for a, b in zip(ref, rs, strict=True):
+            assert_same(a, b)
 
 
 @pytest.mark.parametrize(

@@ -210,6 +210,27 @@ def test_a_ctrl_c_around_the_end_of_a_run_never_kills_it_silently(tmp_path):
             assert data["final_l"] == read_trajectory(out / "trajectory.csv")["l"][-1]
 
 
+def test_an_interrupt_before_the_results_never_reports_an_older_run(tmp_path, monkeypatch,
+                                                                    capsys):  # fmt: skip
+    # A Ctrl-C while the simulation runs, into a folder holding an earlier run: the old
+    # summary.json is gone from the start, and the CLI does not call the run complete.
+    from needlesim import cli, runner
+
+    out = tmp_path / "run"
+    assert cli.main(["run", "paper_adaptive", "--no-recording", "--out", str(out)]) == 0
+    assert (out / "summary.json").exists()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "simulate", interrupted)
+    capsys.readouterr()
+    assert cli.main(["run", "paper_adaptive", "--no-recording", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "complete" not in err, err
+    assert not (out / "summary.json").exists()
+
+
 def test_sweep_workers_die_with_their_parent(tmp_path):
     # SIGKILL of `sweep --workers 3` (this process and two spawned ones): the workers
     # (and so the resource tracker, whose pipe they hold) must not live on holding the

@@ -153,6 +153,8 @@ def test_validating_only_the_changes_gives_the_full_validation(name):
         [("observer.a", [1.0, 1.0, 5.0])],  # not Hurwitz (checked with the high-gain observer)
         [("imaging.mode", "render"), ("measurement.mode", "continuous")],
         [("nosuch.key", 1)],  # no such field: the full validation's error
+        [("observer.eps", -1.0), ("needle.kappa", -1.0)],  # two bad: the schema's first
+        [("needle.kappa", -1.0), ("needle.kappa", 5.0)],  # set twice: the last one wins
     ]
     for changes in bad:
         try:

@@ -131,30 +131,37 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
         seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
     if stop.enabled:  # answer a Ctrl-C within ~1e6 run-steps (about a second)
         seg = min(seg, max(16, (1 << 20) // max(n, 1)))
-    import numba
+    segment, restore = kk.run_segment, None
+    if threads > 1 and n > 1:  # numba's threads: the caller's count is restored after
+        import numba
 
-    numba.set_num_threads(max(1, min(threads if n > 1 else 1, numba.config.NUMBA_NUM_THREADS)))
-    segment = kk.run_segment
+        restore = numba.get_num_threads()
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        segment = kk.run_segment_parallel
     lengths = b.lengths
     use_last = sampled and b.short_last_step
     flushed, interrupted = 0, False
-    for k0 in range(0, K + 1, seg):
-        k1 = min(K + 1, k0 + seg)
-        # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
-        block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-        segment(k0, k1, K, lengths, sampled, dopri, est_code, ctrl_code, use_last, block,
-                k0 + 1, b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
-        if on_rows is not None and record.size:
-            end = min(k1, int(stop_index[record[0]]) + 1)
-            if end > flushed:
-                on_rows(flushed, end, _rows(rec, record, flushed, end))
-                flushed = end
-        if stop.raised and k1 <= K:  # rows 0 .. k1-1 are complete for every run
-            interrupted = True
-            stop_index[active] = k1 - 1
-            break
-        if not active.any():
-            break
+    try:
+        for k0 in range(0, K + 1, seg):
+            k1 = min(K + 1, k0 + seg)
+            # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
+            block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
+            segment(k0, k1, K, lengths, sampled, dopri, est_code, ctrl_code, use_last, block,
+                    k0 + 1, b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
+            if on_rows is not None and record.size:
+                end = min(k1, int(stop_index[record[0]]) + 1)
+                if end > flushed:
+                    on_rows(flushed, end, _rows(rec, record, flushed, end))
+                    flushed = end
+            if stop.raised and k1 <= K:  # rows 0 .. k1-1 are complete for every run
+                interrupted = True
+                stop_index[active] = k1 - 1
+                break
+            if not active.any():
+                break
+    finally:
+        if restore is not None:
+            numba.set_num_threads(restore)
     reasons = ["non_finite" if f else "integration_stalled" if n < 0 else "completed"
                for f, n in zip(non_finite, S.dp_n, strict=True)]  # fmt: skip
     if interrupted:

@@ -15,6 +15,7 @@ batch has one and the tissue is homogeneous, and the per-step driver otherwise.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -406,20 +407,33 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     return out
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def run_segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
-                P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
+def _segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
+             P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Advance every active run through control steps k0 .. k1-1, state in place.
 
     noise[i, d - noise_d0] is run i's x noise of draw d (draw k + 1 at step k);
     rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1).
-
-    One build for every thread count: the runs spread over numba's threads (as many as
-    ``numba.set_num_threads`` allows, one included). Measured in
-    benchmarks/kernel_limit.py, this build on one thread is also ~1.3x faster per step
-    than the same body compiled without ``parallel`` (390 against 502 ns per RK4
-    run-step), so there is no serial twin.
     """
     for i in prange(active.shape[0]):
         _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise,
                  noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec)  # fmt: skip
+
+
+def _twin(fn, name: str):
+    """The same function under another name: numba's on-disk cache is keyed by the
+    qualified name, so the serial and the parallel compilation of one body never mix."""
+    twin = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = name
+    twin.__doc__ = fn.__doc__
+    return twin
+
+
+#: One body compiled twice: serial (prange is range) and over numba's threads. The
+#: parallel build is faster per step even on one thread (~380 against ~500 ns per RK4
+#: run-step, benchmarks/kernel_limit.py), but it starts numba's threading layer, which
+#: breaks a later fork (OpenMP layer) or concurrent calls from several Python threads
+#: (workqueue layer): so it serves only an explicit ``threads > 1``.
+run_segment = _jit(_twin(_segment, "run_segment"))
+run_segment_parallel = njit(cache=True, error_model="numpy", parallel=True)(
+    _twin(_segment, "run_segment_parallel")
+)

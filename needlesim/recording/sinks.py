@@ -65,8 +65,11 @@ def serve_viewer(bind: str, grpc_port: int, web_port: int, wait_s: float = 20.0)
     import time
 
     host = "127.0.0.1" if bind in ("0.0.0.0", "::", "") else bind
+    if ":" in host and not host.startswith("["):  # an IPv6 literal goes in brackets
+        host = f"[{host}]"
     url = f"rerun+http://{host}:{grpc_port}/proxy"
-    web = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{host}%3A{grpc_port}%2Fproxy"
+    quoted = host.replace("[", "%5B").replace("]", "%5D").replace(":", "%3A")
+    web = f"http://{host}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{quoted}%3A{grpc_port}%2Fproxy"
     if grpc_reachable(url) is None:
         return url, f"rerun: logging to the viewer already served at {url} (web: {web})"
     proc = subprocess.Popen(
@@ -76,14 +79,19 @@ def serve_viewer(bind: str, grpc_port: int, web_port: int, wait_s: float = 20.0)
         start_new_session=True,  # not ended by the run's Ctrl-C, nor with its process
     )  # fmt: skip
     deadline = time.monotonic() + wait_s
-    while grpc_reachable(url, timeout=0.2) is not None:
-        if proc.poll() is not None:
-            raise OSError(f"rerun --serve-web exited with status {proc.returncode} "
-                          f"(is {bind}:{grpc_port} or :{web_port} taken?)")  # fmt: skip
-        if time.monotonic() > deadline:
-            proc.kill()
-            raise OSError(f"rerun --serve-web did not listen on {bind}:{grpc_port} in {wait_s:g} s")
-        time.sleep(0.1)
+    try:
+        while grpc_reachable(url, timeout=0.2) is not None:
+            if proc.poll() is not None:
+                raise OSError(f"rerun --serve-web exited with status {proc.returncode} "
+                              f"(is {bind}:{grpc_port} or :{web_port} taken?)")  # fmt: skip
+            if time.monotonic() > deadline:
+                raise OSError(f"rerun --serve-web did not listen on {bind}:{grpc_port} in "
+                              f"{wait_s:g} s")  # fmt: skip
+            time.sleep(0.1)
+    except BaseException:  # not up (or Ctrl-C meanwhile): leave no server behind
+        proc.kill()
+        proc.wait()
+        raise
     return url, (f"rerun: web viewer at {web} (listening on {bind}); it stays up after the "
                  f"run: stop it with `kill {proc.pid}`")  # fmt: skip
 
@@ -139,7 +147,7 @@ def open_stream(
             url, note = serve_viewer(get("bind", "127.0.0.1"), grpc_port, get("web_port", 9090))
             sinks.append(rr.GrpcSink(url))
             warnings.append(note)
-        except OSError as exc:  # a viewer problem must never stop a run
+        except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
             warnings.append(f"rerun: could not serve a web viewer ({exc}); writing {rrd} only")
     elif get("connect") or get("url"):
         url = get("url") or DEFAULT_GRPC_URL
