@@ -145,18 +145,28 @@ def main(argv=None) -> int:
           "one thread:")  # fmt: skip
     print("| mode | per | ns | x op-mix limit |")
     print("| --- | --- | --- | --- |")
-    print(f"| continuous RK4 (step 1e-4 m) | run and RK4 step | {per_rk4:.0f} | "
-          f"{per_rk4 / limit:.2f} |")
-    print(f"| continuous RK4, the parallel build held to 1 thread (not the default) | run and "
-          f"RK4 step | {per_p1:.0f} | {per_p1 / limit:.2f} |")
-    print(f"| continuous RK4 on 2 threads (wall time over runs x steps) | run and RK4 step | "
-          f"{per_par:.0f} | {per_par / limit:.2f} |")
-    print(f"| continuous dopri5 (rtol 1e-8, rows every 1e-4 m) | run and output row | "
-          f"{per_row:.0f} | - |")
+    print(
+        f"| continuous RK4 (step 1e-4 m) | run and RK4 step | {per_rk4:.0f} | "
+        f"{per_rk4 / limit:.2f} |"
+    )
+    print(
+        f"| continuous RK4, the parallel build held to 1 thread (not the default) | run and "
+        f"RK4 step | {per_p1:.0f} | {per_p1 / limit:.2f} |"
+    )
+    print(
+        f"| continuous RK4 on 2 threads (wall time over runs x steps) | run and RK4 step | "
+        f"{per_par:.0f} | {per_par / limit:.2f} |"
+    )
+    print(
+        f"| continuous dopri5 (rtol 1e-8, rows every 1e-4 m) | run and output row | "
+        f"{per_row:.0f} | - |"
+    )
     print(f"| sampled 7.5 Hz (ZOH observer, exact arcs) | run and control step | {per_s:.0f} | - |")
     ok = per_rk4 <= 1.5 * limit
-    print(f"\ntarget (RK4 within 1.5x of the limit, {1.5 * limit:.0f} ns): "
-          f"{'met' if ok else 'NOT met'} ({per_rk4 / limit:.2f}x)")
+    print(
+        f"\ntarget (RK4 within 1.5x of the limit, {1.5 * limit:.0f} ns): "
+        f"{'met' if ok else 'NOT met'} ({per_rk4 / limit:.2f}x)"
+    )
     return 0
 
 

@@ -707,6 +707,7 @@ def _warm_up(base: scn.Scenario) -> None:
     the scene modules."""
     if base["planar"] or base["scene"]["model"]:
         from . import scene_loop  # noqa: F401 - MuJoCo and the imaging
+
         return
     try:
         short = base.replace(insertion={"length": WARM_UP_LENGTH}, imaging={"save_frames": 0})

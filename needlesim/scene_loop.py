@@ -122,6 +122,7 @@ def environment_for(scenario, steps: int) -> SceneEnvironment | None:
         return None
     from .imaging import Imager
     from .scene import Scene, resolve_model_path
+
     try:
         if name:
             scene = Scene.from_file(resolve_model_path(name, scenario.path))
