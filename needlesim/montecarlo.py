@@ -779,7 +779,7 @@ def _connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
 
     def connect():
         try:
-            client = client_cls(address, timeout=f"{timeout_s / 2:g}s", set_as_default=False)
+            client = client_cls(address, timeout=f"{timeout_s / 2:g}s")
         except BaseException as exc:  # noqa: BLE001 - whatever a non-scheduler makes Dask raise
             got["error"] = exc
             return
