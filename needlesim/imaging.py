@@ -85,13 +85,7 @@ class Camera:
 
         Plain floats (one point per control step: numpy's per-call cost would be most of
         it)."""
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R
-        x, y, z = (float(p[0]) - self._c[0], float(p[1]) - self._c[1],
-                   float(p[2]) - self._c[2])  # fmt: skip
-        # camera coordinates: pc = R^T (p - c), the columns of R being the camera axes
-        px = r00 * x + r10 * y + r20 * z
-        py = r01 * x + r11 * y + r21 * z
-        depth = -(r02 * x + r12 * y + r22 * z)
+        px, py, depth = self._camera_coords(p)
         if not depth > 0:
             return np.array([np.nan, np.nan])
         u = self.cx + self.f * px / depth
@@ -99,6 +93,15 @@ class Camera:
         if not (0 <= u <= self.width and 0 <= v <= self.height):
             return np.array([np.nan, np.nan])
         return np.array([u, v])
+
+    def _camera_coords(self, p) -> tuple[float, float, float]:
+        """World point p (3,) in camera coordinates, R^T (p - c) (the columns of R are the
+        camera axes), as (x, y, depth) with depth = -z along the viewing direction."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R
+        x, y, z = (float(p[0]) - self._c[0], float(p[1]) - self._c[1],
+                   float(p[2]) - self._c[2])  # fmt: skip
+        return (r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z,
+                -(r02 * x + r12 * y + r22 * z))  # fmt: skip
 
     def ray(self, uv) -> tuple[np.ndarray, np.ndarray]:
         """Viewing ray of pixel uv: (origin (3,), unit direction (3,)) in world."""
@@ -110,8 +113,8 @@ class Camera:
 
     def pixel_size_at(self, p) -> float:
         """Metres per pixel at the depth of point p."""
-        depth = -((np.asarray(p, dtype=float) - self.center) @ self.R)[2]
-        return float(depth / self.f)
+        p = np.asarray(p, dtype=float).reshape(3)
+        return float(self._camera_coords(p)[2] / self.f)
 
 
 def triangulate(rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:

@@ -598,18 +598,13 @@ def run_sweep(
         # Fail fast on an invalid sample, before any file is written or work sent out.
         build_scenarios(spec, range(spec.runs), all_values, keep=False)
         client = _connect(scheduler) if scheduler is not None else None  # before files
-        res = _sweep_into(spec, out, all_values, pool, client, progress, max_chunks,
-                          on_start, plots)  # fmt: skip
-    except BaseException:
-        if pool is not None:
-            _kill_pool(pool)
-        raise
+        return _sweep_into(spec, out, all_values, pool, client, progress, max_chunks,
+                           on_start, plots)  # fmt: skip
     finally:
         if client is not None:
             client.close()
-    if pool is not None:  # every chunk has landed: a worker still warming up is not needed
-        _kill_pool(pool)
-    return res
+        if pool is not None:  # done, failed or interrupted: no worker is needed any more
+            _kill_pool(pool)
 
 
 def _sweep_into(spec, out, all_values, pool, client, progress, max_chunks, on_start, plots):
@@ -710,7 +705,7 @@ def _warm_up(base: scn.Scenario) -> None:
 
         return
     try:
-        short = base.replace(insertion={"length": WARM_UP_LENGTH}, imaging={"save_frames": 0})
+        short = base.replace(insertion={"length": WARM_UP_LENGTH})
         simulate(short)
     except Exception:  # noqa: BLE001 - the chunks report any real problem
         pass
@@ -828,15 +823,6 @@ def _run_dask(spec, pending, values_of, land, client, out) -> int:
 
 
 # ----------------------------------------------------------------- results
-
-
-def _unit_of(key: str) -> str:
-    """The unit of a scenario field ("needle.kappa" -> "1/m"), "" if it has none."""
-    from .scenario import SCHEMA
-
-    section, _, name = key.rpartition(".")
-    field = SCHEMA.get(section, {}).get(name)  # section "" holds the top-level fields
-    return getattr(field, "unit", "") or ""
 
 
 def read_table(path: Path) -> dict[str, np.ndarray]:
@@ -1001,7 +987,7 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
             ax.legend(fontsize=7)
         if labels is not None:
             ax.set_xticks(range(len(labels)), labels, fontsize=7, rotation=20)
-        unit = _unit_of(v.key)
+        unit = scn.field_spec(v.field).unit  # (v.key may carry an index: poles[1])
         ax.set_xlabel(f"{v.key} ({unit})" if unit else v.key)
         ax.set_ylabel("settle length (m)")
         fig.tight_layout()

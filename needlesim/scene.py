@@ -52,6 +52,16 @@ LAYER_EPS = 1e-9
 SHAFT_PARK = np.array([0.0, 0.0, -1.0])
 
 
+def target_site(model, data) -> tuple[np.ndarray, float] | None:
+    """The ``target`` site's world position (m) and its tolerance, ``site user[0]`` (m; 0
+    when the model declares no site user data), or None without a target site."""
+    t = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, TARGET_SITE)
+    if t < 0:
+        return None
+    tol = float(model.site_user[t, 0]) if model.nuser_site >= 1 else 0.0
+    return data.site_xpos[t].copy(), tol
+
+
 @dataclass(frozen=True)
 class Probe:
     """What the scene says about one tip position (see :meth:`Scene.probe`).
@@ -166,9 +176,9 @@ class Scene:
         )
         self.obstacle_names = [names[g][len(OBSTACLE_PREFIX) :] for g in self._obstacle_geoms]
 
-        t = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, TARGET_SITE)
-        if t >= 0:
-            tol = float(m.site_user[t, 0]) if m.nuser_site >= 1 else 0.0
+        target = target_site(m, data)
+        if target is not None:
+            pos, tol = target
             if not (np.isfinite(tol) and tol > 0):
                 raise ModelError(
                     f"target tolerance {tol} m; allowed: > 0 in site user[0] "
@@ -176,7 +186,7 @@ class Scene:
                     file=file,
                     field=TARGET_SITE,
                 )
-            self.target_pos: np.ndarray | None = data.site_xpos[t].copy()
+            self.target_pos: np.ndarray | None = pos
             self.target_tolerance: float | None = tol
         else:
             self.target_pos = None

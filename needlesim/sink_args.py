@@ -23,7 +23,8 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--serve",
         action="store_true",
-        help="Host a GRPC & web server and open a web viewer connecting to it.",
+        help="Host a gRPC & web viewer server (its own process, on --bind; it stays up after "
+        "the run)",
     )
     parser.add_argument("--url", type=str, help="Connect to this Rerun URL")
     parser.add_argument("--save", type=str, help="Save data to a .rrd file at this path")

@@ -77,7 +77,11 @@ _DIMENSIONLESS = {
 
 def test_every_numeric_field_states_its_unit():
     # The unit comes from the description (", m.", ", 1/m (...") and labels sweep plots.
-    from needlesim.montecarlo import _unit_of
+    from needlesim.montecarlo import parse_vary
+    from needlesim.scenario import field_spec
+
+    def _unit_of(dotted):
+        return field_spec(dotted).unit
 
     for section, fields in scenario.SCHEMA.items():
         for key, f in fields.items():
@@ -87,6 +91,8 @@ def test_every_numeric_field_states_its_unit():
     assert _unit_of("needle.kappa") == "1/m" and _unit_of("observer.eps") == "m"
     assert _unit_of("observer.ekf_angle_walk") == "rad per sqrt(m)"
     assert _unit_of("imaging.latency") == "s" and _unit_of("seed") == ""
+    # an indexed vary labels its plot with the list field's unit
+    assert _unit_of(parse_vary("controller.poles[1]=uniform(-30, -10)").field) == "1/m"
 
 
 def test_a_deeply_nested_toml_and_a_multiline_set_are_one_line_errors(tmp_path):

@@ -160,17 +160,17 @@ def scene_bounds(model, data) -> tuple[np.ndarray, np.ndarray] | None:
             ext = np.full(3, r)
         lo = np.minimum(lo, data.geom_xpos[i] - ext)
         hi = np.maximum(hi, data.geom_xpos[i] + ext)
-    t = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target")
-    if t >= 0:
-        lo, hi = np.minimum(lo, data.site_xpos[t]), np.maximum(hi, data.site_xpos[t])
+    from ..scene import target_site  # (MuJoCo: a scene is being drawn)
+
+    target = target_site(model, data)
+    if target is not None:
+        lo, hi = np.minimum(lo, target[0]), np.maximum(hi, target[0])
     return (lo, hi) if np.isfinite(lo).all() else None
 
 
 def target_tolerance(model, data) -> tuple[np.ndarray, float] | None:
-    """The target site's position (m) and tolerance (its ``user[0]``, m), or None."""
-    import mujoco
+    """The target site's position (m) and tolerance (m) when it has one to draw, or None."""
+    from ..scene import target_site
 
-    t = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target")
-    if t < 0 or model.nuser_site < 1 or not model.site_user[t, 0] > 0:
-        return None
-    return data.site_xpos[t].copy(), float(model.site_user[t, 0])
+    target = target_site(model, data)
+    return target if target is not None and target[1] > 0 else None
