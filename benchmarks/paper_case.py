@@ -7,7 +7,8 @@ Everything in one run, so the ratios hold on a noisy machine:
   timed as a user calls it (``needlesim.simulate``, batch building included) and the
   compiled kernel alone (``needlesim.loop.drivers.run_kernel``);
 - the competitor (``competitor.py``): a scalar right-hand side in plain Python floats
-  and one solve_ivp call (RK45 and DOP853) at rtol 1e-3 .. 1e-10, atol = rtol / 100;
+  and one solve_ivp call (RK45, DOP853 and LSODA; on the stiff case also BDF and Radau)
+  at rtol 1e-3 .. 1e-10, atol = rtol / 100;
 - sampled mode at 7.5 Hz (a different, sampled-data loop) against the competitor's
   plain-float loop of the same sampled equations;
 - whole-process times (a fresh ``python``, imports included) of both, at the matched
@@ -40,6 +41,10 @@ from needlesim.loop.drivers import StopFlag, run_kernel
 STEPS = (2.5e-5, 5e-5, 1e-4, 1.25e-4, 1.6e-4, 2e-4, 5e-4, 1e-3, 2e-3, 4e-3)
 DP_RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
 RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+#: The solve_ivp methods a user would try: the explicit pairs, and LSODA (switches to BDF
+#: where the problem is stiff; scipy's advice when stiffness is unknown). The implicit
+#: BDF and Radau are tried on the stiff case, where they belong.
+METHODS = ("RK45", "DOP853", "LSODA")
 
 
 def max_dp(l, x, beta, gamma, ref) -> float:
@@ -103,7 +108,7 @@ def main(argv=None):
         ours.append((label, t, err, ov))
         print(f"| needlesim | continuous {label} | {t * 1e3:.2f} | {tk * 1e3:.2f} | {err:.2e} |")
     theirs = []
-    for method in ("RK45", "DOP853"):
+    for method in METHODS:
         for rtol in RTOLS:
             t, sol = best_of(lambda m=method, r=rtol: cp.solve(d, r, method=m), args.repeat)
             err = max_dp(sol.t, sol.y[0], sol.y[4], sol.y[5], ref)
@@ -217,13 +222,17 @@ def main(argv=None):
             js = write_json([s], Path(tmp) / "s.json")
             t_p = whole_process(["competitor.py", str(js), *flags], args.process_repeat)
             print(f"  {what}: {t_n:.2f} s / {t_p:.2f} s (competitor / needlesim {t_p / t_n:.2f}x)")
+        # `needlesim run` (the default dopri5) against the competitor script at the
+        # setting matched to that default's accuracy
+        _, c = matched.get(dp_default[2], (None, ("RK45", 1e-8)))
         js = write_json([base], Path(tmp) / "base.json")
-        t_p = whole_process(["competitor.py", str(js), "--rtol", "1e-8"], args.process_repeat)
+        t_p = whole_process(["competitor.py", str(js), "--rtol", repr(c[1]), "--method", c[0]],
+                            args.process_repeat)  # fmt: skip
         for flags in (["--no-recording"], ["--headless"]):
             t_n = whole_process(["-m", "needlesim", "run", "paper_adaptive", *flags, "--out",
                                  str(Path(tmp) / "run")], args.process_repeat)  # fmt: skip
             print(f"  needlesim run paper_adaptive {flags[0]}: {t_n:.2f} s; the competitor "
-                  f"script (RK45 rtol 1e-8) {t_p:.2f} s: ratio {t_p / t_n:.2f}")  # fmt: skip
+                  f"script ({c[0]} rtol {c[1]:g}) {t_p:.2f} s: ratio {t_p / t_n:.2f}")  # fmt: skip
         t_l = whole_process(["-m", "needlesim", "list"], args.process_repeat)
         print(f"  needlesim list: {t_l:.2f} s")
     stiff(args)
@@ -242,7 +251,7 @@ def stiff(args):
     print("| who | setting | in-process ms | max\\|dp\\| | final kappa_hat |")
     print("| --- | --- | --- | --- | --- |")
     k_ref = ref.y[9, -1]
-    rows = []
+    ours, theirs = [], []  # (label, s, max|dp|)
     for label, ov in [
         ("dopri5 rtol 1e-6", {"measurement.rtol": 1e-6, "measurement.atol": 1e-8}),
         ("dopri5 rtol 1e-8 (default)", {}),
@@ -254,29 +263,29 @@ def stiff(args):
             warnings.simplefilter("ignore", needlesim.AccuracyWarning)
             t, r = best_of(lambda s=s: needlesim.simulate(s), args.repeat)
         err = max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref)
-        rows.append(("needlesim", label, t, err))
+        ours.append((label, t, err))
         print(f"| needlesim | {label} | {t * 1e3:.1f} | {err:.2e} | "
               f"{r.summary.final_kappa_hat:.8f} |")  # fmt: skip
-    for rtol in (1e-6, 1e-8):
-        t, sol = best_of(lambda r=rtol: cp.solve(d, r), max(1, args.repeat // 2))
+    # Radau at rtol 1e-8 is left out: 26 s, 9e5 evaluations (its finite-difference
+    # Jacobian at every step), measured once by hand.
+    for method, rtol in [(m, r) for m in ("RK45", "LSODA", "BDF") for r in (1e-6, 1e-8)] + [
+        ("Radau", 1e-6)
+    ]:
+        t, sol = best_of(lambda m=method, r=rtol: cp.solve(d, r, method=m),
+                         max(1, args.repeat // 2))  # fmt: skip
         err = max_dp(sol.t, sol.y[0], sol.y[4], sol.y[5], ref)
-        rows.append(("solve_ivp", f"RK45 rtol {rtol:g}", t, err))
-        print(f"| solve_ivp | RK45 rtol {rtol:g} ({sol.nfev} RHS evaluations) | {t * 1e3:.1f} | "
-              f"{err:.2e} | {sol.y[9, -1]:.8f} |")  # fmt: skip
+        theirs.append((f"{method} rtol {rtol:g}", t, err))
+        print(f"| solve_ivp | {method} rtol {rtol:g} ({sol.nfev} RHS evaluations) | "
+              f"{t * 1e3:.1f} | {err:.2e} | {sol.y[9, -1]:.8f} |")  # fmt: skip
     print(f"(reference final kappa_hat {k_ref:.8f})")
-    for rt in ("1e-06", "1e-08"):
-        o = next(
-            x
-            for x in rows
-            if x[0] == "needlesim" and x[1].startswith("dopri5 rtol " + rt.replace("e-0", "e-"))
-        )
-        c = [x for x in rows if x[0] == "solve_ivp" and x[3] <= o[3]]
+    for label, t, err in ours[:2]:  # the two dopri5 settings
+        c = [x for x in theirs if x[2] <= err]
         if c:
-            c = min(c, key=lambda v: v[2])
-            print(f"  needlesim {o[1]} ({o[3]:.1e}) against the fastest solve_ivp at least as "
-                  f"accurate, {c[1]} ({c[3]:.1e}): {c[2] / o[2]:.0f}x faster")  # fmt: skip
+            name, tc, ec = min(c, key=lambda v: v[1])
+            print(f"  needlesim {label} ({err:.1e}) against the fastest solve_ivp at least as "
+                  f"accurate, {name} ({ec:.1e}): {tc / t:.1f}x faster")  # fmt: skip
         else:
-            print(f"  needlesim {o[1]} ({o[3]:.1e}): no solve_ivp setting tried is as accurate")
+            print(f"  needlesim {label} ({err:.1e}): no solve_ivp setting tried is as accurate")
 
 
 if __name__ == "__main__":

@@ -5,9 +5,9 @@ All in one run, so the ratios hold on a noisy machine:
 1. **1,000 runs of paper_adaptive over needle.kappa ~ U(4, 8)**, whole processes
    (a fresh ``python``, imports included):
    ``python -m needlesim sweep paper_adaptive --vary needle.kappa=uniform(4,8)
-   --runs 1000 [--no-plots]`` against ``python competitor.py runs.json --method DOP853
-   --rtol 1e-7``: one ``solve_ivp`` call per run on the same 1,000 scenarios, with the
-   plain-float right-hand side. DOP853 at rtol 1e-7 is the fastest competitor setting
+   --runs 1000 [--no-plots]`` against ``python competitor.py runs.json --method LSODA
+   --rtol 1e-8``: one ``solve_ivp`` call per run on the same 1,000 scenarios, with the
+   plain-float right-hand side. LSODA at rtol 1e-8 is the fastest competitor setting
    at least as accurate as needlesim's default (dopri5, rtol 1e-8) on the paper case
    (``paper_case.py``); the accuracy of both against DOP853 at rtol 1e-12 is measured
    here again on a subset of the runs. The same comparison in-process too.
@@ -39,8 +39,9 @@ from needlesim import simulate
 
 VARY = "needle.kappa=uniform(4,8)"
 #: The fastest competitor setting at least as accurate as needlesim's default on the
-#: paper case (paper_case.py: DOP853 rtol 1e-7 gives max|dp| 6.3e-7, needlesim 7.0e-7).
-COMPETITOR = ("DOP853", 1e-7)
+#: paper case (paper_case.py, RK45 / DOP853 / LSODA at rtol 1e-3 .. 1e-10: LSODA rtol 1e-8,
+#: max|dp| 6.6e-8 in 7.9 ms, against needlesim's 7.0e-7; DOP853 rtol 1e-7 took 12.8 ms).
+COMPETITOR = ("LSODA", 1e-8)
 
 
 def sweep_argv(runs: int, out: Path, *extra: str) -> list[str]:
