@@ -42,9 +42,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from . import core
+from ._jit import jit as njit
 from .kinematics import per_run
 
 _jit = njit(cache=True, error_model="numpy")

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from ._jit import jit as njit
 
 #: Below this rotation angle (rad) the Rodrigues coefficients use their Taylor series:
 #: at 1e-4 rad the series' truncation error is below 1e-17, while the closed forms

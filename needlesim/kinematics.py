@@ -20,9 +20,9 @@ sequence that reproduces the paper's rows.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from . import core
+from ._jit import jit as njit
 
 _jit = njit(cache=True, error_model="numpy")
 

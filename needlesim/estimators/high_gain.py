@@ -11,9 +11,9 @@ W^-1(w_hat, th) (:func:`needlesim.core.inverse_map`).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from .. import core
+from .._jit import jit as njit
 from ..control import HighGainObserver, discretise_unique, inverse_map, regulation_frame
 from ..loop.kernel import EST_HGO
 

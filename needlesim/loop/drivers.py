@@ -29,9 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from .. import core
+from .._jit import jit as njit
 from ..control import angles
 from ..kinematics import euler_from_quat, step, wrap
 from ..noise import NoiseStream

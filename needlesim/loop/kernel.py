@@ -18,9 +18,10 @@ import math
 import types
 
 import numpy as np
-from numba import njit, prange
 
 from .. import core
+from .._jit import jit as njit
+from .._jit import prange
 from .columns import INDEX
 
 EST_NONE, EST_HGO = 0, 1
