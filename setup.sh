@@ -23,4 +23,7 @@ fi
 [[ -x .venv/bin/python ]] || python3 -m venv .venv
 .venv/bin/pip install -q --upgrade pip
 if ((dev)); then .venv/bin/pip install -q -e '.[dev]'; else .venv/bin/pip install -q -e .; fi
+# The kernel compiled ahead of time (numba pycc, ~5 s): a run then loads neither numba
+# nor its cache (~0.6 s). Without it (no C compiler) needlesim JIT-compiles instead.
+.venv/bin/python -m needlesim.loop.aot || echo "setup.sh: no ahead-of-time kernel; numba's JIT serves" >&2
 echo "setup.sh: ready (.venv)"

@@ -37,6 +37,7 @@ import math
 import numpy as np
 
 from ._jit import jit as njit
+from .loop import aot
 
 _M0 = np.uint64(0xD2511F53)
 _M1 = np.uint64(0xCD9E8D57)
@@ -131,7 +132,8 @@ def standard_normal_compiled(seeds, d0: int, d1: int, coordinate: int = 0) -> np
     """The compiled twin of :func:`standard_normal` for draws d0 .. d1-1."""
     k0, k1 = keys_from_seeds(seeds)
     out = np.empty((k0.size, d1 - d0))
-    _normal_block(k0, k1, d0, coordinate, out)
+    args = (k0, k1, d0, coordinate, out)
+    aot.compiled("normal_block", _normal_block, args)(*args)
     return out
 
 

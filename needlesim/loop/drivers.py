@@ -36,6 +36,7 @@ from ..control import angles
 from ..kinematics import euler_from_quat, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
+from . import aot
 from . import kernel as kk
 from .batch import Batch, Params, Stats
 from .columns import COLUMNS, INDEX
@@ -131,7 +132,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
         seg = max(16, (1 << 22) // max(n, 1)) if noisy else K + 1
     if stop.enabled:  # answer a Ctrl-C within ~1e6 run-steps (about a second)
         seg = min(seg, max(16, (1 << 20) // max(n, 1)))
-    segment, restore = kk.run_segment, None
+    segment, restore = None, None
     if threads > 1 and n > 1:  # numba's threads: the caller's count is restored after
         import numba
 
@@ -146,8 +147,11 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             k1 = min(K + 1, k0 + seg)
             # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
             block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-            segment(k0, k1, K, lengths, sampled, dopri, est_code, ctrl_code, use_last, block,
+            args = (k0, k1, K, lengths, sampled, dopri, est_code, ctrl_code, use_last, block,
                     k0 + 1, b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
+            if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
+                segment = aot.serial_segment(args)
+            segment(*args)
             if on_rows is not None and record.size:
                 end = min(k1, int(stop_index[record[0]]) + 1)
                 if end > flushed:

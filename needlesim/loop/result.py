@@ -146,8 +146,6 @@ class Result:
     def save(self, out_dir: str | Path) -> dict:
         """Write what ``needlesim run`` writes: trajectory.csv, summary.json and the kept
         imaging frames (frames/*.png). Returns summary.json's content."""
-        from ..imaging import write_frames
-
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         # summary.json last: an earlier run's goes first, so a folder without one is a
@@ -159,6 +157,8 @@ class Result:
         data["scenario"] = self.scenario.to_dict()
         write_atomic(out / "summary.json", json.dumps(data, indent=2) + "\n")
         for step, name, img, uv in self.frames:
+            from ..imaging import write_frames  # (MuJoCo comes with it: frames only)
+
             write_frames(out / "frames", [(name, img, uv)], step)
         return data
 
