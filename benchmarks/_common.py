@@ -80,6 +80,10 @@ def whole_process(argv: list[str], repeat: int, quiet: bool = False) -> float:
     """Best-of-``repeat`` wall time of a fresh Python process (imports included);
     ``quiet`` also drops its stderr (progress lines)."""
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    # A user's Python keeps bytecode: with PYTHONDONTWRITEBYTECODE (set on this machine)
+    # every process would recompile needlesim's source (an editable install) while
+    # numpy and scipy load pip's precompiled bytecode.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     err = subprocess.DEVNULL if quiet else None
 
     def go():
