@@ -13,7 +13,8 @@ Against it, the kernel alone (``run_kernel`` on a prebuilt batch, one thread, no
 recorded) on N paper_adaptive runs with sampled curvature and initial state:
 
 - continuous RK4 at the scenario's step: ns per run and RK4 step (the target: within
-  1.5x of the op-mix limit);
+  1.5x of the op-mix limit), on the default build (ahead of time, when current) and on
+  numba's JIT build of the same body;
 - continuous dopri5 (the default): ns per output row, and per right-hand-side
   evaluation;
 - sampled mode (7.5 Hz): ns per run and control step;
@@ -28,11 +29,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import tempfile
+from pathlib import Path
 
 from _common import best_of, machine, sampled_scenarios
 from numba import njit
 
 from needlesim import controllers, estimators
+from needlesim.loop import aot
 from needlesim.loop import kernel as kk
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
@@ -92,15 +96,19 @@ def op_mix(n: int, seed: float) -> float:
     return a + b + c + d + p0 + p1 + p2 + p3 + p4 + p5
 
 
-def kernel_ns(scens, repeat: int, threads: int = 1, parallel_build: bool = False
+def kernel_ns(scens, repeat: int, threads: int = 1, build: str = "default"
               ) -> tuple[float, Batch]:  # fmt: skip
-    """Best wall time (s) of the kernel alone on ``scens``; ``parallel_build``: the same
-    body compiled with numba's parallel=True, held to one thread (a diagnostic)."""
+    """Best wall time (s) of the kernel alone on ``scens``. ``build``: "default" (what
+    the driver picks: the ahead-of-time build when current), "jit" (numba's JIT build
+    of the same body), "parallel-1" (the body compiled with numba's parallel=True, held
+    to one thread: a diagnostic)."""
     b = Batch.from_scenarios(scens)
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
-    saved = kk.run_segment
-    if parallel_build:
+    saved, saved_dir = kk.run_segment, aot.BUILD_DIR
+    if build != "default":
+        aot.BUILD_DIR = Path(tempfile.gettempdir()) / "needlesim-no-aot-build"
+    if build == "parallel-1":
         import numba
 
         numba.set_num_threads(1)
@@ -109,7 +117,7 @@ def kernel_ns(scens, repeat: int, threads: int = 1, parallel_build: bool = False
         t, _ = best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, threads,
                                           StopFlag(False)), repeat)  # fmt: skip
     finally:
-        kk.run_segment = saved
+        kk.run_segment, aot.BUILD_DIR = saved, saved_dir
     return t, b
 
 
@@ -131,14 +139,19 @@ def main(argv=None) -> int:
     samp = sampled_scenarios(n, "sampled", length, noise=1e-6)
     for scens in (rk4, dp, samp):  # compile / load the cache outside the timing
         kernel_ns(scens[:2], 1)
+    kernel_ns(rk4[:2], 1, build="jit")
+    kernel_ns(rk4[:2], 1, build="parallel-1")
     t_rk4, b_rk4 = kernel_ns(rk4, args.repeat)
-    t_p1, _ = kernel_ns(rk4, args.repeat, parallel_build=True)
+    t_jit, _ = kernel_ns(rk4, args.repeat, build="jit")
+    t_p1, _ = kernel_ns(rk4, args.repeat, build="parallel-1")
     t_par, _ = kernel_ns(rk4, args.repeat, threads=2)
     t_dp, b_dp = kernel_ns(dp, args.repeat)
     t_s, b_s = kernel_ns(samp, args.repeat)
     per_rk4 = t_rk4 / (n * b_rk4.steps) * 1e9
     per_par = t_par / (n * b_rk4.steps) * 1e9
     per_p1 = t_p1 / (n * b_rk4.steps) * 1e9
+    per_jit = t_jit / (n * b_rk4.steps) * 1e9
+    built = aot.load()[0] is not None
     per_row = t_dp / (n * b_dp.steps) * 1e9
     per_s = t_s / (n * b_s.steps) * 1e9
     print(f"\nkernel alone, {n} paper_adaptive runs (sampled kappa and start), {length} m, "
@@ -146,8 +159,13 @@ def main(argv=None) -> int:
     print("| mode | per | ns | x op-mix limit |")
     print("| --- | --- | --- | --- |")
     print(
-        f"| continuous RK4 (step 1e-4 m) | run and RK4 step | {per_rk4:.0f} | "
-        f"{per_rk4 / limit:.2f} |"
+        f"| continuous RK4 (step 1e-4 m), the default "
+        f"({'ahead-of-time build' if built else 'NO ahead-of-time build: JIT'}) | run and "
+        f"RK4 step | {per_rk4:.0f} | {per_rk4 / limit:.2f} |"
+    )
+    print(
+        f"| continuous RK4, numba's JIT build of the same body | run and RK4 step | "
+        f"{per_jit:.0f} | {per_jit / limit:.2f} |"
     )
     print(
         f"| continuous RK4, the parallel build held to 1 thread (not the default) | run and "

@@ -63,7 +63,8 @@ State = namedtuple(
         "q", "w_hat", "th", "zeta",  # (N, 6), (N, 3), (N,), (N, 3) at the current row
         # continuous mode, Dormand-Prince: the integrator's state (N, 13) at dp_l (N,),
         # its next step dp_h; the last step's start dp_y0, length dp_hl, stages dp_k
-        # (N, 7, 13) for the dense output of the rows inside it
+        # (N, 7, 13), whose rows 0..3 hold its dense output's coefficients once it is
+        # accepted (for the rows inside it)
         "dp_y", "dp_l", "dp_h", "dp_y0", "dp_hl", "dp_k",
         "dp_n",  # (N,) steps taken; -1: stalled (DP_MAX_STEPS or the step underflowed)
     ],

@@ -225,6 +225,7 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
     then grows it again (factor <= 10 per step) - the switch is not located, the
     tolerance is met across it."""
     y, y0, kk = S.dp_y[i], S.dp_y0[i], S.dp_k[i]
+    stepped = False
     while S.dp_l[i] < l_to - 1e-12 * max(1.0, l_to):
         l0 = S.dp_l[i]
         for j in range(NX):
@@ -262,26 +263,40 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
             y[9] = core.clip(y[9], c[C_KMIN], c[C_KMAX])
         S.dp_l[i] = l0 + h if l0 + h < l_end else l_end
         S.dp_hl[i] = h
+        stepped = True
+    if stepped:  # the rows inside the last step are read from its dense output
+        _dp_dense_coefficients(kk)
     return True
+
+
+@_jit
+def _dp_dense_coefficients(kk):
+    """Replace rows 0..3 of an accepted step's stages kk (7, 13) by the coefficients of
+    its dense output, Q[r] = sum_m kk[m] P[m, r] (once per step, not per output row).
+    Row 6, the step's end rates, stays: the next step starts from it (FSAL)."""
+    for j in range(NX):
+        q0 = q1 = q2 = q3 = 0.0
+        for m in range(7):
+            km = kk[m, j]
+            q0 += km * DP_P[m, 0]
+            q1 += km * DP_P[m, 1]
+            q2 += km * DP_P[m, 2]
+            q3 += km * DP_P[m, 3]
+        kk[0, j], kk[1, j], kk[2, j], kk[3, j] = q0, q1, q2, q3
 
 
 @_jit
 def _dp_state_at(y, y0, kk, l_end, hl, l, out):
     """A run's continuous state at l: the integrator's own y at its end l_end, else the
-    dense output (order 4) of the last step (start y0, length hl, stages kk), which
-    covers l."""
+    dense output (order 4) of the last step (start y0, length hl, coefficients in rows
+    0..3 of kk: :func:`_dp_dense_coefficients`), which covers l."""
     if hl == 0.0 or abs(l - l_end) <= 1e-12 * max(1.0, l):
         for j in range(NX):
             out[j] = y[j]
         return
     t = (l - (l_end - hl)) / hl
-    q0, q1, q2, q3 = t, t * t, t * t * t, t * t * t * t
-    for j in range(NX):
-        acc = 0.0
-        for m in range(7):
-            acc += kk[m, j] * (DP_P[m, 0] * q0 + DP_P[m, 1] * q1 + DP_P[m, 2] * q2
-                               + DP_P[m, 3] * q3)  # fmt: skip
-        out[j] = y0[j] + hl * acc
+    for j in range(NX):  # y0 + hl (Q0 t + Q1 t^2 + Q2 t^3 + Q3 t^4), by Horner
+        out[j] = y0[j] + hl * t * (kk[0, j] + t * (kk[1, j] + t * (kk[2, j] + t * kk[3, j])))
 
 
 @_jit
