@@ -259,7 +259,7 @@ def adaptive_step(x, sb, cb, sg, cg, th, zeta, u, gam, lam, P, kmin, kmax, h):
 # -------------------------------------------------------------------- summary
 
 
-@_jit
+@njit(cache=True, error_model="numpy", inline="always")  # (its arrays: see kernel)
 def summarise(i, l, x, beta, gamma, th, u, h, settle_x_tol, settle_angle_tol, u_sat,
               max_abs, final, last_bad_l, final_l, saturated, sumsq):  # fmt: skip
     """Fold row (l, x, beta, gamma, th, u) of run i into its streaming summary.

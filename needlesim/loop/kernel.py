@@ -63,6 +63,9 @@ _C_KAPPA, _C_KHAT, _C_XHAT = (INDEX[k] for k in ("kappa", "kappa_hat", "x_hat"))
 _C_BHAT, _C_GHAT, _C_W, _C_Z1 = (INDEX[k] for k in ("beta_hat", "gamma_hat", "w_hat_1", "zeta_1"))
 
 _jit = njit(cache=True, error_model="numpy")
+#: For the small functions that take a run's arrays inside the step loop: inlined (at
+#: numba's IR level), their array arguments cost no incref/decref pair per call.
+_jit_inline = njit(cache=True, error_model="numpy", inline="always")
 
 
 # A run's constants as one tuple of floats, built once per run (_consts): passing the
@@ -99,31 +102,33 @@ def command(ctrl, x, sb, cb, sg, cg, th, c):
     return core.law(x, sb, cb, sg, cg, th, c[C_G0], c[C_G1], c[C_G2], c[C_CMIN], c[C_UMAX])
 
 
-@_jit
-def _closed_loop_rates(s, kap, est, ctrl, c, out):
-    """d/dl of the continuous closed loop's state s = (q (6), w_hat (3), th, zeta (3))."""
+@_jit_inline
+def _closed_loop_rates(s, kap, est, ctrl, c, outs, r):
+    """d/dl of the continuous closed loop's state s = (q (6), w_hat (3), th, zeta (3)),
+    into row r of outs (a row index, not a view: a view costs an incref and decref)."""
     th = s[9]
     x, sb, cb, sg, cg = estimate_trig(est, s[6], s[7], s[8], th, c[C_SBMAX], c[C_SGMAX],
                                       s[0], s[4], s[5])  # fmt: skip
     u = command(ctrl, x, sb, cb, sg, cg, th, c)
-    out[0], out[1], out[2], out[3], out[4], out[5] = core.euler_rates(s[3], s[4], s[5], kap, u)
+    (outs[r, 0], outs[r, 1], outs[r, 2], outs[r, 3], outs[r, 4],
+     outs[r, 5]) = core.euler_rates(s[3], s[4], s[5], kap, u)  # fmt: skip
     if est == EST_HGO:
-        out[6], out[7], out[8] = core.hgo_rates(
+        outs[r, 6], outs[r, 7], outs[r, 8] = core.hgo_rates(
             s[6], s[7], s[8], s[0], core.phi0(sb, cb, cg, th, u), c[C_H0], c[C_H1], c[C_H2]
         )
     else:
-        out[6] = out[7] = out[8] = 0.0
+        outs[r, 6] = outs[r, 7] = outs[r, 8] = 0.0
     if ctrl == CTRL_ADAPTIVE:
-        out[9], out[10], out[11], out[12] = core.adapt_s(
+        outs[r, 9], outs[r, 10], outs[r, 11], outs[r, 12] = core.adapt_s(
             x, sb, cb, sg, cg, th, s[10], s[11], s[12], u, c[C_GAM], c[C_L0], c[C_L1],
             c[C_L2], c[C_P10], c[C_P11], c[C_P12], c[C_P20], c[C_P21], c[C_P22], c[C_KMIN],
             c[C_KMAX],
         )  # fmt: skip
     else:
-        out[9] = out[10] = out[11] = out[12] = 0.0
+        outs[r, 9] = outs[r, 10] = outs[r, 11] = outs[r, 12] = 0.0
 
 
-@_jit
+@_jit_inline
 def _pack(q, w, th, z, s):
     """A run's rows of the state (q (6), w_hat (3), th, zeta (3)) into s (13)."""
     for j in range(6):
@@ -134,7 +139,7 @@ def _pack(q, w, th, z, s):
     s[9] = th
 
 
-@_jit
+@_jit_inline
 def _unpack(s, q, w, z, ctrl, c):
     """s (13) back into the run's rows q, w_hat, zeta; returns th, clipped to its
     projection bounds with the adaptive controller."""
@@ -149,7 +154,7 @@ def _unpack(s, q, w, z, ctrl, c):
     return th
 
 
-@_jit
+@_jit_inline
 def _rk4(q, w, z, th, kap, est, ctrl, c, h, ks, s, tmp):
     """One classical RK4 step of a run's continuous closed loop (kappa held): q (6),
     w (3), z (3) in place (the run's rows of the state); returns the new th."""
@@ -158,7 +163,7 @@ def _rk4(q, w, z, th, kap, est, ctrl, c, h, ks, s, tmp):
         cs = 0.0 if st == 0 else (h / 2.0 if st < 3 else h)
         for j in range(13):
             tmp[j] = s[j] + cs * ks[st - 1, j] if st else s[j]
-        _closed_loop_rates(tmp, kap, est, ctrl, c, ks[st])
+        _closed_loop_rates(tmp, kap, est, ctrl, c, ks, st)
     h6 = h / 6.0
     for j in range(13):
         s[j] = s[j] + h6 * (ks[0, j] + 2 * ks[1, j] + 2 * ks[2, j] + ks[3, j])
@@ -176,7 +181,7 @@ def _dp_used(est, ctrl, j) -> bool:
     return ctrl == CTRL_ADAPTIVE
 
 
-@_jit
+@_jit_inline
 def _dp_norm(est, ctrl, c, y, ynew, v):
     """RMS over the integrated components of v / (atol + rtol max(|y|, |ynew|))."""
     acc, n = 0.0, 0
@@ -194,15 +199,15 @@ def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
     next step's stage 0) and pick the first step (Hairer, Norsett & Wanner II.4)."""
     y, kk = S.dp_y[i], S.dp_k[i]
     _pack(S.q[i], S.w_hat[i], S.th[i], S.zeta[i], y)
-    _closed_loop_rates(y, kap, est, ctrl, c, kk[6])
+    _closed_loop_rates(y, kap, est, ctrl, c, kk, 6)
     d0 = _dp_norm(est, ctrl, c, y, y, y)
     d1 = _dp_norm(est, ctrl, c, y, y, kk[6])
     h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
     for j in range(NX):
         ytmp[j] = y[j] + h0 * kk[6, j]
-    _closed_loop_rates(ytmp, kap, est, ctrl, c, ftmp)
+    _closed_loop_rates(ytmp, kap, est, ctrl, c, kk, 0)  # (row 0 is free until a step)
     for j in range(NX):
-        ftmp[j] = (ftmp[j] - kk[6, j]) / h0
+        ftmp[j] = (kk[0, j] - kk[6, j]) / h0
     d2 = _dp_norm(est, ctrl, c, y, y, ftmp)
     big = max(d1, d2)
     h1 = max(1e-6, h0 * 1e-3) if big <= 1e-15 else (0.01 / big) ** 0.2
@@ -225,16 +230,17 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
     then grows it again (factor <= 10 per step) - the switch is not located, the
     tolerance is met across it."""
     y, y0, kk = S.dp_y[i], S.dp_y0[i], S.dp_k[i]
+    dp_l, dp_h, dp_n, dp_hl = S.dp_l, S.dp_h, S.dp_n, S.dp_hl
     stepped = False
-    while S.dp_l[i] < l_to - 1e-12 * max(1.0, l_to):
-        l0 = S.dp_l[i]
+    while dp_l[i] < l_to - 1e-12 * max(1.0, l_to):
+        l0 = dp_l[i]
         for j in range(NX):
             kk[0, j] = kk[6, j]  # FSAL: the last step's end rates
-        h = min(S.dp_h[i], l_end - l0)
+        h = min(dp_h[i], l_end - l0)
         rejected = False
         while True:
-            S.dp_n[i] += 1.0
-            if h <= 1e-14 * max(1.0, l0) or S.dp_n[i] > DP_MAX_STEPS:
+            dp_n[i] += 1.0
+            if h <= 1e-14 * max(1.0, l0) or dp_n[i] > DP_MAX_STEPS:
                 return False
             for st in range(1, 7):
                 for j in range(NX):
@@ -242,7 +248,7 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
                     for m in range(st):
                         acc += DP_A[st, m] * kk[m, j]
                     ytmp[j] = y[j] + h * acc
-                _closed_loop_rates(ytmp, kap, est, ctrl, c, kk[st])
+                _closed_loop_rates(ytmp, kap, est, ctrl, c, kk, st)
             for j in range(NX):
                 ynew[j] = ytmp[j]  # stage 6 is at the 5th-order solution (row 6 of A = b)
                 e = 0.0
@@ -255,14 +261,14 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
             h *= max(0.2, 0.9 * err**-0.2)
             rejected = True
         grow = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)
-        S.dp_h[i] = h * (min(1.0, grow) if rejected else grow)
+        dp_h[i] = h * (min(1.0, grow) if rejected else grow)
         for j in range(NX):
             y0[j] = y[j]
             y[j] = ynew[j]
         if ctrl == CTRL_ADAPTIVE:
             y[9] = core.clip(y[9], c[C_KMIN], c[C_KMAX])
-        S.dp_l[i] = l0 + h if l0 + h < l_end else l_end
-        S.dp_hl[i] = h
+        dp_l[i] = l0 + h if l0 + h < l_end else l_end
+        dp_hl[i] = h
         stepped = True
     if stepped:  # the rows inside the last step are read from its dense output
         _dp_dense_coefficients(kk)
@@ -285,7 +291,7 @@ def _dp_dense_coefficients(kk):
         kk[0, j], kk[1, j], kk[2, j], kk[3, j] = q0, q1, q2, q3
 
 
-@_jit
+@_jit_inline
 def _dp_state_at(y, y0, kk, l_end, hl, l, out):
     """A run's continuous state at l: the integrator's own y at its end l_end, else the
     dense output (order 4) of the last step (start y0, length hl, coefficients in rows
@@ -302,7 +308,11 @@ def _dp_state_at(y, y0, kk, l_end, hl, l, out):
 @_jit
 def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
              P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
-    """Run i through control steps k0 .. k1-1 (see :func:`run_segment`)."""
+    """Run i through control steps k0 .. k1-1 (see :func:`run_segment`).
+
+    Everything the step loop reads is taken out of the bundles before it: each read of
+    a bundle's array inside the loop (``S.th[i]``) costs numba an atomic incref and
+    decref of that array, which was ~45 % of the kernel's time (perf)."""
     if not active[i]:
         return
     ks = np.empty((4, NX))
@@ -311,21 +321,30 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
     ynew = np.empty(NX)
     kap = P.kappa[i]
     c = _consts(P, i)
+    sb_max, sg_max = P.sb_max[i], P.sg_max[i]
+    x_tol, angle_tol, u_sat = P.settle_x_tol[i], P.settle_angle_tol[i], P.u_sat[i]
+    gam, lam, Pm, kmin, kmax = P.gam[i], P.lam[i], P.P[i], P.kmin[i], P.kmax[i]
+    Ad, by, bphi = P.Ad[i], P.by[i], P.bphi[i]
+    Ad_l, by_l, bphi_l = P.Ad_last[i], P.by_last[i], P.bphi_last[i]
     slot = rec_slot[i]
-    q_i, w_i, z_i = S.q[i], S.w_hat[i], S.zeta[i]  # this run's rows of the state
+    q_i, w, zeta = S.q[i], S.w_hat[i], S.zeta[i]  # this run's rows of the state
+    quat, pos, th_all = S.quat[i], S.pos[i], S.th
     dy, dy0, dk = S.dp_y[i], S.dp_y0[i], S.dp_k[i]
+    dp_l, dp_hl, dp_n = S.dp_l, S.dp_hl, S.dp_n
+    max_abs, final, last_bad_l, final_l = M.max_abs, M.final, M.last_bad_l, M.final_l
+    saturated, sumsq = M.saturated, M.sumsq
     for k in range(k0, k1):
         l = lengths[k]
-        th = S.th[i]
+        th = th_all[i]
         if sampled:
-            qw, qx, qy, qz = S.quat[i, 0], S.quat[i, 1], S.quat[i, 2], S.quat[i, 3]
-            x, y, z = S.pos[i, 0], S.pos[i, 1], S.pos[i, 2]
+            qw, qx, qy, qz = quat[0], quat[1], quat[2], quat[3]
+            x, y, z = pos[0], pos[1], pos[2]
             alpha, beta, gamma = core.euler_from_quat(qw, qx, qy, qz)
         else:  # RK4 integrates the angles unwrapped; report them on (-pi, pi]
             if dopri and k > 0:  # the row's state: the integrator's, or its dense output
-                _dp_state_at(dy, dy0, dk, S.dp_l[i], S.dp_hl[i], l, sv)
-                th = _unpack(sv, q_i, w_i, z_i, ctrl, c)
-                S.th[i] = th
+                _dp_state_at(dy, dy0, dk, dp_l[i], dp_hl[i], l, sv)
+                th = _unpack(sv, q_i, w, zeta, ctrl, c)
+                th_all[i] = th
             for j in range(3, 6):
                 q_i[j] = core.wrap(q_i[j])
             x, y, z = q_i[0], q_i[1], q_i[2]
@@ -334,10 +353,8 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
             alpha = math.atan2(math.sin(q_i[3]) * cbq, math.cos(q_i[3]) * cbq)
         # Step k's measurement is draw k + 1 of the run's noise stream.
         ymeas = x + noise[i, k + 1 - noise_d0]
-        w = S.w_hat[i]
-        xh, sbh, cbh, sgh, cgh = estimate_trig(est, w[0], w[1], w[2], th, P.sb_max[i],
-                                               P.sg_max[i], ymeas, beta, gamma)  # fmt: skip
-        zeta = S.zeta[i]
+        xh, sbh, cbh, sgh, cgh = estimate_trig(est, w[0], w[1], w[2], th, sb_max, sg_max,
+                                               ymeas, beta, gamma)  # fmt: skip
         if k == 0 and ctrl == CTRL_ADAPTIVE:  # e(0) = 0
             zeta[0], zeta[1], zeta[2] = core.w_map(xh, sbh, cbh, sgh, th)
         if k == 0 and dopri:  # (dopri is the continuous mode's integrator)
@@ -368,10 +385,8 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
         )  # fmt: skip
         # h: the step this row's u drives (none on the last row or a stopping one)
         h = lengths[k + 1] - l if (k < K and finite) else 0.0
-        core.summarise(
-            i, l, x, beta, gamma, th, u, h, P.settle_x_tol[i], P.settle_angle_tol[i],
-            P.u_sat[i], M.max_abs, M.final, M.last_bad_l, M.final_l, M.saturated, M.sumsq,
-        )  # fmt: skip
+        core.summarise(i, l, x, beta, gamma, th, u, h, x_tol, angle_tol, u_sat, max_abs,
+                       final, last_bad_l, final_l, saturated, sumsq)  # fmt: skip
         if not finite:
             non_finite[i] = True
             stop_index[i] = k
@@ -381,30 +396,25 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
             return
         # ---- advance over [l, l + h] with u held -------------------------------
         if sampled:
-            (S.quat[i, 0], S.quat[i, 1], S.quat[i, 2], S.quat[i, 3],
-             S.pos[i, 0], S.pos[i, 1], S.pos[i, 2]) = core.se3_step(
+            quat[0], quat[1], quat[2], quat[3], pos[0], pos[1], pos[2] = core.se3_step(
                 qw, qx, qy, qz, x, y, z, kap, u, h)  # fmt: skip
             if est == EST_HGO:
                 last = use_last and k == K - 1
-                core.hgo_zoh(
-                    w, ymeas, core.phi0(sbh, cbh, cgh, th, u),
-                    P.Ad_last[i] if last else P.Ad[i],
-                    P.by_last[i] if last else P.by[i],
-                    P.bphi_last[i] if last else P.bphi[i],
-                )  # fmt: skip
+                core.hgo_zoh(w, ymeas, core.phi0(sbh, cbh, cgh, th, u), Ad_l if last else Ad,
+                             by_l if last else by, bphi_l if last else bphi)  # fmt: skip
             if ctrl == CTRL_ADAPTIVE:
-                S.th[i] = core.adaptive_step(xh, sbh, cbh, sgh, cgh, th, zeta, u, P.gam[i],
-                                             P.lam[i], P.P[i], P.kmin[i], P.kmax[i], h)  # fmt: skip
+                th_all[i] = core.adaptive_step(xh, sbh, cbh, sgh, cgh, th, zeta, u, gam, lam,
+                                               Pm, kmin, kmax, h)  # fmt: skip
         elif dopri:
             l1 = lengths[k + 1]
-            if S.dp_l[i] < l1 - 1e-12 * max(1.0, l1) and not _dp_advance(
+            if dp_l[i] < l1 - 1e-12 * max(1.0, l1) and not _dp_advance(
                     i, S, kap, est, ctrl, c, l1, lengths[K], sv, ynew, tmp):  # fmt: skip
-                S.dp_n[i] = -1.0  # stalled: the run stops at this (finished) row
+                dp_n[i] = -1.0  # stalled: the run stops at this (finished) row
                 stop_index[i] = k
                 active[i] = False
                 return
         else:
-            S.th[i] = _rk4(q_i, w_i, z_i, S.th[i], kap, est, ctrl, c, h, ks, sv, tmp)
+            th_all[i] = _rk4(q_i, w, zeta, th_all[i], kap, est, ctrl, c, h, ks, sv, tmp)
 
 
 def closed_loop_rates(scenario, state) -> np.ndarray:
@@ -417,10 +427,10 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     b = Batch.from_scenarios([scenario])
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
-    out = np.empty(NX)
+    out = np.empty((1, NX))
     c = _consts(b.params, 0)
-    _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, c, out)
-    return out
+    _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, c, out, 0)
+    return out[0]
 
 
 def _segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
