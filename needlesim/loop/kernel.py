@@ -63,9 +63,15 @@ _C_KAPPA, _C_KHAT, _C_XHAT = (INDEX[k] for k in ("kappa", "kappa_hat", "x_hat"))
 _C_BHAT, _C_GHAT, _C_W, _C_Z1 = (INDEX[k] for k in ("beta_hat", "gamma_hat", "w_hat_1", "zeta_1"))
 
 _jit = njit(cache=True, error_model="numpy")
-#: For the small functions that take a run's arrays inside the step loop: inlined (at
-#: numba's IR level), their array arguments cost no incref/decref pair per call.
+#: Reference counting. numba increfs and decrefs (atomically) every array a function
+#: receives or takes out of a bundle; at ~20 arrays per output row that was ~45 % of
+#: the kernel's time (perf). So the small helpers are inlined at numba's IR level
+#: (``_jit_inline``), and the functions of the step loop are compiled without numba's
+#: runtime (``_jit_borrowed``: numba's ``_nrt=False``), which they need for nothing: they
+#: allocate no array (their caller passes the scratch space) and only borrow views of
+#: arrays their caller holds for the whole call.
 _jit_inline = njit(cache=True, error_model="numpy", inline="always")
+_jit_borrowed = njit(cache=True, error_model="numpy", _nrt=False)
 
 
 # A run's constants as one tuple of floats, built once per run (_consts): passing the
@@ -193,7 +199,7 @@ def _dp_norm(est, ctrl, c, y, ynew, v):
     return math.sqrt(acc / n)
 
 
-@_jit
+@_jit_borrowed
 def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
     """Load run i's state into the integrator, its rates into stage 6 (handed on as the
     next step's stage 0) and pick the first step (Hairer, Norsett & Wanner II.4)."""
@@ -216,7 +222,7 @@ def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
     S.dp_hl[i] = 0.0
 
 
-@_jit
+@_jit_borrowed
 def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
     """Integrate run i with Dormand-Prince 5(4) steps until its integrator reaches l_to
     (never past l_end), each step's local error within rtol / atol (RMS norm over the
@@ -305,20 +311,15 @@ def _dp_state_at(y, y0, kk, l_end, hl, l, out):
         out[j] = y0[j] + hl * t * (kk[0, j] + t * (kk[1, j] + t * (kk[2, j] + t * kk[3, j])))
 
 
-@_jit
+@_jit_borrowed
 def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
-             P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
-    """Run i through control steps k0 .. k1-1 (see :func:`run_segment`).
-
-    Everything the step loop reads is taken out of the bundles before it: each read of
-    a bundle's array inside the loop (``S.th[i]``) costs numba an atomic incref and
-    decref of that array, which was ~45 % of the kernel's time (perf)."""
+             P, S, M, active, stop_index, non_finite, rec_slot, rec, work):  # fmt: skip
+    """Run i through control steps k0 .. k1-1 (see :func:`run_segment`); ``work`` (7, NX)
+    is its scratch space (stages, state, temporaries). Everything the step loop reads is
+    taken out of the bundles before it."""
     if not active[i]:
         return
-    ks = np.empty((4, NX))
-    sv = np.empty(NX)
-    tmp = np.empty(NX)
-    ynew = np.empty(NX)
+    ks, sv, tmp, ynew = work[0:4], work[4], work[5], work[6]
     kap = P.kappa[i]
     c = _consts(P, i)
     sb_max, sg_max = P.sb_max[i], P.sg_max[i]
@@ -441,8 +442,9 @@ def _segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noi
     rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1).
     """
     for i in prange(active.shape[0]):
-        _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise,
-                 noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec)  # fmt: skip
+        work = np.empty((7, NX))
+        _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
+                 P, S, M, active, stop_index, non_finite, rec_slot, rec, work)  # fmt: skip
 
 
 def _twin(fn, name: str):
