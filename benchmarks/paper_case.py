@@ -255,6 +255,9 @@ def stiff(args):
     for label, ov in [
         ("dopri5 rtol 1e-6", {"measurement.rtol": 1e-6, "measurement.atol": 1e-8}),
         ("dopri5 rtol 1e-8 (default)", {}),
+        # the same integration with rows every 1 mm: 4,001 rows (the competitor returns
+        # its own ~3,000 steps); the default 1e-4 m spacing makes 40,001
+        ("dopri5 rtol 1e-8, rows every 1e-3 m", {"measurement.step": 1e-3}),
         ("RK4 step 1e-4 m (warns)", {"measurement.integrator": "rk4"}),
         ("RK4 step 1e-5 m", {"measurement.integrator": "rk4", "measurement.step": 1e-5}),
     ]:
@@ -269,7 +272,8 @@ def stiff(args):
     # Radau at rtol 1e-8 is left out: 26 s, 9e5 evaluations (its finite-difference
     # Jacobian at every step), measured once by hand.
     for method, rtol in [(m, r) for m in ("RK45", "LSODA", "BDF") for r in (1e-6, 1e-8)] + [
-        ("Radau", 1e-6)
+        ("LSODA", 1e-7),
+        ("Radau", 1e-6),
     ]:
         t, sol = best_of(lambda m=method, r=rtol: cp.solve(d, r, method=m),
                          max(1, args.repeat // 2))  # fmt: skip
@@ -278,7 +282,7 @@ def stiff(args):
         print(f"| solve_ivp | {method} rtol {rtol:g} ({sol.nfev} RHS evaluations) | "
               f"{t * 1e3:.1f} | {err:.2e} | {sol.y[9, -1]:.8f} |")  # fmt: skip
     print(f"(reference final kappa_hat {k_ref:.8f})")
-    for label, t, err in ours[:2]:  # the two dopri5 settings
+    for label, t, err in ours[:3]:  # the dopri5 settings
         c = [x for x in theirs if x[2] <= err]
         if c:
             name, tc, ec = min(c, key=lambda v: v[1])

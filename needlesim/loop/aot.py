@@ -81,13 +81,16 @@ def load(directory: Path | None = None):
 
 def matches(value, spec) -> bool:
     """Whether an argument has the numba type the extension was compiled for (its
-    wrapper converts without checking, so the callers check)."""
+    wrapper converts without checking, so the callers check): spec ["a", dtype, ndim]
+    a C-contiguous, aligned, writeable array, ["t", [specs]] a tuple, ["b"] a bool,
+    ["i"] an integer."""
     kind = spec[0]
     if kind == "a":
-        _, dtype, ndim = spec
-        return (isinstance(value, np.ndarray) and value.dtype.str == dtype
-                and value.ndim == ndim and value.flags.c_contiguous
-                and value.flags.aligned and value.flags.writeable)  # fmt: skip
+        if not isinstance(value, np.ndarray) or value.ndim != spec[2]:
+            return False
+        f = value.flags
+        return (f.c_contiguous and f.aligned and f.writeable
+                and value.dtype == _dtype(spec[1]))  # fmt: skip
     if kind == "t":
         return (
             isinstance(value, tuple)
@@ -97,6 +100,16 @@ def matches(value, spec) -> bool:
     if kind == "b":
         return isinstance(value, bool | np.bool_)
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+_dtypes: dict[str, np.dtype] = {}
+
+
+def _dtype(text: str) -> np.dtype:
+    d = _dtypes.get(text)
+    if d is None:
+        d = _dtypes[text] = np.dtype(text)
+    return d
 
 
 def compiled(name: str, jitted, args):
