@@ -105,7 +105,14 @@ def kernel_ns(scens, repeat: int, threads: int = 1, build: str = "default"
     b = Batch.from_scenarios(scens)
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
-    saved, saved_dir = kk.run_segment, aot.BUILD_DIR
+    saved, saved_dir, pick = kk.run_segment, aot.BUILD_DIR, aot.serial_segment
+
+    def spy(args):  # record which build the driver was handed
+        fn = pick(args)
+        CHOSEN[build] = "ahead-of-time build" if fn is not kk.run_segment else "JIT build"
+        return fn
+
+    aot.serial_segment = spy
     if build != "default":
         aot.BUILD_DIR = Path(tempfile.gettempdir()) / "needlesim-no-aot-build"
     if build == "parallel-1":
@@ -117,8 +124,12 @@ def kernel_ns(scens, repeat: int, threads: int = 1, build: str = "default"
         t, _ = best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, threads,
                                           StopFlag(False)), repeat)  # fmt: skip
     finally:
-        kk.run_segment, aot.BUILD_DIR = saved, saved_dir
+        kk.run_segment, aot.BUILD_DIR, aot.serial_segment = saved, saved_dir, pick
     return t, b
+
+
+#: build -> what the driver was handed on the last kernel_ns call
+CHOSEN: dict[str, str] = {}
 
 
 def main(argv=None) -> int:
@@ -151,7 +162,7 @@ def main(argv=None) -> int:
     per_par = t_par / (n * b_rk4.steps) * 1e9
     per_p1 = t_p1 / (n * b_rk4.steps) * 1e9
     per_jit = t_jit / (n * b_rk4.steps) * 1e9
-    built = aot.load()[0] is not None
+    chosen = CHOSEN.get("default", "?")
     per_row = t_dp / (n * b_dp.steps) * 1e9
     per_s = t_s / (n * b_s.steps) * 1e9
     print(f"\nkernel alone, {n} paper_adaptive runs (sampled kappa and start), {length} m, "
@@ -159,9 +170,8 @@ def main(argv=None) -> int:
     print("| mode | per | ns | x op-mix limit |")
     print("| --- | --- | --- | --- |")
     print(
-        f"| continuous RK4 (step 1e-4 m), the default "
-        f"({'ahead-of-time build' if built else 'NO ahead-of-time build: JIT'}) | run and "
-        f"RK4 step | {per_rk4:.0f} | {per_rk4 / limit:.2f} |"
+        f"| continuous RK4 (step 1e-4 m), the default (the driver was handed the {chosen}) "
+        f"| run and RK4 step | {per_rk4:.0f} | {per_rk4 / limit:.2f} |"
     )
     print(
         f"| continuous RK4, numba's JIT build of the same body | run and RK4 step | "

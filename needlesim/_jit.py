@@ -47,10 +47,22 @@ class Lazy:
     def __call__(self, *args, **kwargs):
         return compiled(self)(*args, **kwargs)
 
-    def __getattr__(self, name):  # signatures, py_func's attributes, ...
-        if name.startswith("__"):
+    def __getattr__(self, name):  # a dispatcher's public attributes: signatures, ...
+        if name.startswith("_"):  # not for probes such as IPython's _repr_html_
             raise AttributeError(name)
         return getattr(compiled(self), name)
+
+    def __reduce__(self):  # pickled by name, as numba pickles its dispatchers
+        return _lookup, (self.__module__, self.__qualname__)
+
+
+def _lookup(module: str, qualname: str):
+    import importlib
+
+    obj = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
 
     def __repr__(self) -> str:
         state = "compiled" if self.dispatcher is not None else "numba not loaded"
@@ -62,10 +74,10 @@ def jit(fn=None, **options):
     once numba is loaded, the real dispatcher at once."""
 
     def wrap(f):
-        if _numba is not None:
-            return _numba.njit(**options)(f)
-        lazy = Lazy(f, options)
-        with _lock:
+        with _lock:  # (load() holds the lock while it swaps)
+            if _numba is not None:
+                return _numba.njit(**options)(f)
+            lazy = Lazy(f, options)
             _pending.append(lazy)
         return lazy
 
@@ -95,6 +107,8 @@ def load():
             _swap(numba)
             _pending.clear()
             _numba = numba
+            # a module imported from now on gets the real prange from here
+            globals()["prange"] = numba.prange
     return _numba
 
 

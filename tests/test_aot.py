@@ -5,6 +5,7 @@ Rerun."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -20,8 +21,25 @@ from needlesim.loop import aot, kernel
 def build_dir(tmp_path_factory):
     """A fresh build from the current source (what setup.sh makes), in a tmp folder."""
     d = tmp_path_factory.mktemp("aot")
-    aot.build(d)
+    aot.build(d, cache_dir=tmp_path_factory.mktemp("numba-cache"))
     return d
+
+
+def _segment_args():
+    """The arguments the driver passes run_segment on a short paper run."""
+    got = []
+    pick = aot.serial_segment
+
+    def spy(args):
+        got.append(args)
+        return pick(args)
+
+    aot.serial_segment = spy
+    try:
+        needlesim.simulate(needlesim.load("paper_adaptive").replace(insertion={"length": 0.01}))
+    finally:
+        aot.serial_segment = pick
+    return got[0]
 
 
 def _cases():
@@ -70,23 +88,49 @@ def test_the_ahead_of_time_build_gives_the_jit_builds_bits(build_dir, tmp_path, 
 def test_the_noise_block_is_the_same_ahead_of_time(build_dir, monkeypatch):
     from needlesim import noise
 
+    used = []
+    pick = aot.compiled
+
+    def spy(name, jitted, args):
+        used.append(pick(name, jitted, args))
+        return used[-1]
+
     seeds = np.array([0, 7, 2**40 + 3])
     monkeypatch.setattr(aot, "BUILD_DIR", build_dir)
+    monkeypatch.setattr(aot, "compiled", spy)
     a = noise.standard_normal_compiled(seeds, 5, 300, 2)
+    assert used == [aot.load(build_dir)[0].normal_block]  # the extension's, not the JIT's
     # the numpy form of the same Philox stream: an independent computation
     assert np.array_equal(a, noise.standard_normal(seeds, np.arange(5, 300), 2))
 
 
-def test_a_stale_or_misfit_build_hands_over_to_the_jit(build_dir, tmp_path):
-    stale = tmp_path / "stale"
-    shutil.copytree(build_dir, stale)
-    meta = stale / (aot.MODULE + ".json")
+def _copy_build(build_dir, dest, **meta_changes):
+    shutil.copytree(build_dir, dest)
+    meta = dest / (aot.MODULE + ".json")
     d = json.loads(meta.read_text())
-    d["source_hash"] = "0" * 64  # as after an edit of core.py
+    d.update(meta_changes)
     meta.write_text(json.dumps(d))
-    mod, why = aot.load(stale)
-    assert mod is None and why.startswith("stale")
-    assert aot.compiled("run_segment", kernel.run_segment, ()) is kernel.run_segment
+    return dest
+
+
+def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tmp_path,
+                                                                   monkeypatch):  # fmt: skip
+    args = _segment_args()
+    monkeypatch.setattr(aot, "BUILD_DIR", build_dir)
+    assert aot.serial_segment(args) is aot.load(build_dir)[0].run_segment  # the control
+    cases = {
+        "stale": _copy_build(build_dir, tmp_path / "a", source_hash="0" * 64),  # an edit
+        "built for a CPU": _copy_build(
+            build_dir, tmp_path / "b", cpu_flags=["no_such_instruction_set"]
+        ),  # fmt: skip
+        "unreadable record": _copy_build(build_dir, tmp_path / "c"),
+    }
+    (tmp_path / "c" / (aot.MODULE + ".json")).write_text('{"source_hash": "ab')  # truncated
+    for why, d in cases.items():
+        mod, reason = aot.load(d)
+        assert mod is None and reason.startswith(why), (why, reason)
+        monkeypatch.setattr(aot, "BUILD_DIR", d)
+        assert aot.serial_segment(args) is kernel.run_segment, why
 
     spec = ["a", "<f8", 2]
     ok = np.zeros((3, 4))
@@ -94,11 +138,52 @@ def test_a_stale_or_misfit_build_hands_over_to_the_jit(build_dir, tmp_path):
     assert not aot.matches(np.asfortranarray(ok), spec)  # layout
     assert not aot.matches(ok[:, ::2], spec)  # a strided view
     assert not aot.matches(ok.astype(np.float32), spec)  # dtype
+    assert not aot.matches(ok.astype(">f8"), spec)  # byte order
     ro = ok.copy()
     ro.flags.writeable = False
     assert not aot.matches(ro, spec)
     assert aot.matches(True, ["b"]) and not aot.matches(True, ["i"])
     assert aot.matches(3, ["i"]) and aot.matches(np.int64(3), ["i"])
+
+
+def test_the_build_compiles_the_source_not_numbas_cache(tmp_path):
+    """numba's cache is checked against a function's own file only: a kernel cached
+    before an edit of core.py still holds the old core. The build must not use it."""
+    pkg = tmp_path / "pkg"
+    skip = shutil.ignore_patterns("__pycache__", "_kernel_aot*")
+    shutil.copytree(aot.HERE.parent, pkg / "needlesim", ignore=skip)
+    repo = aot.HERE.parent.parent  # the bundled scenarios and models, as the wheel has them
+    for data in ("scenarios", "models"):
+        shutil.copytree(repo / data, pkg / "needlesim" / data, ignore=skip)
+    env = dict(os.environ, PYTHONPATH=str(pkg))
+    run = (
+        "import sys, numpy as np, needlesim\n"
+        "from needlesim.loop import aot\n"
+        "assert needlesim.__file__.startswith(sys.argv[2]), needlesim.__file__\n"
+        "if sys.argv[1] == 'jit': aot.BUILD_DIR = aot.HERE / 'none'\n"
+        "s = needlesim.load('paper_adaptive').replace(insertion={'length': 0.05})\n"
+        "print(repr(float(np.max(np.abs(needlesim.simulate(s)['u'])))), "
+        "aot.load()[0] is not None)\n"
+    )
+
+    def go(*argv, cache="cache"):
+        e = dict(env, NUMBA_CACHE_DIR=str(tmp_path / cache))
+        p = subprocess.run([sys.executable, *argv], env=e, cwd=tmp_path, capture_output=True,
+                           text=True, timeout=300)  # fmt: skip
+        assert p.returncode == 0, p.stderr[-2000:]
+        return p.stdout.split()
+
+    before, used = go("-c", run, "jit", str(pkg))  # fills this copy's numba cache
+    assert used == "False"
+    core = pkg / "needlesim" / "core.py"
+    law = "    return clip((v + th * th * sb) / (th * den), -u_max, u_max)"
+    assert law in core.read_text()
+    core.write_text(core.read_text().replace(law, law.replace("return", "return 0.5 *")))
+    go("-m", "needlesim.loop.aot")
+    after, used = go("-c", run, "aot", str(pkg))
+    assert used == "True"
+    truth, _ = go("-c", run, "jit", str(pkg), cache="cache2")  # JIT from an empty cache
+    assert after == truth != before  # the edited law (to the bit), not the cached one
 
 
 def test_a_run_loads_neither_numba_nor_mujoco_nor_rerun(tmp_path):
@@ -120,3 +205,25 @@ def test_a_run_loads_neither_numba_nor_mujoco_nor_rerun(tmp_path):
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip().splitlines()[-2:] == ["[]", "[]"]
     assert (tmp_path / "trajectory.csv").exists() and (tmp_path / "summary.json").exists()
+
+
+def test_numba_placeholders_pickle_probe_and_swap_like_dispatchers():
+    """needlesim._jit: before numba loads, a compiled function pickles by name, answers
+    attribute probes (IPython's _repr_*_) without loading numba, and a module imported
+    after numba loaded gets numba's prange, not the placeholder (which numba cannot type)."""
+    code = (
+        "import pickle, sys\n"
+        "import needlesim.core as c\n"
+        "assert type(c.wrap).__name__ == 'Lazy'\n"
+        "assert pickle.loads(pickle.dumps(c.wrap)) is c.wrap\n"
+        "assert getattr(c.wrap, '_repr_html_', None) is None\n"
+        "assert 'numba' not in sys.modules\n"
+        "assert c.wrap(4.0) == 4.0 - 2 * 3.141592653589793\n"  # numba loads here
+        "import numba\n"
+        "from needlesim.loop import kernel\n"  # imported after the load
+        "assert kernel.prange is numba.prange, kernel.prange\n"
+        "assert pickle.loads(pickle.dumps(c.wrap)) is c.wrap\n"
+        "print('ok')\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr[-2000:]

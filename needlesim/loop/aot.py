@@ -6,12 +6,19 @@ load the cache, against a few ms for the paper's whole run. ``setup.sh`` therefo
 also compiles the same function, from the same source, into a CPython extension
 (numba's ``pycc``): ``python -m needlesim.loop.aot`` writes ``_kernel_aot*.so`` and
 ``_kernel_aot.json`` next to this module. The extension needs only numpy at run time.
+The build runs in a fresh process with an empty numba cache: numba's cache is checked
+against a function's own file only, so a cached kernel could still hold an older
+``core.py``.
 
 :func:`serial_segment` hands the driver that build when it is current and the
 arguments have the types it was compiled for; otherwise numba's JIT build of the same
-function (e.g. after an edit of the kernel's source, which changes the source hash
-recorded at the build, or in a wheel installed without ``setup.sh``). Both are compiled
-by numba from one body and give the same bits (tests/test_aot.py).
+function. Current means: the recorded hash of the kernel's source files and of the
+numpy, numba and llvmlite versions matches, and this CPU has every instruction-set
+flag of the machine it was built on (it is compiled for the build machine's CPU, and an
+extension with instructions the CPU lacks would load and then crash). So an edit of
+the kernel's source, an upgrade, a copy on another machine or a wheel installed without
+``setup.sh`` all fall back to the JIT build. Both are compiled by numba from one body
+and give the same bits (tests/test_aot.py).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import hashlib
 import importlib.machinery
 import importlib.util
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -36,13 +44,38 @@ SOURCES = ("../core.py", "../noise.py", "kernel.py", "columns.py", "batch.py", "
 _loaded: dict[Path, tuple] = {}
 
 
+def _dist_version(name: str) -> str:
+    """An installed distribution's version from its dist-info folder's name, without
+    importing it (importlib.metadata takes ~35 ms, more than the run it would guard)."""
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None:
+        return "absent"
+    site = Path(spec.origin).resolve().parent.parent
+    hits = sorted(site.glob(f"{name}-*.dist-info"))
+    return hits[0].name[len(name) + 1 : -len(".dist-info")] if hits else "unknown"
+
+
 def source_hash(root: Path = HERE) -> str:
-    """sha256 over the kernel's source files and the numpy version it is built against."""
+    """sha256 over the kernel's source files and the numpy, numba and llvmlite versions."""
     h = hashlib.sha256(np.__version__.encode())
+    for name in ("numba", "llvmlite"):
+        h.update(f"{name}={_dist_version(name)}".encode())
     for rel in SOURCES:
         h.update(rel.encode())
         h.update((root / rel).read_bytes())
     return h.hexdigest()
+
+
+def cpu_flags() -> list[str]:
+    """This CPU's instruction-set flags (Linux: /proc/cpuinfo; elsewhere none known)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("flags"):
+                    return sorted(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return []
 
 
 def _find(directory: Path) -> Path | None:
@@ -55,28 +88,37 @@ def _find(directory: Path) -> Path | None:
 
 def load(directory: Path | None = None):
     """(extension module, {function: argument specs}) of the current build in
-    ``directory`` (default BUILD_DIR), or (None, why not) when there is none or it is
-    stale."""
+    ``directory`` (default BUILD_DIR), or (None, why not) when there is none, it is
+    stale, it was built for a CPU with instructions this one lacks, or its record is
+    unreadable."""
     directory = BUILD_DIR if directory is None else directory
     if directory in _loaded:
         return _loaded[directory]
+    _loaded[directory] = found = _load(directory)
+    return found
+
+
+def _load(directory: Path):
     so, meta_path = _find(directory), directory / (MODULE + ".json")
     if so is None or not meta_path.exists():
-        found = None, "not built (python -m needlesim.loop.aot)"
-    else:
+        return None, "not built (python -m needlesim.loop.aot)"
+    try:
         meta = json.loads(meta_path.read_text())
-        if meta.get("source_hash") != source_hash():
-            found = None, "stale: the kernel's source changed since it was built"
-        else:
-            try:
-                spec = importlib.util.spec_from_file_location(MODULE, so)
-                mod = importlib.util.module_from_spec(spec)
-                spec.loader.exec_module(mod)
-                found = mod, meta["functions"]
-            except ImportError as exc:  # e.g. built for another CPU
-                found = None, f"does not load here ({exc})"
-    _loaded[directory] = found
-    return found
+        functions, built_flags = meta["functions"], set(meta["cpu_flags"])
+        recorded = meta["source_hash"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return None, f"unreadable record {meta_path.name} ({type(exc).__name__})"
+    if recorded != source_hash():
+        return None, "stale: the kernel's source or numpy/numba changed since it was built"
+    if not built_flags <= set(cpu_flags()):
+        return None, "built for a CPU with instructions this one lacks"
+    try:
+        spec = importlib.util.spec_from_file_location(MODULE, so)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    except ImportError as exc:
+        return None, f"does not load here ({exc})"
+    return mod, functions
 
 
 def matches(value, spec) -> bool:
@@ -125,7 +167,9 @@ def compiled(name: str, jitted, args):
             and all(matches(a, s) for a, s in zip(args, specs, strict=True))
         ):
             return getattr(mod, name)
-    return jitted
+    from .. import _jit
+
+    return _jit.compiled(jitted)  # the dispatcher itself (numba loads here)
 
 
 def serial_segment(args):
@@ -178,13 +222,33 @@ def _segment_types():
     raise RuntimeError("the driver never called run_segment")
 
 
-def build(directory: Path | None = None, target_cpu: str = "host") -> Path:
-    """Compile the kernel's entry points (run_segment, and the noise's normal block)
-    into ``directory``/_kernel_aot*.so with their argument specs in _kernel_aot.json;
-    returns the extension's path.
+def build(directory: Path | None = None, cache_dir: Path | None = None) -> Path:
+    """Compile the kernel's entry points into ``directory`` (default BUILD_DIR) in a fresh
+    process whose numba cache is empty (``cache_dir``, default a temporary folder; see
+    the module's docstring); returns the extension's path."""
+    import subprocess
+    import tempfile
 
-    ``target_cpu="host"``: this machine's instructions, as numba's JIT uses (a copy
-    moved to an older CPU fails to load, and the JIT build takes over)."""
+    directory = Path(BUILD_DIR if directory is None else directory).resolve()
+    with tempfile.TemporaryDirectory(prefix="needlesim-aot-") as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir or tmp))
+        root = str(HERE.parent.parent)  # this needlesim: -m puts the cwd first on sys.path
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
+        p = subprocess.run([sys.executable, "-m", "needlesim.loop.aot", "--out", str(directory),
+                            "--in-process"], env=env, cwd=root, capture_output=True,
+                           text=True)  # fmt: skip
+    if p.returncode != 0:
+        tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["no output"]
+        raise RuntimeError(f"the ahead-of-time build failed: {tail[0]}")
+    _loaded.pop(directory, None)
+    return _find(directory)
+
+
+def _build_here(directory: Path, target_cpu: str = "host") -> Path:
+    """The build itself, in this process (:func:`build` runs it in a fresh one).
+
+    ``target_cpu="host"``: this machine's instructions, as numba's JIT uses; the CPU's
+    flags are recorded, and a CPU without one of them is handed the JIT build."""
     import warnings
 
     import numba
@@ -196,7 +260,6 @@ def build(directory: Path | None = None, target_cpu: str = "host") -> Path:
     from .. import _jit, noise
     from . import kernel
 
-    directory = BUILD_DIR if directory is None else Path(directory)
     _jit.load()
     u64 = numba.types.Array(numba.types.uint64, 1, "C")
     f8_2d = numba.types.Array(numba.types.float64, 2, "C")
@@ -211,9 +274,12 @@ def build(directory: Path | None = None, target_cpu: str = "host") -> Path:
     for name, (fn, argtypes) in exports.items():
         cc.export(name, numba.void(*argtypes))(fn.py_func)
     cc.compile()
-    meta = {"source_hash": source_hash(),
+    meta = {"source_hash": source_hash(), "cpu_flags": cpu_flags(),
             "functions": {n: [_spec(t) for t in a] for n, (_, a) in exports.items()}}  # fmt: skip
-    (directory / (MODULE + ".json")).write_text(json.dumps(meta) + "\n")
+    meta_path = directory / (MODULE + ".json")
+    tmp = meta_path.with_name(meta_path.name + ".tmp")
+    tmp.write_text(json.dumps(meta) + "\n")
+    os.replace(tmp, meta_path)  # whole or absent
     _loaded.pop(directory, None)
     return _find(directory)
 
@@ -225,10 +291,13 @@ def main(argv=None) -> None:
 
     ap = argparse.ArgumentParser(prog="python -m needlesim.loop.aot", description=__doc__)
     ap.add_argument("--out", type=Path, default=HERE, help="directory (default: the package)")
-    out = ap.parse_args(argv).out
+    ap.add_argument("--in-process", action="store_true",
+                    help="build in this process, with its numba cache (for build())")  # fmt: skip
+    args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    path = build(out)
-    print(f"needlesim: ahead-of-time kernel {path} built in {time.perf_counter() - t0:.1f} s")
+    path = _build_here(args.out) if args.in_process else build(args.out)
+    if not args.in_process:
+        print(f"needlesim: ahead-of-time kernel {path} built in {time.perf_counter() - t0:.1f} s")
 
 
 if __name__ == "__main__":  # run as the package's module, so the driver sees the capture
