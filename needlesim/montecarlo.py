@@ -634,9 +634,7 @@ def _sweep_into(spec, out, all_values, pool, client, progress, max_chunks, on_st
         if client is not None:
             done = _run_dask(spec, pending, values_of, land, client, out)
         else:
-            # while it waits for the workers' last chunks, this process loads matplotlib
-            done = _run_local(spec, pending, values_of, land, pool, out,
-                              idle=_load_matplotlib if plots else None)  # fmt: skip
+            done = _run_local(spec, pending, values_of, land, pool, out)
         complete = skipped + done == spec.n_chunks
         res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
         if complete:
@@ -718,24 +716,11 @@ def _warm_up(base: scn.Scenario) -> None:
 IN_FLIGHT_PER_WORKER = 2
 
 
-def _load_matplotlib() -> None:
-    """Import what :func:`plot` needs (~0.3 s), e.g. while idle (best effort: plot()
-    reports any problem itself)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot  # noqa: F401
-    except Exception:  # noqa: BLE001
-        pass
-
-
-def _run_local(spec, pending, values_of, land, pool, out, idle=None) -> int:
+def _run_local(spec, pending, values_of, land, pool, out) -> int:
     """Run the pending chunks in this process and, given a pool, in its workers too:
     one code path for one worker and for several. This process keeps each pool worker
     IN_FLIGHT_PER_WORKER chunks ahead, lands what they finished, and otherwise runs the
-    next chunk itself. Which process runs a chunk changes no number in it. ``idle`` is
-    called once, the first time nothing is left for this process but to wait."""
+    next chunk itself. Which process runs a chunk changes no number in it."""
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -757,9 +742,6 @@ def _run_local(spec, pending, values_of, land, pool, out, idle=None) -> int:
                 land(c, *run_chunk(spec, c, values_of(c)))
                 done += 1
             elif inflight:
-                if idle is not None:
-                    idle, work = None, idle
-                    work()
                 wait(inflight, return_when=FIRST_COMPLETED)
     except BrokenProcessPool as exc:
         raise _lost(out, spec, exc) from None
