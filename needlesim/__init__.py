@@ -21,7 +21,13 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .api import list_scenarios, load, plan, sweep  # noqa: E402
-from .errors import AccuracyWarning, NeedlesimError, ScenarioError  # noqa: E402
+from .errors import (  # noqa: E402
+    AccuracyWarning,
+    NeedlesimError,
+    NeedlesimWarning,
+    ScenarioError,
+    StiffnessWarning,
+)
 from .scenario import Scenario  # noqa: E402
 
 __version__ = "0.2.0"
@@ -53,6 +59,8 @@ def __dir__():
 
 __all__ = [
     "AccuracyWarning",
+    "StiffnessWarning",
+    "NeedlesimWarning",
     "Event",
     "NeedlesimError",
     "Result",

@@ -15,7 +15,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from . import __version__, api  # noqa: E402
 from ._io import make_folder  # noqa: E402
-from .errors import AccuracyWarning, NeedlesimError  # noqa: E402
+from .errors import NeedlesimError, NeedlesimWarning  # noqa: E402
 
 
 def _warn(message: str) -> None:
@@ -415,7 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """needlesim's own warnings as one line each; others as Python shows them."""
-    if issubclass(category, AccuracyWarning):
+    if issubclass(category, NeedlesimWarning):
         _warn(str(message))
     else:
         _default_show(message, category, filename, lineno, file, line)

@@ -25,7 +25,16 @@ class ModelError(NeedlesimError):
     """An MJCF model is missing, malformed, or does not compile."""
 
 
-class AccuracyWarning(UserWarning):
+class NeedlesimWarning(UserWarning):
+    """needlesim's own warnings; the command line prints each as one line."""
+
+
+class AccuracyWarning(NeedlesimWarning):
     """A run's numbers are computed, but a setting makes them inaccurate (e.g. a fixed
-    RK4 step too coarse for the loop's fastest pole). The command line prints it as
-    one line."""
+    RK4 step too coarse for the loop's fastest pole)."""
+
+
+class StiffnessWarning(NeedlesimWarning):
+    """A run's numbers are accurate, but its loop is stiff for the explicit
+    error-controlled integrator (dopri5): stability, not accuracy, bounds its step, so it
+    takes many more steps than its tolerance asks for."""

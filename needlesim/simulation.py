@@ -15,7 +15,7 @@ import numpy as np
 
 from . import controllers, estimators
 from .control import HighGainObserver
-from .errors import AccuracyWarning, NeedlesimError
+from .errors import AccuracyWarning, NeedlesimError, StiffnessWarning
 from .loop.batch import Batch, group, runs_alone
 from .loop.columns import COLUMNS
 from .loop.drivers import Output, RowsCallback, StopFlag, run_kernel, run_steps
@@ -140,21 +140,27 @@ def simulate(
 RK4_HP_MAX = 0.2
 
 
+def _fastest_pole(s) -> tuple[str, float]:
+    """(which, |pole| in 1/m) of a scenario's fastest linear mode: the controller's
+    poles, the high-gain observer's error poles (roots of a / eps), the adaptation's
+    Lambda."""
+    c, o = s["controller"], s["observer"]
+    poles = {"controller.poles": max(abs(p) for p in c["poles"])}
+    if o["type"] == "high_gain":
+        obs = HighGainObserver(np.array([o["a"]], float), np.array([o["eps"]], float))
+        poles["observer (roots of a / eps)"] = float(np.abs(obs.error_poles(0)).max())
+    if c["type"] == "adaptive":
+        poles["controller.lambda_poles"] = max(abs(p) for p in c["lambda_poles"])
+    return max(poles.items(), key=lambda kv: kv[1])
+
+
 def _check_rk4_step(b: Batch) -> None:
     """Warn (AccuracyWarning) where the fixed RK4 step is too coarse for a run's fastest
-    pole: the controller's, the high-gain observer's (roots(a) / eps), the adaptation's
-    Lambda."""
+    pole."""
     import warnings
 
     for s in b.scenarios:
-        c, o = s["controller"], s["observer"]
-        poles = {"controller.poles": max(abs(p) for p in c["poles"])}
-        if s["observer"]["type"] == "high_gain":
-            obs = HighGainObserver(np.array([o["a"]], float), np.array([o["eps"]], float))
-            poles["observer (roots of a / eps)"] = float(np.abs(obs.error_poles(0)).max())
-        if c["type"] == "adaptive":
-            poles["controller.lambda_poles"] = max(abs(p) for p in c["lambda_poles"])
-        what, p = max(poles.items(), key=lambda kv: kv[1])
+        what, p = _fastest_pole(s)
         if b.dl * p > RK4_HP_MAX:
             warnings.warn(
                 f"{s.path}: measurement.step {b.dl:g} m is too coarse for RK4 at the "
@@ -167,10 +173,40 @@ def _check_rk4_step(b: Batch) -> None:
             return
 
 
+#: Dormand-Prince 5(4) is stable for h |lambda| up to ~3.3 on the negative real axis, so
+#: a mode at |pole| (1/m) over an insertion L (m) forces at least L |pole| / 3.3 steps
+#: whatever the tolerance. Above DP_STIFF_STEPS of them (~5 ms a run, several times the
+#: paper case's 394 steps) the loop counts as stiff.
+DP_STABILITY = 3.3
+DP_STIFF_STEPS = 10_000
+
+
+def _check_dopri_stiffness(b: Batch) -> None:
+    """Warn (StiffnessWarning) where a run's fastest pole bounds dopri5's step by
+    stability: the run stays accurate, but slow."""
+    import warnings
+
+    for s in b.scenarios:
+        what, p = _fastest_pole(s)
+        n = s["insertion"]["length"] * p / DP_STABILITY
+        if n > DP_STIFF_STEPS:
+            warnings.warn(
+                f"{s.path}: the loop is stiff for dopri5: its fastest pole, {p:.4g} 1/m "
+                f"({what}), over {s['insertion']['length']:g} m needs at least {n:,.0f} "
+                f"steps (stability, not the tolerance); allowed: measurement.mode = "
+                f"'sampled' (the observer's exact hold, any eps) or a larger observer.eps",
+                StiffnessWarning,
+                stacklevel=4,
+            )
+            return
+
+
 def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) -> list[Result]:
     env = env if env is not None else Homogeneous(b.params.kappa)
     if b.mode == "continuous" and b.integrator == "rk4":
         _check_rk4_step(b)
+    elif b.mode == "continuous":
+        _check_dopri_stiffness(b)
     est, ctrl = estimators.build(b), controllers.build(b, env)
     compiled = _compiled(b, env)
     if engine == "steps" and b.mode == "continuous":

@@ -93,7 +93,26 @@ def test_a_stalled_integration_stops_with_its_rows_and_says_so():
     # reason, instead of crawling on.
     s = needlesim.load("paper_adaptive", {"observer.eps": 1e-6, "insertion.length": 10.0,
                                           "measurement.step": 1e-3})  # fmt: skip
-    r = needlesim.simulate(s)
+    with pytest.warns(needlesim.StiffnessWarning, match=r"1e\+06 1/m.*3,030,\d{3} steps"):
+        r = needlesim.simulate(s)  # told beforehand: 10 m x 1e6 1/m / 3.3
     assert r.summary.stopped_reason == "integration_stalled"
     assert 0 < r.summary.final_l < 10.0 and r.summary.nan_free
     assert np.isfinite(r["x"]).all() and r["l"][-1] == r.summary.final_l
+    # The stability bound the warning uses: DP_MAX_STEPS steps of at most 3.3 / |pole|
+    # each cannot cover more than this (it is a bound, not an estimate: the step
+    # controller stays a little below the stability limit).
+    from needlesim import simulation
+    from needlesim.loop.kernel import DP_MAX_STEPS
+
+    assert r.summary.final_l <= DP_MAX_STEPS * simulation.DP_STABILITY / 1e6
+
+
+def test_a_loop_stiff_for_dopri5_warns_and_the_paper_case_does_not():
+    # eps 1e-4 m over 4 m (the benchmarks' stiff case): >= 4 x 1e4 / 3.3 = 12,121 steps
+    stiff = needlesim.load("paper_adaptive", {"observer.eps": 1e-4, "insertion.length": 4.0})
+    with pytest.warns(needlesim.StiffnessWarning, match=r"observer.*12,121 steps"):
+        needlesim.simulate(stiff.replace(insertion={"length": 4.0}, measurement={"step": 0.01}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", needlesim.NeedlesimWarning)
+        needlesim.simulate(needlesim.load("paper_adaptive"))  # 394 steps: not stiff
+        needlesim.simulate(stiff.replace(measurement={"mode": "sampled"}))  # the exact hold
