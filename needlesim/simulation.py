@@ -187,8 +187,18 @@ def _check_dopri_stiffness(b: Batch) -> None:
     import warnings
 
     for s in b.scenarios:
+        length, c, o = s["insertion"]["length"], s["controller"], s["observer"]
+        # Cauchy's bound on the roots of s^3 + a1 s^2 + a2 s + a3 (1 + max |a_i|), over
+        # eps, and the other poles: when even these bounds give few steps, nothing warns
+        # (and the observer's roots, ~30 us, are not computed).
+        lam = c["lambda_poles"] if c["type"] == "adaptive" else []
+        bound = max([abs(v) for v in c["poles"]] + [abs(v) for v in lam])
+        if o["type"] == "high_gain":
+            bound = max(bound, (1.0 + max(abs(v) for v in o["a"])) / o["eps"])
+        if length * bound / DP_STABILITY <= DP_STIFF_STEPS:
+            continue
         what, p = _fastest_pole(s)
-        n = s["insertion"]["length"] * p / DP_STABILITY
+        n = length * p / DP_STABILITY
         if n > DP_STIFF_STEPS:
             warnings.warn(
                 f"{s.path}: the loop is stiff for dopri5: its fastest pole, {p:.4g} 1/m "
