@@ -55,18 +55,19 @@ class Lazy:
     def __reduce__(self):  # pickled by name, as numba pickles its dispatchers
         return _lookup, (self.__module__, self.__qualname__)
 
+    def __repr__(self) -> str:
+        state = "compiled" if self.dispatcher is not None else "numba not loaded"
+        return f"<needlesim._jit.Lazy {self.__qualname__} ({state})>"
+
 
 def _lookup(module: str, qualname: str):
+    """A module's object by its qualified name (what a pickled placeholder holds)."""
     import importlib
 
     obj = importlib.import_module(module)
     for part in qualname.split("."):
         obj = getattr(obj, part)
     return obj
-
-    def __repr__(self) -> str:
-        state = "compiled" if self.dispatcher is not None else "numba not loaded"
-        return f"<needlesim._jit.Lazy {self.__qualname__} ({state})>"
 
 
 def jit(fn=None, **options):
@@ -114,7 +115,11 @@ def load():
 
 def _swap(numba) -> None:
     for name, mod in list(sys.modules.items()):
-        if mod is None or name == __name__ or not name.startswith("needlesim"):
+        if (
+            mod is None
+            or name == __name__
+            or not (name == "needlesim" or name.startswith("needlesim."))
+        ):
             continue
         g = vars(mod)
         for key, value in list(g.items()):

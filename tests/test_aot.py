@@ -214,7 +214,7 @@ def test_numba_placeholders_pickle_probe_and_swap_like_dispatchers():
     code = (
         "import pickle, sys\n"
         "import needlesim.core as c\n"
-        "assert type(c.wrap).__name__ == 'Lazy'\n"
+        "assert type(c.wrap).__name__ == 'Lazy' and 'numba not loaded' in repr(c.wrap)\n"
         "assert pickle.loads(pickle.dumps(c.wrap)) is c.wrap\n"
         "assert getattr(c.wrap, '_repr_html_', None) is None\n"
         "assert 'numba' not in sys.modules\n"
