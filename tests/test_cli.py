@@ -268,15 +268,16 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
         text=True,
     )
     deadline = time.monotonic() + 120
-    rrd, first = out / "run.rrd", None
-    while time.monotonic() < deadline and p.poll() is None:
-        size = rrd.stat().st_size if rrd.exists() else None
-        if first is None:
-            first = size
-        elif size is not None and size > first:
-            break
+    rrd, sizes = out / "run.rrd", []
+    # Two growths past the first size seen: the second can only be rows after the first
+    # flush, so the loop is running (the first one can come before compiled code is
+    # ready: a cold numba cache or a busy machine took more than 1.5 s there).
+    while time.monotonic() < deadline and p.poll() is None and len(set(sizes)) < 3:
+        if rrd.exists() and (not sizes or rrd.stat().st_size > sizes[-1]):
+            sizes.append(rrd.stat().st_size)
         time.sleep(0.1)
-    time.sleep(1.5)  # rows go out every 0.25 s once the loop runs; let a few pass
+    assert len(set(sizes)) == 3, ("the run streamed no rows within 120 s", sizes)
+    time.sleep(0.5)  # rows go out every 0.25 s once the loop runs; let a few pass
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
