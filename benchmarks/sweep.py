@@ -5,12 +5,13 @@ All in one run, so the ratios hold on a noisy machine:
 1. **1,000 runs of paper_adaptive over needle.kappa ~ U(4, 8)**, whole processes
    (a fresh ``python``, imports included):
    ``python -m needlesim sweep paper_adaptive --vary needle.kappa=uniform(4,8)
-   --runs 1000 [--no-plots]`` against ``python competitor.py runs.json --method LSODA
-   --rtol 1e-8``: one ``solve_ivp`` call per run on the same 1,000 scenarios, with the
-   plain-float right-hand side. LSODA at rtol 1e-8 is the fastest competitor setting
-   at least as accurate as needlesim's default (dopri5, rtol 1e-8) on the paper case
-   (``paper_case.py``); the accuracy of both against DOP853 at rtol 1e-12 is measured
-   here again on a subset of the runs. The same comparison in-process too.
+   --runs 1000 [--no-plots]`` against ``python competitor.py runs.json --method M
+   --rtol R``: one ``solve_ivp`` call per run on the same 1,000 scenarios, with the
+   plain-float right-hand side. (M, R) is matched here: on a subset of the runs, both
+   are measured against DOP853 at rtol 1e-12, and the competitor is the fastest of
+   RK45, DOP853 and LSODA at rtol 1e-5 .. 1e-9 whose largest error on the subset is no
+   larger than needlesim's default (dopri5, rtol 1e-8). The same comparison in-process
+   too.
 2. **10,000 runs, ``--workers 2`` against ``--workers 1``**, whole processes, with and
    without plots.
 3. **Validation per run**: the full validation of a run's scenario against the
@@ -23,7 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -38,10 +39,9 @@ from needlesim import scenario as scn
 from needlesim import simulate
 
 VARY = "needle.kappa=uniform(4,8)"
-#: The fastest competitor setting at least as accurate as needlesim's default on the
-#: paper case (paper_case.py, RK45 / DOP853 / LSODA at rtol 1e-3 .. 1e-10: LSODA rtol 1e-8,
-#: max|dp| 6.6e-8 in 7.9 ms, against needlesim's 7.0e-7; DOP853 rtol 1e-7 took 12.8 ms).
-COMPETITOR = ("LSODA", 1e-8)
+#: The solve_ivp settings tried for the match (paper_case.py tries 1e-3 .. 1e-10; the
+#: match on the paper case lies within these).
+CANDIDATES = [(m, r) for m in ("RK45", "DOP853", "LSODA") for r in (1e-5, 1e-6, 1e-7, 1e-8, 1e-9)]
 
 
 def sweep_argv(runs: int, out: Path, *extra: str) -> list[str]:
@@ -50,7 +50,7 @@ def sweep_argv(runs: int, out: Path, *extra: str) -> list[str]:
 
 
 def fresh(out: Path) -> None:
-    subprocess.run(["rm", "-rf", str(out)], check=True)
+    shutil.rmtree(out, ignore_errors=True)
 
 
 def timed_sweep(runs: int, out: Path, repeat: int, *extra: str) -> float:
@@ -74,41 +74,57 @@ def main(argv=None) -> int:
     scens, _ = mc.build_scenarios(spec, range(args.runs))
     print(f"competitor's rates vs the kernel's: max rel. diff {check_competitor(scens[0]):.1e}")
 
-    # ---- accuracy on a subset: both against DOP853 rtol 1e-12 -----------------------
-    errs_n, errs_c = [], []
-    for s in scens[: args.subset]:
-        d = s.to_dict()
-        ref = cp.solve(d, 1e-12, method="DOP853", dense=True)
+    # ---- matched accuracy on a subset: both against DOP853 rtol 1e-12 ---------------
+    subset = [s.to_dict() for s in scens[: args.subset]]
+    refs = [cp.solve(d, 1e-12, method="DOP853", dense=True) for d in subset]
+    errs_n = []
+    for s, ref in zip(scens[: len(refs)], refs, strict=True):
         r = simulate(s)
         errs_n.append(max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref))
-        sol = cp.solve(d, COMPETITOR[1], method=COMPETITOR[0])
-        errs_c.append(max_dp(sol.t, sol.y[0], sol.y[4], sol.y[5], ref))
+    tried = []  # (method, rtol, s on the subset, largest max|dp|)
+    for method, rtol in CANDIDATES:
+        t, sols = best_of(lambda m=method, r=rtol: [cp.solve(d, r, method=m) for d in subset],
+                          args.repeat)  # fmt: skip
+        err = max(
+            max_dp(x.t, x.y[0], x.y[4], x.y[5], ref) for x, ref in zip(sols, refs, strict=True)
+        )
+        tried.append((method, rtol, t, err))
+    ok = [c for c in tried if c[3] <= max(errs_n)]
+    if not ok:
+        raise SystemExit("no solve_ivp setting tried is as accurate as needlesim: widen CANDIDATES")
+    method, rtol, t_sub, err_c = min(ok, key=lambda c: c[2])
+    competitor = (method, rtol)
     print(f"accuracy on runs 0..{args.subset - 1} (max|dp| against DOP853 rtol 1e-12): "
           f"needlesim dopri5 rtol 1e-8 {max(errs_n):.1e} (median {np.median(errs_n):.1e}); "
-          f"solve_ivp {COMPETITOR[0]} rtol {COMPETITOR[1]:g} {max(errs_c):.1e} "
-          f"(median {np.median(errs_c):.1e})")  # fmt: skip
+          f"the fastest solve_ivp setting at least as accurate: {method} rtol {rtol:g} "
+          f"({err_c:.1e}, {t_sub / len(subset) * 1e3:.1f} ms a run); tried: "
+          + ", ".join(f"{m} {r:g} {e:.1e} {t / len(subset) * 1e3:.1f} ms" for m, r, t, e in tried)
+    )  # fmt: skip
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         js = tmp / "runs.json"
         js.write_text(json.dumps([s.to_dict() for s in scens]))
-        comp_argv = ["competitor.py", str(js), "--method", COMPETITOR[0], "--rtol",
-                     repr(COMPETITOR[1])]  # fmt: skip
+        comp_argv = ["competitor.py", str(js), "--method", competitor[0], "--rtol",
+                     repr(competitor[1])]  # fmt: skip
 
         # ---- in-process: the sweep against the loop of solve_ivp calls ------------
-        def ours():
-            fresh(tmp / "in")
-            return mc.run_sweep(spec, tmp / "in", plots=False)
+        def ours():  # a new folder each time (removing the last one is not timed)
+            ours.k += 1
+            return mc.run_sweep(spec, tmp / f"in{ours.k}", plots=False)
+
+        ours.k = 0
 
         def theirs():
-            return [cp.solve(s.to_dict(), COMPETITOR[1], method=COMPETITOR[0]).y[0, -1]
+            return [cp.solve(s.to_dict(), competitor[1], method=competitor[0]).y[0, -1]
                     for s in scens]  # fmt: skip
 
         t_in, res = best_of(ours, args.repeat)
         t_cin, _ = best_of(theirs, args.repeat)
         assert res.complete
         print(f"\n{args.runs} runs in-process: needlesim run_sweep (no plots) {t_in:.2f} s, "
-              f"{args.runs} solve_ivp calls {t_cin:.2f} s: {t_cin / t_in:.1f}x")  # fmt: skip
+              f"{args.runs} solve_ivp calls ({competitor[0]} rtol {competitor[1]:g}) "
+              f"{t_cin:.2f} s: {t_cin / t_in:.1f}x")  # fmt: skip
 
         # ---- whole processes --------------------------------------------------------
         t_c = whole_process(comp_argv, args.repeat)

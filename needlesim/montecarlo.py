@@ -695,8 +695,9 @@ WARM_UP_LENGTH = 0.005
 
 
 def _warm_up(base: scn.Scenario) -> None:
-    """Import the simulation and load its compiled kernel (numba's cache) with one short
-    run of the sweep's base, so a worker's first chunk pays none of it. Best effort: a
+    """Import the simulation and load its compiled kernel (the ahead-of-time build, or
+    numba's cache) with one short run of the sweep's base, so a worker's first chunk
+    pays none of it. Best effort: a
     base that cannot be shortened only imports; a scene or planar base (the per-step
     driver, no kernel to load; a render or a plan would only delay the chunks) imports
     the scene modules."""
@@ -922,6 +923,14 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """A sweep plot to ``path`` (laid out, 90 dpi), then closed."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Path]:
     """Histograms of settle length, kappa_hat error, final |x|; settle length vs each key."""
     import matplotlib
@@ -950,11 +959,7 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
         ax.set_xlabel(label)
         ax.set_ylabel("runs")
         ax.set_title(f"{key}: {x.size} of {table['run'].size} runs finite")
-        fig.tight_layout()
-        p = folder / f"hist_{key}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(plt, fig, folder / f"hist_{key}.png"))
     if "kappa" in table and "final_kappa_hat" in table:  # the estimate against the truth
         k, kh = np.asarray(table["kappa"], float), np.asarray(table["final_kappa_hat"], float)
         fig, ax = plt.subplots(figsize=(5, 3.8))
@@ -964,11 +969,7 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
         ax.set_xlabel(r"true $\kappa$ (1/m)")
         ax.set_ylabel(r"final $\hat\kappa$ (1/m)")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = folder / "kappa_hat_vs_kappa.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(plt, fig, folder / "kappa_hat_vs_kappa.png"))
     settle = np.asarray(table["settle_length"], float)
     for v in spec.varies:
         col = table[v.key]
@@ -990,11 +991,7 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
         unit = scn.field_spec(v.field).unit  # (v.key may carry an index: poles[1])
         ax.set_xlabel(f"{v.key} ({unit})" if unit else v.key)
         ax.set_ylabel("settle length (m)")
-        fig.tight_layout()
-        p = folder / f"settle_vs_{_safe(v.key)}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(plt, fig, folder / f"settle_vs_{_safe(v.key)}.png"))
     return paths
 
 

@@ -140,15 +140,21 @@ def simulate(
 RK4_HP_MAX = 0.2
 
 
-def _fastest_pole(s) -> tuple[str, float]:
+def _fastest_pole(s, bound: bool = False) -> tuple[str, float]:
     """(which, |pole| in 1/m) of a scenario's fastest linear mode: the controller's
     poles, the high-gain observer's error poles (roots of a / eps), the adaptation's
-    Lambda."""
+    Lambda. ``bound``: for the observer, Cauchy's bound on the roots of
+    s^3 + a1 s^2 + a2 s + a3, (1 + max |a_i|) / eps, instead of the roots themselves
+    (~2 us against ~30 us: enough to tell that no check can fire)."""
     c, o = s["controller"], s["observer"]
     poles = {"controller.poles": max(abs(p) for p in c["poles"])}
     if o["type"] == "high_gain":
-        obs = HighGainObserver(np.array([o["a"]], float), np.array([o["eps"]], float))
-        poles["observer (roots of a / eps)"] = float(np.abs(obs.error_poles(0)).max())
+        what = "observer (roots of a / eps)"
+        if bound:
+            poles[what] = (1.0 + max(abs(v) for v in o["a"])) / o["eps"]
+        else:
+            obs = HighGainObserver(np.array([o["a"]], float), np.array([o["eps"]], float))
+            poles[what] = float(np.abs(obs.error_poles(0)).max())
     if c["type"] == "adaptive":
         poles["controller.lambda_poles"] = max(abs(p) for p in c["lambda_poles"])
     return max(poles.items(), key=lambda kv: kv[1])
@@ -160,6 +166,8 @@ def _check_rk4_step(b: Batch) -> None:
     import warnings
 
     for s in b.scenarios:
+        if b.dl * _fastest_pole(s, bound=True)[1] <= RK4_HP_MAX:
+            continue
         what, p = _fastest_pole(s)
         if b.dl * p > RK4_HP_MAX:
             warnings.warn(
@@ -187,22 +195,15 @@ def _check_dopri_stiffness(b: Batch) -> None:
     import warnings
 
     for s in b.scenarios:
-        length, c, o = s["insertion"]["length"], s["controller"], s["observer"]
-        # Cauchy's bound on the roots of s^3 + a1 s^2 + a2 s + a3 (1 + max |a_i|), over
-        # eps, and the other poles: when even these bounds give few steps, nothing warns
-        # (and the observer's roots, ~30 us, are not computed).
-        lam = c["lambda_poles"] if c["type"] == "adaptive" else []
-        bound = max([abs(v) for v in c["poles"]] + [abs(v) for v in lam])
-        if o["type"] == "high_gain":
-            bound = max(bound, (1.0 + max(abs(v) for v in o["a"])) / o["eps"])
-        if length * bound / DP_STABILITY <= DP_STIFF_STEPS:
+        length = s["insertion"]["length"]
+        if length * _fastest_pole(s, bound=True)[1] / DP_STABILITY <= DP_STIFF_STEPS:
             continue
         what, p = _fastest_pole(s)
         n = length * p / DP_STABILITY
         if n > DP_STIFF_STEPS:
             warnings.warn(
                 f"{s.path}: the loop is stiff for dopri5: its fastest pole, {p:.4g} 1/m "
-                f"({what}), over {s['insertion']['length']:g} m needs at least {n:,.0f} "
+                f"({what}), over {length:g} m needs at least {n:,.0f} "
                 f"steps (stability, not the tolerance); allowed: measurement.mode = "
                 f"'sampled' (the observer's exact hold, any eps) or a larger observer.eps",
                 StiffnessWarning,

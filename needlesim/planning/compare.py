@@ -218,27 +218,32 @@ def _pictures(out: Path, scens, planners, runs, vary_of) -> dict[str, Path]:
     for s in scens:
         rrd = out / "recordings" / f"{_name(s)}.rrd"
         prefixes = [f"runs/{p}" for p in planners]
-        sinks = argparse.Namespace(save=str(rrd), headless=True)
-        bp = make_blueprint(prefixes, with_clearance=True)
-        stream, _, _ = open_stream(sinks, None, blueprint=bp)
+        runs0 = []  # run 0 of each planner
+        for planner in planners:
+            spec = mc.SweepSpec.build(s, [f"planning.planner={planner}"], vary_of(s), runs)
+            runs0.append(mc.build_scenarios(spec, [0])[0][0])
+        env = environment_for(runs0[0], 1)  # the scene the planners share, drawn once
+        try:  # the 3D view frames its tissue and target from the start
+            frame = scene_bounds(env.scene.model, env.scene.data)
+            bp = make_blueprint(prefixes, with_clearance=True, frame=frame)
+            sinks = argparse.Namespace(save=str(rrd), headless=True)
+            stream, _, _ = open_stream(sinks, None, blueprint=bp)
+        except BaseException:
+            env.close()
+            raise
         stream.send_recording_name(f"needlesim compare: {_name(s)}")
         planned, executed = [], []
         try:
-            for j, planner in enumerate(planners):
-                spec = mc.SweepSpec.build(s, [f"planning.planner={planner}"], vary_of(s), runs)
-                (s0,), _ = mc.build_scenarios(spec, [0])
+            try:
+                recording.Recorder(stream).log_scene(env.scene.model, env.scene.data)
+            finally:
+                env.close()
+            for j, (planner, s0) in enumerate(zip(planners, runs0, strict=True)):
                 r = simulate(s0)
                 planned.append((f"{planner}: plan", r.plans[0][1].path))
                 executed.append((f"{planner}: executed", np.column_stack([r["y"], r["z"]])))
                 sub = recording.Recorder(stream, prefix=prefixes[j], color=colors[j % 4],
                                          name=planner)  # fmt: skip
-                if j == 0:
-                    env = environment_for(s0, 1)
-                    recording.Recorder(stream).log_scene(env.scene.model, env.scene.data)
-                    frame = scene_bounds(env.scene.model, env.scene.data)
-                    stream.send_blueprint(make_blueprint(prefixes, with_clearance=True,
-                                                         frame=frame))  # fmt: skip
-                    env.close()
                 sub.log_result(r.columns, events=[(e.step, e.l, e.event) for e in
                                                   r.summary.events])  # fmt: skip
                 for k, (l, p) in enumerate(r.plans):
