@@ -38,6 +38,7 @@ Finally |u| <= u_max, the spin-rate limit over the insertion speed (rad/m).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -56,11 +57,17 @@ def gains_from_poles(poles) -> np.ndarray:
     ``poles`` are in 1/m (the closed loop evolves in insertion length). Complex
     poles must come in conjugate pairs.
     """
+    return np.array(_gains(tuple(poles)), dtype=float)
+
+
+@functools.lru_cache(maxsize=1024)
+def _gains(poles: tuple) -> tuple[float, float, float]:
+    """(k1, k2, k3) of a tuple of poles (cached: every run of a sweep has the same few)."""
     c = np.real_if_close(np.poly(np.asarray(poles)))
     if np.iscomplexobj(c):
         raise ValueError("complex poles must come in conjugate pairs")
     # np.poly gives [1, k3, k2, k1].
-    return np.array([c[3], c[2], c[1]], dtype=float)
+    return float(c[3]), float(c[2]), float(c[1])
 
 
 def companion(gains) -> np.ndarray:
@@ -75,11 +82,21 @@ def lyapunov_P(Lambda: np.ndarray, Q: np.ndarray) -> np.ndarray:
     so a run need not import scipy.linalg)."""
     if not (np.count_nonzero(Lambda - np.diag(np.diag(Lambda))) or np.count_nonzero(
             Q - np.diag(np.diag(Q)))):  # fmt: skip
-        return np.diag(np.diag(Q) / (-2.0 * np.diag(Lambda)))
+        return lyapunov_P_diagonal(np.diag(Lambda)[None], np.diag(Q)[None])[0]
     import scipy.linalg
 
     P = scipy.linalg.solve_continuous_lyapunov(Lambda.T, -Q)
     return 0.5 * (P + P.T)
+
+
+def lyapunov_P_diagonal(lam: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) P of :func:`lyapunov_P` for N diagonal Lambda and Q given by their
+    diagonals lam, q (N, 3): P = diag(q / (-2 lam))."""
+    lam, q = np.asarray(lam, float), np.asarray(q, float)
+    P = np.zeros(lam.shape + lam.shape[-1:])
+    j = np.arange(lam.shape[-1])
+    P[..., j, j] = q / (-2.0 * lam)
+    return P
 
 
 @dataclass(frozen=True)
@@ -126,18 +143,11 @@ class AdaptiveParams:
     @classmethod
     def build(cls, gamma, lam, q, kappa_min, kappa_max) -> AdaptiveParams:
         lam, q = np.atleast_2d(lam).astype(float), np.atleast_2d(q).astype(float)
-        cache: dict[bytes, np.ndarray] = {}
-        P = np.empty((lam.shape[0], 3, 3))
-        for i in range(lam.shape[0]):  # one Lyapunov solve per distinct (Lambda, Q)
-            key = lam[i].tobytes() + q[i].tobytes()
-            if key not in cache:
-                cache[key] = lyapunov_P(np.diag(lam[i]), np.diag(q[i]))
-            P[i] = cache[key]
         return cls(
             np.asarray(gamma, float),
             lam,
             q,
-            P,
+            lyapunov_P_diagonal(lam, q),  # Lambda and Q are diagonal: in closed form
             np.asarray(kappa_min, float),
             np.asarray(kappa_max, float),
         )

@@ -44,7 +44,10 @@ def clip(v, lo, hi):
 
 @_jit
 def wrap(a):
-    """An angle on (-pi, pi]."""
+    """An angle on (-pi, pi]: itself if it is there already (exactly: the fmod form alone
+    rounds pi - a, which moves a small angle by up to ulp(pi) ~ 4e-16)."""
+    if -math.pi < a <= math.pi:
+        return a
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 

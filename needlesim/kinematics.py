@@ -139,11 +139,18 @@ def quat_from_euler(alpha, beta, gamma) -> np.ndarray:
     alpha, beta, gamma = np.broadcast_arrays(
         *(np.atleast_1d(np.asarray(v, float)) for v in (alpha, beta, gamma))
     )
-    zero = np.zeros_like(alpha)
-    qx = np.column_stack([np.cos(alpha / 2), np.sin(alpha / 2), zero, zero])
-    qy = np.column_stack([np.cos(beta / 2), zero, np.sin(beta / 2), zero])
-    qz = np.column_stack([np.cos(gamma / 2), zero, zero, np.sin(gamma / 2)])
-    return quat_multiply(quat_multiply(qx, qy), qz)
+    # The product qx * qy * qz of the three axis rotations with its zero terms left out
+    # (the same sums in the same order as quat_multiply, so the same numbers).
+    ca, sa = np.cos(alpha / 2), np.sin(alpha / 2)
+    cb, sb = np.cos(beta / 2), np.sin(beta / 2)
+    cg, sg = np.cos(gamma / 2), np.sin(gamma / 2)
+    w, x, y, z = ca * cb, sa * cb, ca * sb, sa * sb  # qx * qy
+    out = np.empty((alpha.shape[0], 4))
+    out[:, 0] = w * cg - z * sg
+    out[:, 1] = x * cg + y * sg
+    out[:, 2] = y * cg - x * sg
+    out[:, 3] = w * sg + z * cg
+    return out
 
 
 def euler_from_quat(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

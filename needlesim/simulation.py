@@ -218,7 +218,6 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
         _check_rk4_step(b)
     elif b.mode == "continuous":
         _check_dopri_stiffness(b)
-    est, ctrl = estimators.build(b), controllers.build(b, env)
     compiled = _compiled(b, env)
     if engine == "steps" and b.mode == "continuous":
         raise ValueError("the per-step driver runs the sampled mode; the kernel the continuous")
@@ -232,10 +231,13 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
     if engine == "kernel" and not compiled:
         raise ValueError("the kernel covers homogeneous tissue without EKF or latency")
     if engine == "auto" and compiled or engine == "kernel" or b.mode == "continuous":
-        o = run_kernel(b, est.kernel_code, ctrl.kernel_code, rec_idx, on_rows, chunk, threads,
-                       stop)  # fmt: skip
+        # (the kernel needs only the parts' codes: their Python objects are not built)
+        est_code = estimators.REGISTRY[b.observer].kernel_code
+        ctrl_code = controllers.REGISTRY[b.controller].kernel_code
+        o = run_kernel(b, est_code, ctrl_code, rec_idx, on_rows, chunk, threads, stop)
         o.env_summary = env.summary()
     else:
+        est, ctrl = estimators.build(b), controllers.build(b, env)
         o = run_steps(b, env, est, ctrl, rec_idx, on_rows, chunk, stop)
     return _results(b, o, env)
 
@@ -244,29 +246,33 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
     settle = b.settle_length(o.stats)
     M = o.stats
     nan_free = ~o.non_finite & np.isfinite(M.final[:, :3]).all(1)
+    nan = np.full(b.n, np.nan)
+    target_error = o.env_summary.get("target_error", nan)
+    min_clearance = o.env_summary.get("min_clearance", nan)
+    rms = np.sqrt(M.sumsq[:, :3] / np.maximum(M.sumsq[:, 3:], 1.0))
     results = []
     for i, s in enumerate(b.scenarios):
         summary = Summary(
             settle_length=float(settle[i]),
             max_abs=tuple(float(v) for v in M.max_abs[i]),
             final_abs=tuple(float(abs(v)) for v in M.final[i, :3]),
-            rms=tuple(float(v) for v in np.sqrt(M.sumsq[i, :3] / max(M.sumsq[i, 3], 1.0))),
+            rms=tuple(float(v) for v in rms[i]),
             final_kappa_hat=float(M.final[i, 3]),
             final_kappa_hat_std=float(o.kappa_std[i]),
             saturated_length=float(M.saturated[i]),
             nan_free=bool(nan_free[i]),
             stopped_reason=o.reasons[i],
             final_l=float(M.final_l[i]),
-            target_error=float(o.env_summary.get("target_error", np.full(b.n, np.nan))[i]),
-            min_clearance=float(o.env_summary.get("min_clearance", np.full(b.n, np.nan))[i]),
+            target_error=float(target_error[i]),
+            min_clearance=float(min_clearance[i]),
             events=tuple(Event(k, l, t) for k, l, t in o.events[i]),
         )
         cols = None
-        if o.slot[i] >= 0:
+        if o.slot[i] >= 0:  # views of the driver's rows, which it hands over (no copy)
             end = int(o.stop_index[i]) + 1
             j = o.slot[i]
-            cols = {nm: o.rec[c, j, :end].copy() for c, nm in enumerate(COLUMNS)}
-            cols.update({nm: v[j, :end].copy() for nm, v in o.extra.items()})
+            cols = {nm: o.rec[c, j, :end] for c, nm in enumerate(COLUMNS)}
+            cols.update({nm: v[j, :end] for nm, v in o.extra.items()})
         path = env.path if (i == 0 and getattr(env, "path", None) is not None) else None
         results.append(Result(s, summary, cols, list(env.frames) if i == 0 else [], path,
                               plans=o.report.get("plans", []),

@@ -121,24 +121,31 @@ def _load(directory: Path):
     return mod, functions
 
 
+#: numpy's flag bits C_CONTIGUOUS | ALIGNED | WRITEABLE (``ndarray.flags.num``).
+_ARRAY_FLAGS = 0x1 | 0x100 | 0x400
+
+
 def matches(value, spec) -> bool:
     """Whether an argument has the numba type the extension was compiled for (its
     wrapper converts without checking, so the callers check): spec ["a", dtype, ndim]
     a C-contiguous, aligned, writeable array, ["t", [specs]] a tuple, ["b"] a bool,
-    ["i"] an integer."""
+    ["i"] an integer. (~0.3 us an array: it runs on every argument of every run.)"""
     kind = spec[0]
     if kind == "a":
-        if not isinstance(value, np.ndarray) or value.ndim != spec[2]:
-            return False
-        f = value.flags
-        return (f.c_contiguous and f.aligned and f.writeable
-                and value.dtype == _dtype(spec[1]))  # fmt: skip
-    if kind == "t":
         return (
-            isinstance(value, tuple)
-            and len(value) == len(spec[1])
-            and all(matches(v, s) for v, s in zip(value, spec[1], strict=True))
+            isinstance(value, np.ndarray)
+            and value.ndim == spec[2]
+            and value.flags.num & _ARRAY_FLAGS == _ARRAY_FLAGS
+            and value.dtype == _dtype(spec[1])
         )
+    if kind == "t":
+        subs = spec[1]
+        if not isinstance(value, tuple) or len(value) != len(subs):
+            return False
+        for v, s in zip(value, subs):  # noqa: B905 (lengths checked)
+            if not matches(v, s):
+                return False
+        return True
     if kind == "b":
         return isinstance(value, bool | np.bool_)
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
@@ -161,11 +168,7 @@ def compiled(name: str, jitted, args):
     mod, functions = load()
     if mod is not None:
         specs = functions.get(name)
-        if (
-            specs is not None
-            and len(args) == len(specs)
-            and all(matches(a, s) for a, s in zip(args, specs, strict=True))
-        ):
+        if specs is not None and matches(tuple(args), ["t", specs]):
             return getattr(mod, name)
     from .. import _jit
 

@@ -12,6 +12,7 @@ step advances) and :class:`Stats` (the streaming summary).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import namedtuple
 from collections.abc import Sequence
@@ -151,9 +152,10 @@ class Batch:
         """Number of control steps; the last one may be shorter so the run ends at length."""
         return max(1, math.ceil(self.length / self.dl - 1e-9))
 
-    @property
+    @functools.cached_property
     def lengths(self) -> np.ndarray:
-        """Insertion length at each row 0..K; the last step may be shorter."""
+        """Insertion length at each row 0..K; the last step may be shorter. (Computed
+        once: a batch's dl and length do not change.)"""
         return np.minimum(np.arange(self.steps + 1) * self.dl, self.length)
 
     @property
@@ -186,9 +188,8 @@ class Batch:
             return _column(scenarios, dotted)
 
         dl = control_step(s0)
-        q0 = np.column_stack(
-            [col(f"initial.{k}") for k in ("x", "y", "z", "alpha", "beta", "gamma")]
-        )
+        q0 = np.array([[s["initial"][k] for k in ("x", "y", "z", "alpha", "beta", "gamma")]
+                       for s in scenarios], dtype=float)  # fmt: skip
         beta_max, gamma_max, u_max = (
             col(f"controller.{k}") for k in ("beta_max", "gamma_max", "u_max")
         )
@@ -251,8 +252,11 @@ class Batch:
     def initial_state(self) -> State:
         from ..kinematics import pose_from_coordinates
 
-        quat, pos = pose_from_coordinates(self.q0)
         n = self.n
+        if self.mode == "sampled":
+            quat, pos = pose_from_coordinates(self.q0)
+        else:  # the continuous mode integrates q; it never reads the pose (NaN shows it)
+            quat, pos = np.full((n, 4), np.nan), np.full((n, 3), np.nan)
         return State(
             quat=np.ascontiguousarray(quat),
             pos=np.ascontiguousarray(pos),

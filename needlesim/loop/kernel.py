@@ -62,6 +62,8 @@ _C_ALPHA, _C_BETA, _C_GAMMA, _C_U = (INDEX[k] for k in ("alpha", "beta", "gamma"
 _C_KAPPA, _C_KHAT, _C_XHAT = (INDEX[k] for k in ("kappa", "kappa_hat", "x_hat"))
 _C_BHAT, _C_GHAT, _C_W, _C_Z1 = (INDEX[k] for k in ("beta_hat", "gamma_hat", "w_hat_1", "zeta_1"))
 
+_HALF_PI = math.pi / 2  # cos(b) > 0 exactly where |b| <= _HALF_PI, for doubles b
+
 _jit = njit(cache=True, error_model="numpy")
 #: Reference counting. numba increfs and decrefs (atomically) every array a function
 #: receives or takes out of a bundle; at ~20 arrays per output row that was ~45 % of
@@ -350,8 +352,13 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
                 q_i[j] = core.wrap(q_i[j])
             x, y, z = q_i[0], q_i[1], q_i[2]
             beta, gamma = q_i[4], q_i[5]
-            cbq = math.cos(beta)
-            alpha = math.atan2(math.sin(q_i[3]) * cbq, math.cos(q_i[3]) * cbq)
+            # alpha as the sampled mode reads it off R, atan2(sin a cos b, cos a cos b):
+            # the wrapped alpha itself while cos b > 0 (|b| <= pi/2 in doubles), which
+            # saves an atan2 and a sincos per row
+            alpha = q_i[3]
+            if not abs(beta) <= _HALF_PI:
+                cbq = math.cos(beta)
+                alpha = math.atan2(math.sin(alpha) * cbq, math.cos(alpha) * cbq)
         # Step k's measurement is draw k + 1 of the run's noise stream.
         ymeas = x + noise[i, k + 1 - noise_d0]
         xh, sbh, cbh, sgh, cgh = estimate_trig(est, w[0], w[1], w[2], th, sb_max, sg_max,
