@@ -134,6 +134,23 @@ def euler_rates(a, b, g, kappa, u):
     )
 
 
+@_jit
+def euler_rates_jacobian(a, b, g, kappa):
+    """The partial derivatives of :func:`euler_rates` by (alpha, beta, gamma): a tuple of
+    the 6 rates' rows (d/dalpha, d/dbeta, d/dgamma); u enters gamma' additively."""
+    sa, ca = math.sin(a), math.cos(a)
+    sb, cb = math.sin(b), math.cos(b)
+    sg, cg = math.sin(g), math.cos(g)
+    return (
+        (0.0, cb, 0.0),
+        (-cb * ca, sb * sa, 0.0),
+        (-sa * cb, -ca * sb, 0.0),
+        (0.0, kappa * cg * sb / (cb * cb), -kappa * sg / cb),
+        (0.0, 0.0, kappa * cg),
+        (0.0, -kappa * cg / (cb * cb), kappa * sg * sb / cb),
+    )
+
+
 # ------------------------------------------------------------- maps and the law
 
 

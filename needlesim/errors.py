@@ -37,4 +37,5 @@ class AccuracyWarning(NeedlesimWarning):
 class StiffnessWarning(NeedlesimWarning):
     """A run's numbers are accurate, but its loop is stiff for the explicit
     error-controlled integrator (dopri5): stability, not accuracy, bounds its step, so it
-    takes many more steps than its tolerance asks for."""
+    takes many more steps than its tolerance asks for (measurement.integrator 'rodas4'
+    does not)."""

@@ -381,22 +381,26 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "integrator": _c(
             "dopri5",
             "Integrator of the continuous mode: 'dopri5' (Dormand-Prince 5(4) with step-size "
-            "control to rtol / atol and dense output onto the rows) or 'rk4' (classical "
-            "RK4 at the fixed step measurement.step, as the paper's figures; warns where "
-            "the step is too coarse for the loop's fastest pole).",
+            "control to rtol / atol and dense output onto the rows), 'rodas4' (Hairer and "
+            "Wanner's L-stable Rosenbrock method of order 4, error-controlled the same way: "
+            "for a stiff loop, e.g. a high-gain observer with a small eps, where dopri5 "
+            "warns) or 'rk4' (classical RK4 at the fixed step measurement.step, as the "
+            "paper's figures; warns where the step is too coarse for the loop's fastest "
+            "pole).",
             "dopri5",
+            "rodas4",
             "rk4",
         ),
         "rtol": _f(
             1e-8,
-            "dopri5: relative tolerance of each step's local error.",
+            "dopri5 and rodas4: relative tolerance of each step's local error.",
             lo=1e-13,
             hi=1e-2,
             why="1e-13: rounding; 1e-2: a looser integration is not worth its rows",
         ),
         "atol": _f(
             1e-10,
-            "dopri5: absolute tolerance of each step's local error, in each state "
+            "dopri5 and rodas4: absolute tolerance of each step's local error, in each state "
             "component's unit (m, rad, 1/m, ...).",
             lo=1e-16,
             hi=1e-3,

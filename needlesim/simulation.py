@@ -173,8 +173,8 @@ def _check_rk4_step(b: Batch) -> None:
             warnings.warn(
                 f"{s.path}: measurement.step {b.dl:g} m is too coarse for RK4 at the "
                 f"fastest pole, {p:.4g} 1/m ({what}): h |pole| = {b.dl * p:.3g} > "
-                f"{RK4_HP_MAX}; allowed: measurement.integrator = 'dopri5' (error-controlled)"
-                f" or measurement.step <= {RK4_HP_MAX / p:.2g} m",
+                f"{RK4_HP_MAX}; allowed: measurement.integrator = 'dopri5' or 'rodas4' "
+                f"(error-controlled) or measurement.step <= {RK4_HP_MAX / p:.2g} m",
                 AccuracyWarning,
                 stacklevel=4,
             )
@@ -204,8 +204,9 @@ def _check_dopri_stiffness(b: Batch) -> None:
             warnings.warn(
                 f"{s.path}: the loop is stiff for dopri5: its fastest pole, {p:.4g} 1/m "
                 f"({what}), over {length:g} m needs at least {n:,.0f} "
-                f"steps (stability, not the tolerance); allowed: measurement.mode = "
-                f"'sampled' (the observer's exact hold, any eps) or a larger observer.eps",
+                f"steps (stability, not the tolerance); allowed: measurement.integrator = "
+                f"'rodas4' (implicit: its step is not bounded by the pole), measurement.mode "
+                f"= 'sampled' (the observer's exact hold, any eps) or a larger observer.eps",
                 StiffnessWarning,
                 stacklevel=4,
             )
@@ -216,7 +217,7 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
     env = env if env is not None else Homogeneous(b.params.kappa)
     if b.mode == "continuous" and b.integrator == "rk4":
         _check_rk4_step(b)
-    elif b.mode == "continuous":
+    elif b.mode == "continuous" and b.integrator == "dopri5":
         _check_dopri_stiffness(b)
     compiled = _compiled(b, env)
     if engine == "steps" and b.mode == "continuous":

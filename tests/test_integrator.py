@@ -1,5 +1,6 @@
-"""The continuous mode's error-controlled integrator (Dormand-Prince 5(4), dense
-output onto the rows) against closed-form answers, and the fixed-step RK4's warning."""
+"""The continuous mode's error-controlled integrators (Dormand-Prince 5(4) and Rodas4,
+dense output onto the rows) against closed-form answers and each other, and the
+fixed-step RK4's and the stiffness warnings."""
 
 from __future__ import annotations
 
@@ -63,6 +64,62 @@ def test_dopri5_meets_its_tolerance_against_the_closed_form():
     assert loose > 100 * tight
 
 
+def test_rodas4_meets_its_tolerance_against_the_closed_form():
+    # The same closed form and the same bound as dopri5's (the tolerance is per step,
+    # whichever method takes it), and again the tolerance sets the error.
+    rodas = {"measurement.integrator": "rodas4"}
+    err = _error(**rodas)
+    assert err < 10 * (1e-8 * 0.6 + 1e-10)
+    loose = _error(**rodas, **{"measurement.rtol": 1e-5, "measurement.atol": 1e-7})
+    tight = _error(**rodas, **{"measurement.rtol": 1e-11, "measurement.atol": 1e-13})
+    assert tight < err < loose
+    assert loose > 100 * tight
+
+
+def test_rodas4_on_a_stiff_closed_form():
+    # Poles at -1e4 .. -3e4 1/m: an explicit method's step is held to ~1e-4 m by
+    # stability (dopri5 would warn), an L-stable one's is not. Rodas4 still meets the
+    # tolerance against the closed form: the initial transient is resolved, the decayed
+    # tail (|w| < 1e-100 past a few mm) costs nothing. Small initial values keep the law
+    # linear (|u| ~ 1 rad/m, far from u_max and the angle clamps).
+    global POLES
+    old, POLES = POLES, [-1e4, -2e4, -3e4]
+    try:
+        over = {"controller.poles": POLES, "initial.x": 1e-13, "initial.beta": 1e-9,
+                "initial.gamma": 1e-8, "measurement.integrator": "rodas4"}  # fmt: skip
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", needlesim.NeedlesimWarning)  # (no stiffness one)
+            err = _error(**over)
+        # the scale of w: |w3| ~ 6e-8 at the start, so 1e-8 relative plus atol 1e-10,
+        # times 10 for the accumulation (as above)
+        assert err < 10 * (1e-8 * 6e-8 + 1e-10)
+        # the same loop with dopri5 over 2 m: >= 2 x 3e4 / 3.3 = 18,182 steps by stability
+        with pytest.warns(needlesim.StiffnessWarning, match="18,182 steps"):
+            needlesim.simulate(_state_feedback(**{**over, "measurement.integrator": "dopri5",
+                                                  "insertion.length": 2.0}))  # fmt: skip
+    finally:
+        POLES = old
+
+
+def test_rodas4_agrees_with_a_tight_dopri5_on_the_stiff_observer():
+    # The benchmarks' stiff case (observer eps 1e-4 m: error poles ~ -1e4 1/m), shortened
+    # to 0.3 m. The reference is the other integrator (an explicit method, its own code)
+    # at rtol 1e-11, far tighter than rodas4's default 1e-8: the difference is rodas4's
+    # error, and it must be of the tolerance's order (global error of a decaying loop:
+    # 1e-8 relative of |beta| <= 0.3 rad, 10x for accumulation, plus the reference's own).
+    base = needlesim.load("paper_adaptive", {"observer.eps": 1e-4, "insertion.length": 0.3,
+                                             "controller.poles": [-10.0] * 3,
+                                             "observer.a": [3.0, 3.0, 1.0]})  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", needlesim.NeedlesimWarning)
+        r = needlesim.simulate(base.replace(measurement={"integrator": "rodas4"}))
+    ref = needlesim.simulate(base.replace(measurement={"rtol": 1e-11, "atol": 1e-13}))
+    for k in ("x", "beta", "gamma", "kappa_hat", "w_hat_3"):
+        scale = np.abs(ref[k]).max()
+        assert np.abs(r[k] - ref[k]).max() <= 10 * (1e-8 * scale + 1e-10), k
+    assert r.summary.stopped_reason == "completed"
+
+
 def test_the_rows_are_the_dense_output_not_the_steps():
     # Rows every 0.1 mm and every 1 mm: the same trajectory at the shared rows, to the
     # dense output's accuracy (order 4, within the tolerance's scale): the row spacing
@@ -116,3 +173,44 @@ def test_a_loop_stiff_for_dopri5_warns_and_the_paper_case_does_not():
         warnings.simplefilter("error", needlesim.NeedlesimWarning)
         needlesim.simulate(needlesim.load("paper_adaptive"))  # 394 steps: not stiff
         needlesim.simulate(stiff.replace(measurement={"mode": "sampled"}))  # the exact hold
+
+
+def test_rodas4s_jacobian_and_its_structure_against_differences():
+    # Rodas4's Jacobian (forward differences, exact observer-gain entries, the plant's
+    # analytic angle columns) against central differences of the kernel's own rates at
+    # random states of the stiff loop (with zero innovation); and the structure its
+    # solve relies on: no rate depends on y or z, only y' and z' on alpha (ROS_PASSIVE).
+    # Tolerance: central
+    # differences at a relative step 1e-6 are good to ~1e-9 of an entry's scale here,
+    # the forward ones to ~1e-7; 1e-5 relative of the column's largest entry (up to
+    # a3 / eps^3 = 1e12) holds both and would not hold a wrong entry.
+    from needlesim.loop import kernel as kk
+    from needlesim.loop.batch import Batch
+
+    s = needlesim.load("paper_adaptive", {"observer.eps": 1e-4})
+    b = Batch.from_scenarios([s])
+    c = kk._consts(b.params, 0)
+    kap = float(b.params.kappa[0])
+    rng = np.random.default_rng(7)
+    work = np.zeros((kk.W_ROWS, kk.NX))
+    for _ in range(5):
+        y = np.concatenate([rng.uniform(-2e-3, 2e-3, 3), rng.uniform(-0.3, 0.3, 3),
+                            [rng.uniform(-2e-3, 2e-3), rng.uniform(-0.2, 0.2),
+                             rng.uniform(-0.5, 0.5), rng.uniform(3.0, 8.0)],
+                            rng.uniform(-0.2, 0.2, 3)])  # fmt: skip
+        y[6] = y[0]  # no innovation: else H3 (x - w_hat_1) ~ 1e9 and its rounding swamps
+        kk._ros_jacobian(y.copy(), kap, kk.EST_HGO, kk.CTRL_ADAPTIVE, c, work)
+        J = work[kk.W_J : kk.W_J + kk.NX]
+        ref = np.empty_like(J)
+        for j in range(kk.NX):
+            d = 1e-6 * max(abs(y[j]), 1e-3)
+            yp, ym = y.copy(), y.copy()
+            yp[j] += d
+            ym[j] -= d
+            ref[:, j] = (kk.closed_loop_rates(s, yp) - kk.closed_loop_rates(s, ym)) / (2 * d)
+        for j in range(kk.NX):
+            scale = np.abs(ref[:, j]).max()
+            np.testing.assert_allclose(J[:, j], ref[:, j], rtol=0, atol=1e-5 * scale + 1e-9,
+                                       err_msg=f"column {j}")  # fmt: skip
+        assert not ref[:, 1:3].any()  # y, z: no rate depends on them
+        assert not np.delete(ref[:, 3], [1, 2]).any()  # alpha: only y' and z'

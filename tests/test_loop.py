@@ -78,6 +78,16 @@ def test_kernel_batch_run_equals_single_run_bitwise(name, mode, noisy):
         assert_same(r, needlesim.simulate(s, engine="kernel"))
 
 
+def test_rodas4_batch_run_equals_single_run_bitwise():
+    # The same for the stiff integrator, whose runs in a batch take different steps
+    # (each its own Jacobian, factorisation and step sizes).
+    scens = [s.replace(measurement={"integrator": "rodas4"})
+             for s in _varied("paper_adaptive", "continuous", 4, 0.05, False)]  # fmt: skip
+    batch = needlesim.simulate(scens, engine="kernel")
+    for s, r in zip(scens, batch, strict=True):
+        assert_same(r, needlesim.simulate(s, engine="kernel"))
+
+
 @pytest.mark.parametrize(("name", "noisy"), [("paper_adaptive", True), ("paper_baseline", True)])
 def test_the_two_drivers_give_bit_identical_runs(name, noisy):
     # Both drivers call the same compiled equations (needlesim.core) in the same order,

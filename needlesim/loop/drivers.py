@@ -120,7 +120,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     S, M = b.initial_state(), b.initial_stats()
     noise = NoiseStream(b.seeds, b.noise)
     sampled = b.mode == "sampled"
-    dopri = not sampled and b.integrator == "dopri5"
+    integ = kk.INT_RK4 if sampled else kk.INTEGRATORS[b.integrator]  # (unread when sampled)
     if est_code == kk.EST_HGO:  # starts at the first measurement (draw 1), w2 = w3 = 0
         S.w_hat[:] = 0.0
         S.w_hat[:, 0] = b.q0[:, 0] + (noise.at(1) if sampled else 0.0)
@@ -147,7 +147,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             k1 = min(K + 1, k0 + seg)
             # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
             block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-            args = (k0, k1, K, lengths, sampled, dopri, est_code, ctrl_code, use_last, block,
+            args = (k0, k1, K, lengths, sampled, integ, est_code, ctrl_code, use_last, block,
                     k0 + 1, b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
             if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
                 segment = aot.serial_segment(args)

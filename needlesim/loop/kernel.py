@@ -57,6 +57,53 @@ DP_P = np.array([
     [0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
 ])  # fmt: skip
 
+#: The continuous mode's integrators (the kernel's ``integ`` argument).
+INT_RK4, INT_DOPRI5, INT_RODAS4 = 0, 1, 2
+INTEGRATORS = {"rk4": INT_RK4, "dopri5": INT_DOPRI5, "rodas4": INT_RODAS4}
+
+# Rodas4 (Hairer & Wanner, Solving Ordinary Differential Equations II, sec. IV.7, and
+# their rodas.f): 6 stages, order 4 with an embedded order 3, L-stable and stiffly
+# accurate, for a loop whose high-gain observer is stiff (error poles ~ a / eps). In
+# the form that needs no matrix product: M = I / (gamma h) - J (J the rates' Jacobian at
+# the step's start), stage s solves M k_s = f(y + sum_m A[s, m] k_m) + sum_m C[s, m]
+# k_m / h; the new y is y + sum_m A[5, m] k_m + k_6, and k_6 is the error estimate.
+# Dense output of order 3: y(t) = y0 (1 - t) + t (y1 + (1 - t) (c3 + t c4)), c3 and c4
+# the rows of ROS_D times k_1..5. (Autonomous: the loop does not depend on l itself.)
+ROS_GAMMA = 0.25
+ROS_A = np.zeros((6, 5))
+ROS_A[1, :1] = [1.544]
+ROS_A[2, :2] = [0.9466785280815826, 0.2557011698983284]
+ROS_A[3, :3] = [3.314825187068521, 2.896124015972201, 0.9986419139977817]
+ROS_A[4, :4] = [1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950]
+ROS_A[5, :5] = [1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950,
+                1.0]  # fmt: skip
+ROS_C = np.zeros((6, 5))
+ROS_C[1, :1] = [-5.6688]
+ROS_C[2, :2] = [-2.430093356833875, -0.2063599157091915]
+ROS_C[3, :3] = [-0.1073529058151375, -9.594562251023355, -20.47028614809616]
+ROS_C[4, :4] = [7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160]
+ROS_C[5, :5] = [8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136,
+                -6.058818238834054]  # fmt: skip
+ROS_D = np.array([
+    [10.12623508344586, -7.487995877610167, -34.80091861555747, -7.992771707568823,
+     1.025137723295662],
+    [-0.6762803392801253, 6.087714651680015, 16.43084320892478, 24.76722511418386,
+     -6.594389125716872],
+])  # fmt: skip
+#: The Jacobian by forward differences, step ROS_FD max(|y_j|, ROS_FD_FLOOR) in
+#: component j (sqrt of the double epsilon; the floor keeps the step above rounding for
+#: the components that start at 0), except for the observer's gain terms H (y - w_hat_1),
+#: whose entries (+-H, up to a3 / eps^3 ~ 1e12) are put in exactly: differenced, their
+#: rounding alone (eps |f| / step) held Rodas4 to ~5x more steps on the stiff case.
+ROS_FD, ROS_FD_FLOOR = 1.4901161193847656e-08, 1e-5
+#: Rows of a run's scratch space ``work`` (W_ROWS, NX): RK4's stages (0..3), the
+#: state and two temporaries, and for Rodas4 two rate rows (the Jacobian's differences;
+#: a Rodas4 attempt reuses them for its core's indices and a solve's vector), the
+#: pivots, J and the LU factors.
+W_SV, W_TMP, W_YNEW, W_F0, W_F1, W_PIV, W_J = 4, 5, 6, 7, 8, 9, 10
+W_LU = W_J + NX
+W_ROWS = W_LU + NX
+
 _C_STEP, _C_L, _C_X, _C_Y, _C_Z = (INDEX[k] for k in ("step", "l", "x", "y", "z"))
 _C_ALPHA, _C_BETA, _C_GAMMA, _C_U = (INDEX[k] for k in ("alpha", "beta", "gamma", "u"))
 _C_KAPPA, _C_KHAT, _C_XHAT = (INDEX[k] for k in ("kappa", "kappa_hat", "x_hat"))
@@ -82,6 +129,7 @@ _jit_borrowed = njit(cache=True, error_model="numpy", _nrt=False)
 (C_G0, C_G1, C_G2, C_CMIN, C_UMAX, C_SBMAX, C_SGMAX, C_H0, C_H1, C_H2, C_GAM, C_L0,
  C_L1, C_L2, C_P10, C_P11, C_P12, C_P20, C_P21, C_P22, C_KMIN, C_KMAX, C_RTOL,
  C_ATOL) = range(24)  # fmt: skip
+assert (C_H0, C_H2) == (7, 9)  # _ros_jacobian slices the gains out by these (literal) indices
 
 
 @_jit
@@ -202,10 +250,11 @@ def _dp_norm(est, ctrl, c, y, ynew, v):
 
 
 @_jit_borrowed
-def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
-    """Load run i's state into the integrator, its rates into stage 6 (handed on as the
-    next step's stage 0) and pick the first step (Hairer, Norsett & Wanner II.4)."""
-    y, kk = S.dp_y[i], S.dp_k[i]
+def _dp_start(i, S, kap, est, ctrl, c, l_end, integ, work):
+    """Load run i's state into the integrator, its rates into stage 6 (the next step's
+    f(y): dopri5's FSAL stage 0, Rodas4's k_1 right-hand side) and pick the first step
+    (Hairer, Norsett & Wanner II.4, for the error estimate's order)."""
+    y, kk, ytmp, ftmp = S.dp_y[i], S.dp_k[i], work[W_SV], work[W_TMP]
     _pack(S.q[i], S.w_hat[i], S.th[i], S.zeta[i], y)
     _closed_loop_rates(y, kap, est, ctrl, c, kk, 6)
     d0 = _dp_norm(est, ctrl, c, y, y, y)
@@ -218,69 +267,259 @@ def _dp_start(i, S, kap, est, ctrl, c, l_end, ytmp, ftmp):
         ftmp[j] = (kk[0, j] - kk[6, j]) / h0
     d2 = _dp_norm(est, ctrl, c, y, y, ftmp)
     big = max(d1, d2)
-    h1 = max(1e-6, h0 * 1e-3) if big <= 1e-15 else (0.01 / big) ** 0.2
+    q = 0.2 if integ == INT_DOPRI5 else 0.25  # 1 / (the estimate's order + 1)
+    h1 = max(1e-6, h0 * 1e-3) if big <= 1e-15 else (0.01 / big) ** q
     S.dp_h[i] = min(100.0 * h0, h1, l_end)
     S.dp_l[i] = 0.0
     S.dp_hl[i] = 0.0
 
 
 @_jit_borrowed
-def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, ytmp, ynew, err_v):
-    """Integrate run i with Dormand-Prince 5(4) steps until its integrator reaches l_to
-    (never past l_end), each step's local error within rtol / atol (RMS norm over the
-    integrated components). S.dp_y0, dp_k and dp_hl keep the last step for the dense
-    output of the rows inside it. Returns False when the step size underflows or the
-    run has taken DP_MAX_STEPS steps.
+def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, integ, work):
+    """Integrate run i with dopri5 or Rodas4 steps (``integ``) until its integrator
+    reaches l_to (never past l_end), each step's local error within rtol / atol (RMS
+    norm over the integrated components). S.dp_y0, dp_k and dp_hl keep the last step for
+    the dense output of the rows inside it. Returns False when the step size underflows
+    or the run has taken DP_MAX_STEPS steps.
 
     The law is not smooth everywhere (the saturation of |u|, the clamps of the
     estimated angles, the projection of kappa_hat): at such a point the local error is
     of low order and the controller shrinks the step until it meets the tolerance,
-    then grows it again (factor <= 10 per step) - the switch is not located, the
-    tolerance is met across it."""
+    then grows it again - the switch is not located, the tolerance is met across it."""
     y, y0, kk = S.dp_y[i], S.dp_y0[i], S.dp_k[i]
+    ytmp, ynew, err_v = work[W_SV], work[W_YNEW], work[W_TMP]
     dp_l, dp_h, dp_n, dp_hl = S.dp_l, S.dp_h, S.dp_n, S.dp_hl
+    rodas = integ == INT_RODAS4
+    q, fmax = (0.25, 5.0) if rodas else (0.2, 10.0)  # 1 / (estimate's order + 1), growth
     stepped = False
     while dp_l[i] < l_to - 1e-12 * max(1.0, l_to):
         l0 = dp_l[i]
-        for j in range(NX):
-            kk[0, j] = kk[6, j]  # FSAL: the last step's end rates
+        if rodas:  # the Jacobian at the step's start, for every attempt
+            _ros_jacobian(y, kap, est, ctrl, c, work)
+        else:
+            for j in range(NX):
+                kk[0, j] = kk[6, j]  # FSAL: the last step's end rates
         h = min(dp_h[i], l_end - l0)
         rejected = False
         while True:
             dp_n[i] += 1.0
             if h <= 1e-14 * max(1.0, l0) or dp_n[i] > DP_MAX_STEPS:
                 return False
-            for st in range(1, 7):
-                for j in range(NX):
-                    acc = 0.0
-                    for m in range(st):
-                        acc += DP_A[st, m] * kk[m, j]
-                    ytmp[j] = y[j] + h * acc
-                _closed_loop_rates(ytmp, kap, est, ctrl, c, kk, st)
-            for j in range(NX):
-                ynew[j] = ytmp[j]  # stage 6 is at the 5th-order solution (row 6 of A = b)
-                e = 0.0
-                for m in range(7):
-                    e += DP_E[m] * kk[m, j]
-                err_v[j] = h * e
-            err = _dp_norm(est, ctrl, c, y, ynew, err_v)
+            if rodas:
+                ok = _ros_try(y, kk, h, kap, est, ctrl, c, work)
+            else:
+                ok = True
+                _dp_try(y, kk, h, kap, est, ctrl, c, ytmp, ynew, err_v)
+            err = _dp_norm(est, ctrl, c, y, ynew, err_v) if ok else math.inf
             if err <= 1.0:
                 break
-            h *= max(0.2, 0.9 * err**-0.2)
+            h *= max(0.2, 0.9 * err**-q) if ok else 0.25  # (a singular M: a smaller h)
             rejected = True
-        grow = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)
+        grow = fmax if err == 0.0 else min(fmax, 0.9 * err**-q)
         dp_h[i] = h * (min(1.0, grow) if rejected else grow)
         for j in range(NX):
             y0[j] = y[j]
             y[j] = ynew[j]
         if ctrl == CTRL_ADAPTIVE:
             y[9] = core.clip(y[9], c[C_KMIN], c[C_KMAX])
+        if rodas:  # the next step's f(y); dopri5's stage 6 is it already
+            _closed_loop_rates(y, kap, est, ctrl, c, kk, 6)
         dp_l[i] = l0 + h if l0 + h < l_end else l_end
         dp_hl[i] = h
         stepped = True
     if stepped:  # the rows inside the last step are read from its dense output
-        _dp_dense_coefficients(kk)
+        if rodas:
+            _ros_dense_coefficients(y0, y, kk, dp_hl[i])
+        else:
+            _dp_dense_coefficients(kk)
     return True
+
+
+@_jit_inline
+def _dp_try(y, kk, h, kap, est, ctrl, c, ytmp, ynew, err_v):
+    """One Dormand-Prince 5(4) attempt of length h from y (stage 0 in kk[0]): the
+    stages into kk, the 5th-order solution into ynew and its error estimate into err_v."""
+    for st in range(1, 7):
+        for j in range(NX):
+            acc = 0.0
+            for m in range(st):
+                acc += DP_A[st, m] * kk[m, j]
+            ytmp[j] = y[j] + h * acc
+        _closed_loop_rates(ytmp, kap, est, ctrl, c, kk, st)
+    for j in range(NX):
+        ynew[j] = ytmp[j]  # stage 6 is at the 5th-order solution (row 6 of A = b)
+        e = 0.0
+        for m in range(7):
+            e += DP_E[m] * kk[m, j]
+        err_v[j] = h * e
+
+
+@_jit_borrowed
+def _ros_jacobian(y, kap, est, ctrl, c, work):
+    """The closed loop's Jacobian at y into work[W_J:W_J + NX] (row: rate, column:
+    component): forward differences of the rates without the observer's gain terms, whose
+    exact entries are added (see ROS_FD). The columns of y and z are zero (no rate
+    depends on the tip's y or z), as are those of components not integrated. With the
+    high-gain observer the estimate, the law and the adaptation do not read the true
+    pose, so the columns of x (only the gain terms) and of the angles (the plant's
+    :func:`needlesim.core.euler_rates_jacobian`) are exact and not differenced."""
+    c0 = c[:7] + (0.0, 0.0, 0.0) + c[10:]  # the constants with H = 0 (C_H0..C_H2)
+    J = work[W_J : W_J + NX]
+    hgo = est == EST_HGO
+    _closed_loop_rates(y, kap, est, ctrl, c0, work, W_F0)
+    for j in range(NX):
+        for r in range(NX):
+            J[r, j] = 0.0
+    if hgo:
+        rows = core.euler_rates_jacobian(y[3], y[4], y[5], kap)
+        for r in range(6):
+            J[r, 3], J[r, 4], J[r, 5] = rows[r]
+    for j in range(NX):
+        if j == 1 or j == 2 or not _dp_used(est, ctrl, j) or (hgo and j < 6):
+            continue
+        yj = y[j]
+        y[j] = yj + ROS_FD * max(abs(yj), ROS_FD_FLOOR)
+        d = y[j] - yj  # the step as represented
+        _closed_loop_rates(y, kap, est, ctrl, c0, work, W_F1)
+        y[j] = yj
+        for r in range(NX):
+            J[r, j] = (work[W_F1, r] - work[W_F0, r]) / d
+    if est == EST_HGO:  # w_hat' = ... + H (x - w_hat_1)
+        for r in range(3):
+            J[6 + r, 0] += c[C_H0 + r]
+            J[6 + r, 6] -= c[C_H0 + r]
+
+
+#: The closed loop's passive components: alpha (3), then y (1) and z (2). No rate
+#: depends on y or z, and only y' and z' on alpha (tests/test_integrator.py checks it on
+#: the kernel's rates), so M = I / (gamma h) - J is block triangular: Rodas4 factorises
+#: the core (the other, integrated, components: at most 10 x 10 instead of 13 x 13) and
+#: gets the passive ones by substitution, exactly.
+ROS_PASSIVE = (3, 1, 2)
+
+
+@_jit_borrowed
+def _ros_try(y, kk, h, kap, est, ctrl, c, work):
+    """One Rodas4 attempt of length h from y (f(y) in kk[6], the Jacobian in work): the
+    stages k_1..k_6 into kk[0..5], the solution into work[W_YNEW], its error estimate
+    (k_6) into work[W_TMP]. False if M = I / (gamma h) - J is singular."""
+    J, LU, piv, core_j = work[W_J : W_J + NX], work[W_LU : W_LU + NX], work[W_PIV], work[W_F0]
+    ytmp, ynew, err_v, v = work[W_SV], work[W_YNEW], work[W_TMP], work[W_F1]
+    g, hinv = 1.0 / (ROS_GAMMA * h), 1.0 / h
+    m = 0  # the core's components (core_j[:m], as floats)
+    for j in range(NX):
+        if j != 1 and j != 2 and j != 3 and _dp_used(est, ctrl, j):
+            core_j[m] = j
+            m += 1
+    for a in range(m):
+        ra = int(core_j[a])
+        for b in range(m):
+            LU[a, b] = -J[ra, int(core_j[b])]
+        LU[a, a] += g
+    if not _lu_factor(LU, piv, m):
+        return False
+    for j in range(NX):
+        kk[0, j] = kk[6, j]
+    _ros_solve(J, LU, piv, core_j, m, g, kk, 0, v)
+    for st in range(1, 6):
+        for j in range(NX):
+            acc = y[j]
+            for mm in range(st):
+                acc += ROS_A[st, mm] * kk[mm, j]
+            ytmp[j] = acc
+        _closed_loop_rates(ytmp, kap, est, ctrl, c, kk, st)
+        for j in range(NX):
+            acc = 0.0
+            for mm in range(st):
+                acc += ROS_C[st, mm] * kk[mm, j]
+            kk[st, j] += acc * hinv
+        _ros_solve(J, LU, piv, core_j, m, g, kk, st, v)
+    for j in range(NX):  # ytmp is stage 6's argument, y + sum_m A[5, m] k_m
+        ynew[j] = ytmp[j] + kk[5, j]
+        err_v[j] = kk[5, j]
+    return True
+
+
+@_jit_inline
+def _ros_solve(J, LU, piv, core_j, m, g, b, r0, v):
+    """Solve M k = b[r0] in place: the core by its LU (v: scratch), then the passive
+    components (ROS_PASSIVE, in order) by substitution, k_p = (b_p + sum_j J[p, j] k_j) / g
+    over the components already solved."""
+    for a in range(m):
+        v[a] = b[r0, int(core_j[a])]
+    _lu_solve(LU, piv, v, m)
+    for a in range(m):
+        b[r0, int(core_j[a])] = v[a]
+    for n, p in enumerate(ROS_PASSIVE):
+        acc = b[r0, p]
+        for a in range(m):
+            acc += J[p, int(core_j[a])] * v[a]
+        for q in range(n):  # the passive ones before p (alpha for y and z)
+            acc += J[p, ROS_PASSIVE[q]] * b[r0, ROS_PASSIVE[q]]
+        b[r0, p] = acc / g
+
+
+@_jit_inline
+def _lu_factor(a, piv, m) -> bool:
+    """LU factorisation in place of a[:m, :m] with partial pivoting (Doolittle; row k
+    swapped with piv[k]); the diagonal keeps U's reciprocals (a solve multiplies: a
+    division's latency, ~15 cycles, in a chain of 10 per solve, was the step's largest
+    cost). False if it is singular."""
+    for k in range(m):
+        p, big = k, abs(a[k, k])
+        for r in range(k + 1, m):
+            if abs(a[r, k]) > big:
+                p, big = r, abs(a[r, k])
+        piv[k] = p
+        if p != k:
+            for j in range(m):
+                a[k, j], a[p, j] = a[p, j], a[k, j]
+        if a[k, k] == 0.0:
+            return False
+        inv = 1.0 / a[k, k]
+        a[k, k] = inv
+        for r in range(k + 1, m):
+            f = a[r, k] * inv
+            a[r, k] = f
+            if f != 0.0:
+                for j in range(k + 1, m):
+                    a[r, j] -= f * a[k, j]
+    return True
+
+
+@_jit_inline
+def _lu_solve(a, piv, v, m):
+    """Solve (factorised by :func:`_lu_factor`) a[:m, :m] x = v[:m] in place."""
+    for k in range(m):
+        p = int(piv[k])
+        if p != k:
+            v[k], v[p] = v[p], v[k]
+    for r in range(m):
+        acc = v[r]
+        for j in range(r):
+            acc -= a[r, j] * v[j]
+        v[r] = acc
+    for r in range(m - 1, -1, -1):
+        acc = v[r]
+        for j in range(r + 1, m):
+            acc -= a[r, j] * v[j]
+        v[r] = acc * a[r, r]
+
+
+@_jit
+def _ros_dense_coefficients(y0, y1, kk, h):
+    """Rodas4's dense output written as dopri5's (rows 0..3 of kk, read by
+    :func:`_dp_state_at`): y0 (1 - t) + t (y1 + (1 - t) (c3 + t c4)) = y0 + h t (Q0 +
+    Q1 t + Q2 t^2) with Q0 = (y1 - y0 + c3) / h, Q1 = (c4 - c3) / h, Q2 = -c4 / h."""
+    for j in range(NX):
+        c3 = c4 = 0.0
+        for m in range(5):
+            c3 += ROS_D[0, m] * kk[m, j]
+            c4 += ROS_D[1, m] * kk[m, j]
+        kk[0, j] = (y1[j] - y0[j] + c3) / h
+        kk[1, j] = (c4 - c3) / h
+        kk[2, j] = -c4 / h
+        kk[3, j] = 0.0
 
 
 @_jit
@@ -314,14 +553,15 @@ def _dp_state_at(y, y0, kk, l_end, hl, l, out):
 
 
 @_jit_borrowed
-def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
+def _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noise_d0,
              P, S, M, active, stop_index, non_finite, rec_slot, rec, work):  # fmt: skip
-    """Run i through control steps k0 .. k1-1 (see :func:`run_segment`); ``work`` (7, NX)
-    is its scratch space (stages, state, temporaries). Everything the step loop reads is
-    taken out of the bundles before it."""
+    """Run i through control steps k0 .. k1-1 (see :func:`run_segment`); ``work``
+    (W_ROWS, NX) is its scratch space (stages, state, temporaries, Rodas4's matrices).
+    Everything the step loop reads is taken out of the bundles before it."""
     if not active[i]:
         return
-    ks, sv, tmp, ynew = work[0:4], work[4], work[5], work[6]
+    ks, sv, tmp = work[0:4], work[W_SV], work[W_TMP]
+    adaptive = not sampled and integ != INT_RK4  # error-controlled, rows by dense output
     kap = P.kappa[i]
     c = _consts(P, i)
     sb_max, sg_max = P.sb_max[i], P.sg_max[i]
@@ -344,7 +584,7 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
             x, y, z = pos[0], pos[1], pos[2]
             alpha, beta, gamma = core.euler_from_quat(qw, qx, qy, qz)
         else:  # RK4 integrates the angles unwrapped; report them on (-pi, pi]
-            if dopri and k > 0:  # the row's state: the integrator's, or its dense output
+            if adaptive and k > 0:  # the row's state: the integrator's, or its dense output
                 _dp_state_at(dy, dy0, dk, dp_l[i], dp_hl[i], l, sv)
                 th = _unpack(sv, q_i, w, zeta, ctrl, c)
                 th_all[i] = th
@@ -365,8 +605,8 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
                                                ymeas, beta, gamma)  # fmt: skip
         if k == 0 and ctrl == CTRL_ADAPTIVE:  # e(0) = 0
             zeta[0], zeta[1], zeta[2] = core.w_map(xh, sbh, cbh, sgh, th)
-        if k == 0 and dopri:  # (dopri is the continuous mode's integrator)
-            _dp_start(i, S, kap, est, ctrl, c, lengths[K], sv, tmp)
+        if k == 0 and adaptive:
+            _dp_start(i, S, kap, est, ctrl, c, lengths[K], integ, work)
         u = command(ctrl, xh, sbh, cbh, sgh, cgh, th, c)
         if slot >= 0:
             rec[_C_STEP, slot, k] = k
@@ -413,10 +653,10 @@ def _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, 
             if ctrl == CTRL_ADAPTIVE:
                 th_all[i] = core.adaptive_step(xh, sbh, cbh, sgh, cgh, th, zeta, u, gam, lam,
                                                Pm, kmin, kmax, h)  # fmt: skip
-        elif dopri:
+        elif adaptive:
             l1 = lengths[k + 1]
             if dp_l[i] < l1 - 1e-12 * max(1.0, l1) and not _dp_advance(
-                    i, S, kap, est, ctrl, c, l1, lengths[K], sv, ynew, tmp):  # fmt: skip
+                    i, S, kap, est, ctrl, c, l1, lengths[K], integ, work):  # fmt: skip
                 dp_n[i] = -1.0  # stalled: the run stops at this (finished) row
                 stop_index[i] = k
                 active[i] = False
@@ -441,16 +681,17 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     return out[0]
 
 
-def _segment(k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
+def _segment(k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noise_d0,
              P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Advance every active run through control steps k0 .. k1-1, state in place.
 
     noise[i, d - noise_d0] is run i's x noise of draw d (draw k + 1 at step k);
-    rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1).
+    rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1); integ
+    is the continuous mode's integrator (INT_RK4, INT_DOPRI5, INT_RODAS4).
     """
     for i in prange(active.shape[0]):
-        work = np.empty((7, NX))
-        _run_one(i, k0, k1, K, lengths, sampled, dopri, est, ctrl, use_last, noise, noise_d0,
+        work = np.empty((W_ROWS, NX))
+        _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noise_d0,
                  P, S, M, active, stop_index, non_finite, rec_slot, rec, work)  # fmt: skip
 
 
