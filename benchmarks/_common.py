@@ -66,6 +66,21 @@ def sampled_scenarios(n: int, mode: str, length: float, seed: int = 1, noise: fl
     return out
 
 
+def rtol_grid(hi: float, lo: float) -> tuple[float, ...]:
+    """The competitor's tolerances from hi down to lo, three a decade (1, 5, 2 x 10^-k):
+    its time and error are not monotone in rtol (LSODA switches methods), so a grid of
+    decades alone can miss the fastest setting that is as accurate as needlesim."""
+    out, e = [], 0
+    while True:
+        for m in (5.0, 2.0, 1.0):
+            v = float(f"{m}e{e}")
+            if lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9):
+                out.append(v)
+        if 10.0**e < lo:
+            return tuple(sorted(out, reverse=True))
+        e -= 1
+
+
 def best_of(fn, repeat: int):
     """(smallest wall time over ``repeat`` calls, the last call's value)."""
     best, out = np.inf, None

@@ -8,7 +8,7 @@ Everything in one run, so the ratios hold on a noisy machine:
   compiled kernel alone (``needlesim.loop.drivers.run_kernel``);
 - the competitor (``competitor.py``): a scalar right-hand side in plain Python floats
   and one solve_ivp call (RK45, DOP853 and LSODA; on the stiff case also BDF and Radau)
-  at rtol 1e-3 .. 1e-10, atol = rtol / 100;
+  at rtol 1e-3 .. 1e-10, three a decade (1, 2, 5), atol = rtol / 100;
 - sampled mode at 7.5 Hz (a different, sampled-data loop) against the competitor's
   plain-float loop of the same sampled equations;
 - whole-process times (a fresh ``python``, imports included) of both, at the matched
@@ -31,7 +31,15 @@ from pathlib import Path
 
 import competitor as cp
 import numpy as np
-from _common import best_of, check_competitor, machine, whole_process, wrap, write_json
+from _common import (
+    best_of,
+    check_competitor,
+    machine,
+    rtol_grid,
+    whole_process,
+    wrap,
+    write_json,
+)
 
 import needlesim
 from needlesim import controllers, estimators
@@ -40,7 +48,7 @@ from needlesim.loop.drivers import StopFlag, run_kernel
 
 STEPS = (2.5e-5, 5e-5, 1e-4, 1.25e-4, 1.6e-4, 2e-4, 5e-4, 1e-3, 2e-3, 4e-3)
 DP_RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
-RTOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
+RTOLS = rtol_grid(1e-3, 1e-10)
 #: The solve_ivp methods a user would try: the explicit pairs, and LSODA (switches to BDF
 #: where the problem is stiff; scipy's advice when stiffness is unknown). The implicit
 #: BDF and Radau are tried on the stiff case, where they belong.
@@ -254,27 +262,38 @@ def stiff(args):
     ours, theirs = [], []  # (label, s, max|dp|)
     for label, ov in [
         ("dopri5 rtol 1e-6", {"measurement.rtol": 1e-6, "measurement.atol": 1e-8}),
-        ("dopri5 rtol 1e-8 (default)", {}),
+        ("dopri5 rtol 1e-8 (the default integrator; warns: stiff)", {}),
         # the same integration with rows every 1 mm: 4,001 rows (the competitor returns
         # its own ~3,000 steps); the default 1e-4 m spacing makes 40,001
         ("dopri5 rtol 1e-8, rows every 1e-3 m", {"measurement.step": 1e-3}),
+        # rodas4: what the StiffnessWarning names
+        ("rodas4 rtol 1e-8", {"measurement.integrator": "rodas4"}),
+        ("rodas4 rtol 1e-8, rows every 1e-3 m",
+         {"measurement.integrator": "rodas4", "measurement.step": 1e-3}),
+        ("rodas4 rtol 1e-6", {"measurement.integrator": "rodas4", "measurement.rtol": 1e-6,
+                              "measurement.atol": 1e-8}),
+        ("rodas4 rtol 1e-6, rows every 1e-3 m",
+         {"measurement.integrator": "rodas4", "measurement.rtol": 1e-6,
+          "measurement.atol": 1e-8, "measurement.step": 1e-3}),
         ("RK4 step 1e-4 m (warns)", {"measurement.integrator": "rk4"}),
         ("RK4 step 1e-5 m", {"measurement.integrator": "rk4", "measurement.step": 1e-5}),
-    ]:
+    ]:  # fmt: skip
         s = base.replace(ov)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", needlesim.AccuracyWarning)
+            warnings.simplefilter("ignore", needlesim.NeedlesimWarning)
             t, r = best_of(lambda s=s: needlesim.simulate(s), args.repeat)
         err = max_dp(r["l"], r["x"], r["beta"], r["gamma"], ref)
         ours.append((label, t, err))
         print(f"| needlesim | {label} | {t * 1e3:.1f} | {err:.2e} | "
               f"{r.summary.final_kappa_hat:.8f} |")  # fmt: skip
-    # Radau at rtol 1e-8 is left out: 26 s, 9e5 evaluations (its finite-difference
-    # Jacobian at every step), measured once by hand.
-    for method, rtol in [(m, r) for m in ("RK45", "LSODA", "BDF") for r in (1e-6, 1e-8)] + [
-        ("LSODA", 1e-7),
-        ("Radau", 1e-6),
-    ]:
+    # LSODA and BDF three a decade (below 2e-10 LSODA takes seconds; BDF below 5e-9
+    # tens of seconds: 2e-9 took 3.8 s, 5e-10 21 s, measured once by hand); RK45 and
+    # Radau (its finite-difference Jacobian at every step: 26 s at rtol 1e-8, by hand)
+    # only where they finish in a second.
+    grid = ([("LSODA", r) for r in rtol_grid(1e-6, 2e-10)]
+            + [("BDF", r) for r in rtol_grid(1e-6, 5e-9)]
+            + [("RK45", 1e-6), ("RK45", 1e-8), ("Radau", 1e-6)])  # fmt: skip
+    for method, rtol in grid:
         t, sol = best_of(lambda m=method, r=rtol: cp.solve(d, r, method=m),
                          max(1, args.repeat // 2))  # fmt: skip
         err = max_dp(sol.t, sol.y[0], sol.y[4], sol.y[5], ref)
@@ -282,7 +301,7 @@ def stiff(args):
         print(f"| solve_ivp | {method} rtol {rtol:g} ({sol.nfev} RHS evaluations) | "
               f"{t * 1e3:.1f} | {err:.2e} | {sol.y[9, -1]:.8f} |")  # fmt: skip
     print(f"(reference final kappa_hat {k_ref:.8f})")
-    for label, t, err in ours[:3]:  # the dopri5 settings
+    for label, t, err in ours[:7]:  # the error-controlled settings
         c = [x for x in theirs if x[2] <= err]
         if c:
             name, tc, ec = min(c, key=lambda v: v[1])

@@ -9,8 +9,9 @@ All in one run, so the ratios hold on a noisy machine:
    --rtol R``: one ``solve_ivp`` call per run on the same 1,000 scenarios, with the
    plain-float right-hand side. (M, R) is matched here: on a subset of the runs, both
    are measured against DOP853 at rtol 1e-12, and the competitor is the fastest of
-   RK45, DOP853 and LSODA at rtol 1e-5 .. 1e-9 whose largest error on the subset is no
-   larger than needlesim's default (dopri5, rtol 1e-8). The same comparison in-process
+   RK45, DOP853 and LSODA at rtol 1e-5 .. 1e-9 (three a decade) whose largest error on
+   the subset is no larger than needlesim's default (dopri5, rtol 1e-8). The same
+   comparison in-process
    too.
 2. **10,000 runs, ``--workers 2`` against ``--workers 1``**, whole processes, with and
    without plots.
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import competitor as cp
 import numpy as np
-from _common import best_of, check_competitor, machine, whole_process
+from _common import best_of, check_competitor, machine, rtol_grid, whole_process
 from paper_case import max_dp
 
 from needlesim import montecarlo as mc
@@ -41,7 +42,7 @@ from needlesim import simulate
 VARY = "needle.kappa=uniform(4,8)"
 #: The solve_ivp settings tried for the match (paper_case.py tries 1e-3 .. 1e-10; the
 #: match on the paper case lies within these).
-CANDIDATES = [(m, r) for m in ("RK45", "DOP853", "LSODA") for r in (1e-5, 1e-6, 1e-7, 1e-8, 1e-9)]
+CANDIDATES = [(m, r) for m in ("RK45", "DOP853", "LSODA") for r in rtol_grid(1e-5, 1e-9)]
 
 
 def sweep_argv(runs: int, out: Path, *extra: str) -> list[str]:
