@@ -39,7 +39,6 @@ Finally |u| <= u_max, the spin-rate limit over the insertion speed (rad/m).
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -204,20 +203,18 @@ def trig(p: np.ndarray) -> np.ndarray:
     return np.column_stack([p[:, 0], np.sin(b), np.cos(b), np.sin(g), np.cos(g)])
 
 
-@_jit
-def _angles_all(t):
-    out = np.empty((t.shape[0], 3))
-    for i in range(t.shape[0]):
-        out[i, 0] = t[i, 0]
-        out[i, 1] = math.atan2(t[i, 1], t[i, 2])
-        out[i, 2] = math.atan2(t[i, 3], t[i, 4])
-    return out
+def angle(s, c) -> np.ndarray:
+    """The angle of (cos, sin) = (c, s) on (-pi, pi], arrays: numpy's arctan2 (SIMD, ~2 ns
+    a value against libm's ~14; it differs from libm in the last bit of ~8 % of values,
+    and gives the same bits for any array length or stride). Both drivers record the
+    estimated angles through it, so they agree bit for bit."""
+    return np.arctan2(s, c)
 
 
 def angles(t: np.ndarray) -> np.ndarray:
-    """The trigonometric form (N, 5) -> (x, beta, gamma) (N, 3), by atan2 (libm's, as
-    the compiled kernel records them)."""
-    return _angles_all(np.ascontiguousarray(t, dtype=float))
+    """The trigonometric form (N, 5) -> (x, beta, gamma) (N, 3) (:func:`angle`)."""
+    t = np.asarray(t, dtype=float)
+    return np.column_stack([t[:, 0], angle(t[:, 1], t[:, 2]), angle(t[:, 3], t[:, 4])])
 
 
 def regulation_frame(t: np.ndarray, th_s: np.ndarray) -> np.ndarray:

@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import core
 from .._jit import jit as njit
-from ..control import angles
+from ..control import angle, angles
 from ..kinematics import euler_from_quat, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
@@ -48,7 +48,8 @@ RowsCallback = Callable[[int, int, dict[str, np.ndarray]], None]
 class Output:
     """What a driver produced for a batch of N runs.
 
-    rec : (columns, R, K + 1) rows of the R recorded runs (NaN after a run stopped);
+    rec : (columns, R, K + 1) rows of the R recorded runs (NaN after a run stopped; the
+        kernel's has two more rows, its estimate's cosines: kernel.REC_ROWS);
     slot : (N,) each run's index into rec's second axis, -1 if not recorded.
     """
 
@@ -116,7 +117,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     O(N x segment))."""
     n, K = b.n, b.steps
     record, slot = _slots(n, record)
-    rec = np.full((len(COLUMNS), record.size, K + 1), np.nan)
+    rec = np.full((kk.REC_ROWS, record.size, K + 1), np.nan)  # (see kernel.REC_ROWS)
     S, M = b.initial_state(), b.initial_stats()
     noise = NoiseStream(b.seeds, b.noise)
     sampled = b.mode == "sampled"
@@ -152,6 +153,9 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
                 segment = aot.serial_segment(args)
             segment(*args)
+            if record.size:  # the estimated angles of the new rows from their sin and cos
+                for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
+                    rec[c, :, k0:k1] = angle(rec[c, :, k0:k1], rec[cc, :, k0:k1])
             if on_rows is not None and record.size:
                 end = min(k1, int(stop_index[record[0]]) + 1)
                 if end > flushed:

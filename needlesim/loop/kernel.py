@@ -108,6 +108,12 @@ _C_STEP, _C_L, _C_X, _C_Y, _C_Z = (INDEX[k] for k in ("step", "l", "x", "y", "z"
 _C_ALPHA, _C_BETA, _C_GAMMA, _C_U = (INDEX[k] for k in ("alpha", "beta", "gamma", "u"))
 _C_KAPPA, _C_KHAT, _C_XHAT = (INDEX[k] for k in ("kappa", "kappa_hat", "x_hat"))
 _C_BHAT, _C_GHAT, _C_W, _C_Z1 = (INDEX[k] for k in ("beta_hat", "gamma_hat", "w_hat_1", "zeta_1"))
+#: The recorded rows hold sin(beta^) and sin(gamma^) in the beta_hat and gamma_hat
+#: columns and their cosines in two more rows (REC_ROWS in all): the driver turns them
+#: into the angles after each segment, vectorised (:func:`needlesim.control.angles`,
+#: ~2 ns a value; atan2 here, twice a row, was ~15 % of a recorded run).
+_C_CBH, _C_CGH = len(INDEX), len(INDEX) + 1
+REC_ROWS = len(INDEX) + 2
 
 _HALF_PI = math.pi / 2  # cos(b) > 0 exactly where |b| <= _HALF_PI, for doubles b
 
@@ -621,8 +627,10 @@ def _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, 
             rec[_C_KAPPA, slot, k] = kap
             rec[_C_KHAT, slot, k] = th
             rec[_C_XHAT, slot, k] = xh
-            rec[_C_BHAT, slot, k] = math.atan2(sbh, cbh)
-            rec[_C_GHAT, slot, k] = math.atan2(sgh, cgh)
+            rec[_C_BHAT, slot, k] = sbh  # (angles: see REC_ROWS)
+            rec[_C_CBH, slot, k] = cbh
+            rec[_C_GHAT, slot, k] = sgh
+            rec[_C_CGH, slot, k] = cgh
             for r in range(3):
                 rec[_C_W + r, slot, k] = w[r]
                 rec[_C_Z1 + r, slot, k] = zeta[r]
@@ -686,7 +694,7 @@ def _segment(k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noi
     """Advance every active run through control steps k0 .. k1-1, state in place.
 
     noise[i, d - noise_d0] is run i's x noise of draw d (draw k + 1 at step k);
-    rec_slot[i] >= 0 selects run i's rows in rec (columns, recorded runs, K + 1); integ
+    rec_slot[i] >= 0 selects run i's rows in rec (REC_ROWS, recorded runs, K + 1); integ
     is the continuous mode's integrator (INT_RK4, INT_DOPRI5, INT_RODAS4).
     """
     for i in prange(active.shape[0]):
