@@ -923,9 +923,11 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def _save(plt, fig, path: Path) -> Path:
-    """A sweep plot to ``path`` (laid out, 90 dpi), then closed."""
-    fig.tight_layout()
+def _save(plt, fig, path: Path, bottom: float = 0.17) -> Path:
+    """A sweep plot to ``path`` (90 dpi), then closed. Fixed margins that fit the labels
+    of these small figures: ``tight_layout`` drew each figure once more to measure them
+    (~40 % of the plotting time)."""
+    fig.subplots_adjust(left=0.15, right=0.96, bottom=bottom, top=0.9)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
@@ -991,7 +993,14 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
         unit = scn.field_spec(v.field).unit  # (v.key may carry an index: poles[1])
         ax.set_xlabel(f"{v.key} ({unit})" if unit else v.key)
         ax.set_ylabel("settle length (m)")
-        paths.append(_save(plt, fig, folder / f"settle_vs_{_safe(v.key)}.png"))
+        paths.append(
+            _save(
+                plt,
+                fig,
+                folder / f"settle_vs_{_safe(v.key)}.png",
+                bottom=0.17 if labels is None else 0.3,
+            )
+        )  # (rotated labels)
     return paths
 
 
