@@ -248,24 +248,29 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
     M = o.stats
     nan_free = ~o.non_finite & np.isfinite(M.final[:, :3]).all(1)
     nan = np.full(b.n, np.nan)
-    target_error = o.env_summary.get("target_error", nan)
-    min_clearance = o.env_summary.get("min_clearance", nan)
     rms = np.sqrt(M.sumsq[:, :3] / np.maximum(M.sumsq[:, 3:], 1.0))
+    # every per-run number as Python floats in one pass (tolist), not one float() each
+    cols_f = np.column_stack([settle, M.final[:, 3], o.kappa_std, M.saturated, M.final_l,
+                              o.env_summary.get("target_error", nan),
+                              o.env_summary.get("min_clearance", nan)]).tolist()  # fmt: skip
+    max_abs, final_abs = M.max_abs.tolist(), np.abs(M.final[:, :3]).tolist()
+    rms, nan_free = rms.tolist(), nan_free.tolist()
     results = []
     for i, s in enumerate(b.scenarios):
+        settle_i, khat, kstd, sat, final_l, target_error, min_clearance = cols_f[i]
         summary = Summary(
-            settle_length=float(settle[i]),
-            max_abs=tuple(float(v) for v in M.max_abs[i]),
-            final_abs=tuple(float(abs(v)) for v in M.final[i, :3]),
-            rms=tuple(float(v) for v in rms[i]),
-            final_kappa_hat=float(M.final[i, 3]),
-            final_kappa_hat_std=float(o.kappa_std[i]),
-            saturated_length=float(M.saturated[i]),
-            nan_free=bool(nan_free[i]),
+            settle_length=settle_i,
+            max_abs=tuple(max_abs[i]),
+            final_abs=tuple(final_abs[i]),
+            rms=tuple(rms[i]),
+            final_kappa_hat=khat,
+            final_kappa_hat_std=kstd,
+            saturated_length=sat,
+            nan_free=nan_free[i],
             stopped_reason=o.reasons[i],
-            final_l=float(M.final_l[i]),
-            target_error=float(target_error[i]),
-            min_clearance=float(min_clearance[i]),
+            final_l=final_l,
+            target_error=target_error,
+            min_clearance=min_clearance,
             events=tuple(Event(k, l, t) for k, l, t in o.events[i]),
         )
         cols = None

@@ -172,7 +172,7 @@ class Batch:
     def from_scenarios(cls, scenarios: Sequence) -> Batch:
         scenarios = list(scenarios)
         s0 = scenarios[0]
-        key0 = structure(s0)
+        key0 = structure(s0) if len(scenarios) > 1 else None
         for i, s in enumerate(scenarios[1:], 1):
             if structure(s, i if runs_alone(s) else 0) != key0:
                 diff = [f for f in STRUCTURE_FIELDS if s.get_field(f) != s0.get_field(f)]
