@@ -47,6 +47,9 @@ def _cases():
     return {
         "dopri5": [base],
         "rk4": [base.replace(measurement={"integrator": "rk4"})],
+        "rodas4, stiff": [
+            base.replace(measurement={"integrator": "rodas4"}, observer={"eps": 1e-4})
+        ],  # fmt: skip
         "sampled, noisy": [base.replace(measurement={"mode": "sampled", "noise": 2e-5})],
         "kallem_cowan": [needlesim.load("paper_baseline").replace(insertion={"length": 0.2})],
         "a batch of 3": [base.replace(needle={"kappa": k}) for k in (4.0, 6.0, 9.0)],
