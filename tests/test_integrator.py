@@ -91,8 +91,13 @@ def test_rodas4_on_a_stiff_closed_form():
             warnings.simplefilter("error", needlesim.NeedlesimWarning)  # (no stiffness one)
             err = _error(**over)
         # the scale of w: |w3| ~ 6e-8 at the start, so 1e-8 relative plus atol 1e-10,
-        # times 10 for the accumulation (as above)
+        # times 10 for the accumulation (as above): atol sets this bound
         assert err < 10 * (1e-8 * 6e-8 + 1e-10)
+        # with atol out of the way the error falls to the loop's rounding floor (w's
+        # rounding at these gains, k1 = 6e12: dopri5 reaches the same 4.4e-14), far
+        # below the atol-set bound, so the relative tolerance is met too
+        fine = _error(**over, **{"measurement.atol": 1e-16})
+        assert fine < 1e-13 < err
         # the same loop with dopri5 over 2 m: >= 2 x 3e4 / 3.3 = 18,182 steps by stability
         with pytest.warns(needlesim.StiffnessWarning, match="18,182 steps"):
             needlesim.simulate(_state_feedback(**{**over, "measurement.integrator": "dopri5",
@@ -175,22 +180,56 @@ def test_a_loop_stiff_for_dopri5_warns_and_the_paper_case_does_not():
         needlesim.simulate(stiff.replace(measurement={"mode": "sampled"}))  # the exact hold
 
 
-def test_rodas4s_jacobian_and_its_structure_against_differences():
-    # Rodas4's Jacobian (forward differences, exact observer-gain entries, the plant's
-    # analytic angle columns) against central differences of the kernel's own rates at
-    # random states of the stiff loop (with zero innovation); and the structure its
-    # solve relies on: no rate depends on y or z, only y' and z' on alpha (ROS_PASSIVE).
-    # Tolerance: central
-    # differences at a relative step 1e-6 are good to ~1e-9 of an entry's scale here,
-    # the forward ones to ~1e-7; 1e-5 relative of the column's largest entry (up to
-    # a3 / eps^3 = 1e12) holds both and would not hold a wrong entry.
+#: The kernel's estimator x controller combinations, as scenarios of the stiff loop.
+_COMBOS = {
+    (est, ctrl): {
+        "observer.type": "high_gain" if est == "hgo" else "none",
+        "measurement.type": "x" if est == "hgo" else "state",
+        "controller.type": ctrl,
+        "observer.eps": 1e-4,
+    }
+    for est in ("hgo", "none")
+    for ctrl in ("adaptive", "kallem_cowan", "none")
+}
+
+
+@pytest.mark.parametrize("combo", list(_COMBOS), ids=lambda c: "-".join(c))
+def test_rodas4s_jacobian_and_its_structure_against_differences(combo):
+    # Rodas4's Jacobian (forward differences, the observer's exact gain entries, with
+    # the high-gain observer the plant's analytic angle columns) against central
+    # differences of the kernel's own rates at random states, in every estimator x
+    # controller combination the kernel runs; and the structure its solve relies on:
+    # no rate depends on y or z, only y' and z' on alpha (ROS_PASSIVE). The gain terms
+    # H (x - w_hat_1) (H up to a3 / eps^3 = 1e12) are left out of the differenced rates
+    # (their rounding, 1e12 x ulp(x), would swamp the differences) and their exact
+    # entries checked on their own.
+    # Tolerance: 1e-5 of the column's largest entry, plus 1e-3 absolute for the forward
+    # differences' rounding at their smallest step (eps |f| / (1.5e-8 x 1e-5), |f| <~ 1e3
+    # here); measured: at most 0.2 of it in any combination. A wrong entry (a zero, a
+    # sign) larger than that tolerance is caught; the few entries below it (~1e-6 ..
+    # 1e-3 of a column's scale) are not checked here.
     from needlesim.loop import kernel as kk
     from needlesim.loop.batch import Batch
 
-    s = needlesim.load("paper_adaptive", {"observer.eps": 1e-4})
+    s = needlesim.load("paper_adaptive", _COMBOS[combo])
     b = Batch.from_scenarios([s])
     c = kk._consts(b.params, 0)
     kap = float(b.params.kappa[0])
+    est = kk.EST_HGO if combo[0] == "hgo" else kk.EST_NONE
+    ctrl = {"adaptive": kk.CTRL_ADAPTIVE, "kallem_cowan": kk.CTRL_KC, "none": kk.CTRL_NONE}
+    ctrl = ctrl[combo[1]]
+    gain = np.zeros((kk.NX, kk.NX))  # the exact gain entries
+    if est == kk.EST_HGO:
+        H = b.params.H[0]
+        gain[6:9, 0], gain[6:9, 6] = H, -H
+    used = [j for j in range(kk.NX) if kk._dp_used(est, ctrl, j)]
+    c0 = c[: kk.C_H0] + (0.0, 0.0, 0.0) + c[kk.C_H2 + 1 :]  # the constants with H = 0
+    out = np.empty((1, kk.NX))
+
+    def rates(state):
+        kk._closed_loop_rates(state, kap, est, ctrl, c0, out, 0)
+        return out[0].copy()
+
     rng = np.random.default_rng(7)
     work = np.zeros((kk.W_ROWS, kk.NX))
     for _ in range(5):
@@ -198,19 +237,21 @@ def test_rodas4s_jacobian_and_its_structure_against_differences():
                             [rng.uniform(-2e-3, 2e-3), rng.uniform(-0.2, 0.2),
                              rng.uniform(-0.5, 0.5), rng.uniform(3.0, 8.0)],
                             rng.uniform(-0.2, 0.2, 3)])  # fmt: skip
-        y[6] = y[0]  # no innovation: else H3 (x - w_hat_1) ~ 1e9 and its rounding swamps
-        kk._ros_jacobian(y.copy(), kap, kk.EST_HGO, kk.CTRL_ADAPTIVE, c, work)
-        J = work[kk.W_J : kk.W_J + kk.NX]
-        ref = np.empty_like(J)
-        for j in range(kk.NX):
+        kk._ros_jacobian(y.copy(), kap, est, ctrl, c, work)
+        J = work[kk.W_J : kk.W_J + kk.NX] - gain
+        ref = np.zeros_like(J)
+        for j in used:
             d = 1e-6 * max(abs(y[j]), 1e-3)
             yp, ym = y.copy(), y.copy()
             yp[j] += d
             ym[j] -= d
-            ref[:, j] = (kk.closed_loop_rates(s, yp) - kk.closed_loop_rates(s, ym)) / (2 * d)
-        for j in range(kk.NX):
+            ref[:, j] = (rates(yp) - rates(ym)) / (2 * d)
+        for j in used:
             scale = np.abs(ref[:, j]).max()
-            np.testing.assert_allclose(J[:, j], ref[:, j], rtol=0, atol=1e-5 * scale + 1e-9,
+            np.testing.assert_allclose(J[:, j], ref[:, j], rtol=0, atol=1e-5 * scale + 1e-3,
                                        err_msg=f"column {j}")  # fmt: skip
+        np.testing.assert_array_equal(work[kk.W_J + 6 : kk.W_J + 9][:, [0, 6]] - J[6:9][:, [0, 6]],
+                                      gain[6:9][:, [0, 6]])  # fmt: skip
         assert not ref[:, 1:3].any()  # y, z: no rate depends on them
         assert not np.delete(ref[:, 3], [1, 2]).any()  # alpha: only y' and z'
+        assert not J[:, [j for j in range(kk.NX) if j not in used]].any()  # unused: zero

@@ -90,11 +90,13 @@ ROS_D = np.array([
     [-0.6762803392801253, 6.087714651680015, 16.43084320892478, 24.76722511418386,
      -6.594389125716872],
 ])  # fmt: skip
-#: The Jacobian by forward differences, step ROS_FD max(|y_j|, ROS_FD_FLOOR) in
-#: component j (sqrt of the double epsilon; the floor keeps the step above rounding for
-#: the components that start at 0), except for the observer's gain terms H (y - w_hat_1),
-#: whose entries (+-H, up to a3 / eps^3 ~ 1e12) are put in exactly: differenced, their
-#: rounding alone (eps |f| / step) held Rodas4 to ~5x more steps on the stiff case.
+#: The Jacobian by one-sided differences, step ROS_FD max(|y_j|, ROS_FD_FLOOR) in
+#: component j towards 0 (sqrt of the double epsilon; the floor keeps the step above
+#: rounding for the components that start at 0; towards 0, so that a beta within ~2e-8
+#: of pi/2 is not stepped across cos(beta) = 0), except for the observer's gain terms
+#: H (y - w_hat_1), whose entries (+-H, up to a3 / eps^3 ~ 1e12) are put in exactly:
+#: differenced, their rounding alone (eps |f| / step) held Rodas4 to ~5x more steps on
+#: the stiff case.
 ROS_FD, ROS_FD_FLOOR = 1.4901161193847656e-08, 1e-5
 #: Rows of a run's scratch space ``work`` (W_ROWS, NX): RK4's stages (0..3), the
 #: state and two temporaries, and for Rodas4 two rate rows (the Jacobian's differences;
@@ -384,7 +386,8 @@ def _ros_jacobian(y, kap, est, ctrl, c, work):
         if j == 1 or j == 2 or not _dp_used(est, ctrl, j) or (hgo and j < 6):
             continue
         yj = y[j]
-        y[j] = yj + ROS_FD * max(abs(yj), ROS_FD_FLOOR)
+        d = ROS_FD * max(abs(yj), ROS_FD_FLOOR)
+        y[j] = yj - d if yj > 0.0 else yj + d  # towards 0: never across beta = +-pi/2
         d = y[j] - yj  # the step as represented
         _closed_loop_rates(y, kap, est, ctrl, c0, work, W_F1)
         y[j] = yj

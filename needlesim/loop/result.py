@@ -99,8 +99,11 @@ class Result:
     """One run: its scenario, trajectory columns (SI units, see :attr:`units`) and summary.
 
     ``columns`` is None when the run was simulated without keeping its trajectory
-    (a large sweep keeps only summaries). ``frames`` holds the imaging frames kept
-    (step, camera, image, detected pixel).
+    (a large sweep keeps only summaries); otherwise its arrays are views of the rows
+    the driver filled for the whole batch (no copy: each run has its own rows, but
+    keeping one Result keeps the batch's recorded rows in memory; copy a column to
+    keep it alone). ``frames`` holds the imaging frames kept (step, camera, image,
+    detected pixel).
     """
 
     scenario: object
