@@ -132,14 +132,19 @@ def test_record_subset_and_streaming(engine):
     for a, b in zip(full, none, strict=True):
         assert a.summary.to_dict() == b.summary.to_dict()
     got = []
+    # the streamed rows as they were when streamed (copies: the callback gets views),
+    # so a column converted after streaming (the kernel's estimate angles) would show
     part = needlesim.simulate(scens, record=[3, 0], engine=engine, chunk=40,
-                              on_rows=lambda a, z, c: got.append((a, z, c)))  # fmt: skip
+                              on_rows=lambda a, z, c: got.append(
+                                  (a, z, {k: v.copy() for k, v in c.items()})))  # fmt: skip
     assert [r.columns is not None for r in part] == [True, False, False, True, False]
     assert_same(full[3], part[3])
     n_rows = len(full[0]["l"])
     assert got[0][0] == 0 and got[-1][1] == n_rows
     assert all(g[1] == h[0] for g, h in zip(got, got[1:], strict=False))
-    np.testing.assert_array_equal(np.concatenate([c["x"] for _, _, c in got]), full[0]["x"])
+    for col in full[0].columns:
+        streamed = np.concatenate([c[col] for _, _, c in got])
+        np.testing.assert_array_equal(streamed, full[0][col], err_msg=col)
 
 
 class _StopRunZeroAt(Homogeneous):
