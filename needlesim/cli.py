@@ -73,7 +73,23 @@ def cmd_run(args) -> int:
     if summary["stopped_reason"] == "interrupted":
         print(f"needlesim: interrupted; the rows computed so far are in {out}", file=sys.stderr)
         return 130
+    if summary["stopped_reason"] == "integration_stalled":
+        print(
+            f"needlesim: the integrator stalled (its step underflowed or it took "
+            f"{_max_steps():,} steps); the rows computed so far are in {out}; allowed: a "
+            "larger measurement.atol or rtol (an observer eps of a few um needs atol >= "
+            "~1e-7), measurement.integrator = 'rodas4' for a stiff loop, or measurement.mode "
+            "= 'sampled'",
+            file=sys.stderr,
+        )
+        return 1
     return 0
+
+
+def _max_steps() -> int:
+    from .loop.kernel import DP_MAX_STEPS
+
+    return DP_MAX_STEPS
 
 
 #: A render-mode control step (both cameras rendered and segmented) on this project's

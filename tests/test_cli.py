@@ -353,3 +353,23 @@ def test_render_mode_says_how_long_it_will_take(capsys):
     assert len(err) == 1 and "render mode" in err[0] and "1920 x 1440" in err[0]
     c._render_note(needlesim.load("obstacles_ekf"))  # analytic imaging: nothing to say
     assert capsys.readouterr().err == ""
+
+
+def test_a_stalled_integration_exits_1_with_its_rows_and_what_to_change(tmp_path, capsys):
+    # eps 1e-6 m: the observer's w_hat_3 is known only to ~7e-8 (double precision), so
+    # the default atol 1e-10 cannot be met and rodas4 stalls (at ~0.13 m, after its
+    # DP_MAX_STEPS steps, ~2 s); the command keeps the rows, says so and how to change
+    # the run, and exits 1.
+    out = tmp_path / "stall"
+    sets = ["observer.eps=1e-6", "measurement.integrator=rodas4", "insertion.length=0.3",
+            "measurement.step=1e-3"]  # fmt: skip
+    args = ["run", "paper_adaptive", "--no-recording", "--out", str(out)]
+    code = cli.main(args + [a for s in sets for a in ("--set", s)])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "integrator stalled" in err and "measurement.atol" in err and str(out) in err
+    assert len(err.strip().splitlines()) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_reason"] == "integration_stalled"
+    rows = (out / "trajectory.csv").read_text().splitlines()
+    assert 10 < len(rows) - 1 < 301  # some rows, not the whole 0.3 m
