@@ -27,10 +27,12 @@ from .columns import INDEX
 EST_NONE, EST_HGO = 0, 1
 CTRL_NONE, CTRL_KC, CTRL_ADAPTIVE = 0, 1, 2
 NX = 13  # the continuous closed loop's state: q (6), w_hat (3), th, zeta (3)
-#: Dormand-Prince steps (accepted or not) a run may take: a stiff setting (e.g. observer
-#: eps 1e-6 m, error poles at -1e6 1/m) would otherwise crawl on for minutes or hours;
-#: the run stops there instead, with its rows so far ("integration_stalled"). Measured:
-#: the paper case takes 394 steps, eps 1e-4 m over 4 m 19,427.
+#: Error-controlled steps (accepted or not; dopri5 or rodas4) a run may take: a stiff
+#: setting for dopri5 (e.g. observer eps 1e-6 m, error poles at -1e6 1/m), or a tolerance
+#: below what double precision gives (rodas4 at eps 1e-6 m, atol 1e-10), would otherwise
+#: crawl on for minutes or hours; the run stops there instead, with its rows so far
+#: ("integration_stalled"). Measured: the paper case takes 394 dopri5 steps; eps 1e-4 m
+#: over 4 m 19,427 dopri5 or 2,788 rodas4 steps.
 DP_MAX_STEPS = 1_000_000
 
 # Dormand-Prince 5(4) (Dormand & Prince 1980; Hairer, Norsett & Wanner, Solving Ordinary
@@ -715,11 +717,11 @@ def _twin(fn, name: str):
     return twin
 
 
-#: One body compiled twice: serial (prange is range) and over numba's threads. The
-#: parallel build is faster per step even on one thread (~380 against ~500 ns per RK4
-#: run-step, benchmarks/kernel_limit.py), but it starts numba's threading layer, which
-#: breaks a later fork (OpenMP layer) or concurrent calls from several Python threads
-#: (workqueue layer): so it serves only an explicit ``threads > 1``.
+#: One body compiled twice: serial (prange is range) and over numba's threads, at the
+#: same speed per step on one thread (benchmarks/kernel_limit.py). The parallel build
+#: starts numba's threading layer, which breaks a later fork (OpenMP layer) or
+#: concurrent calls from several Python threads (workqueue layer): so it serves only an
+#: explicit ``threads > 1``.
 run_segment = _jit(_twin(_segment, "run_segment"))
 run_segment_parallel = njit(cache=True, error_model="numpy", parallel=True)(
     _twin(_segment, "run_segment_parallel")
