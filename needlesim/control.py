@@ -220,7 +220,7 @@ def angles(t: np.ndarray) -> np.ndarray:
 def regulation_frame(t: np.ndarray, th_s: np.ndarray) -> np.ndarray:
     """The estimate (true frame, N x 5) in the frame of the signed curvature th_s:
     gamma - pi where th_s < 0, i.e. sin g and cos g negated (exact)."""
-    if np.all(th_s >= 0):
+    if (np.asarray(th_s) >= 0).all():
         return t
     out = t.copy()
     flip = th_s < 0

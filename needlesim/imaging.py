@@ -248,7 +248,7 @@ class Imager:
     def triangulate(self, pixels: dict[str, np.ndarray]) -> np.ndarray:
         """3D point from one pixel per imaging camera (NaN if any pixel is NaN)."""
         uvs = [pixels[c.name] for c in self.cameras]
-        if any(not np.all(np.isfinite(uv)) for uv in uvs):
+        if not all(math.isfinite(uv[0]) and math.isfinite(uv[1]) for uv in uvs):
             return np.full(3, np.nan)
         return triangulate([c.ray(uv) for c, uv in zip(self.cameras, uvs, strict=True)])
 

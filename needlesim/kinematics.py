@@ -80,6 +80,8 @@ def per_run(n: int, v) -> np.ndarray:
     a = np.asarray(v, float)
     if a.ndim == 0:
         return np.full(n, float(a))
+    if a.shape == (n,):  # e.g. a column of a state array: a copy, no broadcast
+        return np.ascontiguousarray(a)
     return np.ascontiguousarray(np.broadcast_to(a, (n,)))
 
 

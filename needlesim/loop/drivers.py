@@ -38,7 +38,7 @@ from ..noise import NoiseStream
 from ..sensors import Sensor
 from . import aot
 from . import kernel as kk
-from .batch import Batch, Params, Stats
+from .batch import Batch, Stats
 from .columns import COLUMNS, INDEX
 
 RowsCallback = Callable[[int, int, dict[str, np.ndarray]], None]
@@ -183,12 +183,16 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
 
 
 @njit(cache=True, error_model="numpy")
-def _summarise_all(active, l, x, beta, gamma, th, u, h, P: Params, M: Stats):
+def _summarise_all(active, l, x, beta, gamma, th, u, h, x_tol, angle_tol, u_sat, max_abs,
+                   final, last_bad_l, final_l, saturated, sumsq):  # fmt: skip
+    """core.summarise of every active run's row (the arrays one by one, not the Params
+    and Stats bundles: numba types a namedtuple argument in Python at every call,
+    ~5 % of a scene step)."""
     for i in range(active.shape[0]):
         if active[i]:
-            core.summarise(i, l, x[i], beta[i], gamma[i], th[i], u[i], h[i], P.settle_x_tol[i],
-                           P.settle_angle_tol[i], P.u_sat[i], M.max_abs, M.final,
-                           M.last_bad_l, M.final_l, M.saturated, M.sumsq)  # fmt: skip
+            core.summarise(i, l, x[i], beta[i], gamma[i], th[i], u[i], h[i], x_tol[i],
+                           angle_tol[i], u_sat[i], max_abs, final, last_bad_l, final_l,
+                           saturated, sumsq)  # fmt: skip
 
 
 def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, chunk: int,
@@ -255,10 +259,12 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         # The settle test and max |gamma| are about the bevel the controller holds
         # (gamma - pi after a flip); a stopping run takes no next step (h = 0).
         sign = ctrl.bevel_sign()
-        g_reg = ang[:, 2] if np.all(sign > 0) else np.where(sign > 0, ang[:, 2],
+        g_reg = ang[:, 2] if (sign > 0).all() else np.where(sign > 0, ang[:, 2],
                                                             wrap(ang[:, 2] - np.pi))  # fmt: skip
         h_run = np.where(stopping, 0.0, h)
-        _summarise_all(active, l, pos[:, 0], ang[:, 1], g_reg, th, u, h_run, b.params, M)
+        P = b.params
+        _summarise_all(active, l, pos[:, 0], ang[:, 1], g_reg, th, u, h_run, P.settle_x_tol,
+                       P.settle_angle_tol, P.u_sat, *M)  # fmt: skip
         stop_index[stopping] = k
         if stopping.any():
             env.stopped(k, stopping)  # e.g. a camera frame at the stop
