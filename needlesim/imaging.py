@@ -126,30 +126,40 @@ def triangulate(rays: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     two rays this is the midpoint of their common perpendicular (det A = 2 sin^2 of the
     angle between them: nearly parallel rays give a poorly conditioned point).
     """
-    a = [[0.0] * 3 for _ in range(3)]
-    b = [0.0, 0.0, 0.0]
+    # (the sums and the determinants written out term by term, in the order of the
+    # loops they replace: the same numbers, without ~10 us of list-building a frame)
+    a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = 0.0
+    b0 = b1 = b2 = 0.0
     for c, d in rays:
-        c = [float(v) for v in c]
-        d = [float(v) for v in d]
-        dc = d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
-        for i in range(3):
-            for j in range(3):
-                a[i][j] += (1.0 if i == j else 0.0) - d[i] * d[j]
-            b[i] += c[i] - d[i] * dc
+        c0, c1, c2 = float(c[0]), float(c[1]), float(c[2])
+        d0, d1, d2 = float(d[0]), float(d[1]), float(d[2])
+        dc = d0 * c0 + d1 * c1 + d2 * c2
+        a00 += 1.0 - d0 * d0
+        a01 += 0.0 - d0 * d1
+        a02 += 0.0 - d0 * d2
+        b0 += c0 - d0 * dc
+        a10 += 0.0 - d1 * d0
+        a11 += 1.0 - d1 * d1
+        a12 += 0.0 - d1 * d2
+        b1 += c1 - d1 * dc
+        a20 += 0.0 - d2 * d0
+        a21 += 0.0 - d2 * d1
+        a22 += 1.0 - d2 * d2
+        b2 += c2 - d2 * dc
 
-    def det(m):
-        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))  # fmt: skip
+    def det(m00, m01, m02, m10, m11, m12, m20, m21, m22):
+        return (m00 * (m11 * m22 - m12 * m21)
+                - m01 * (m10 * m22 - m12 * m20)
+                + m02 * (m10 * m21 - m11 * m20))  # fmt: skip
 
-    den = det(a)
+    den = det(a00, a01, a02, a10, a11, a12, a20, a21, a22)
     if not (den != 0.0 and math.isfinite(den)):  # one ray, or parallel ones: no single point
         return np.full(3, np.nan)
-    out = []
-    for k in range(3):
-        mk = [[b[i] if j == k else a[i][j] for j in range(3)] for i in range(3)]
-        out.append(det(mk) / den)
-    return np.array(out)
+    return np.array([
+        det(b0, a01, a02, b1, a11, a12, b2, a21, a22) / den,
+        det(a00, b0, a02, a10, b1, a12, a20, b2, a22) / den,
+        det(a00, a01, b0, a10, a11, b1, a20, a21, b2) / den,
+    ])  # fmt: skip
 
 
 def detect_tip(image: np.ndarray) -> np.ndarray:

@@ -157,8 +157,13 @@ def quat_from_euler(alpha, beta, gamma) -> np.ndarray:
 
 def euler_from_quat(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(alpha, beta, gamma) of unit quaternions (N, 4) (:func:`needlesim.core.euler_from_quat`)."""
-    e = _euler_all(np.ascontiguousarray(np.atleast_2d(q), dtype=float))
+    e = euler_array(q)
     return e[:, 0], e[:, 1], e[:, 2]
+
+
+def euler_array(q: np.ndarray) -> np.ndarray:
+    """The same as one (N, 3) array of (alpha, beta, gamma) rows."""
+    return _euler_all(np.ascontiguousarray(np.atleast_2d(q), dtype=float))
 
 
 def rotation_from_euler(alpha, beta, gamma) -> np.ndarray:

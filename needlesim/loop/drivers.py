@@ -33,7 +33,7 @@ import numpy as np
 from .. import core
 from .._jit import jit as njit
 from ..control import angle, angles
-from ..kinematics import euler_from_quat, step, wrap
+from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
 from . import aot
@@ -213,7 +213,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
     row = np.empty((len(COLUMNS), n))
     for k in range(K + 1):
         l = lengths[k]
-        ang = np.column_stack(euler_from_quat(quat))
+        ang = euler_array(quat)
         q = env.query(k, quat, pos, active)
         m = sensor.measure(k, pos, ang, active)
         if k == 0:
