@@ -220,7 +220,8 @@ def angles(t: np.ndarray) -> np.ndarray:
 def regulation_frame(t: np.ndarray, th_s: np.ndarray) -> np.ndarray:
     """The estimate (true frame, N x 5) in the frame of the signed curvature th_s:
     gamma - pi where th_s < 0, i.e. sin g and cos g negated (exact)."""
-    if (np.asarray(th_s) >= 0).all():
+    th_s = np.asarray(th_s)
+    if th_s.min() >= 0:  # (min: a C reduction; all() goes through a Python wrapper)
         return t
     out = t.copy()
     flip = th_s < 0
@@ -256,7 +257,9 @@ def law(t: np.ndarray, th, gains, c_min, u_max) -> np.ndarray:
     """The linearising law at trigonometric-form estimates t (N, 5); (N,) rad/m."""
     t = np.ascontiguousarray(t, dtype=float)
     n = t.shape[0]
-    g = np.ascontiguousarray(np.broadcast_to(np.asarray(gains, float), (n, 3)))
+    g = np.asarray(gains, float)
+    if g.shape != (n, 3) or not g.flags.c_contiguous:  # (the batch's own gains: as they are)
+        g = np.ascontiguousarray(np.broadcast_to(g, (n, 3)))
     return _law_all(t, _n(n, th), g, _n(n, c_min), _n(n, u_max))
 
 

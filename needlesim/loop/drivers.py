@@ -259,7 +259,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         # The settle test and max |gamma| are about the bevel the controller holds
         # (gamma - pi after a flip); a stopping run takes no next step (h = 0).
         sign = ctrl.bevel_sign()
-        g_reg = ang[:, 2] if (sign > 0).all() else np.where(sign > 0, ang[:, 2],
+        g_reg = ang[:, 2] if sign.min() > 0 else np.where(sign > 0, ang[:, 2],
                                                             wrap(ang[:, 2] - np.pi))  # fmt: skip
         h_run = np.where(stopping, 0.0, h)
         P = b.params
