@@ -237,7 +237,12 @@ def test_rodas4s_jacobian_and_its_structure_against_differences(combo):
                             [rng.uniform(-2e-3, 2e-3), rng.uniform(-0.2, 0.2),
                              rng.uniform(-0.5, 0.5), rng.uniform(3.0, 8.0)],
                             rng.uniform(-0.2, 0.2, 3)])  # fmt: skip
-        kk._ros_jacobian(y.copy(), kap, est, ctrl, c, work)
+        f = np.zeros((7, kk.NX))
+        kk._ros_jacobian(y.copy(), kap, est, ctrl, c, work, f)
+        # ... which also hands back f(y), the same bits as the rates evaluated directly
+        direct = np.empty((1, kk.NX))
+        kk._closed_loop_rates(y.copy(), kap, est, ctrl, c, direct, 0)
+        np.testing.assert_array_equal(f[6], direct[0])
         J = work[kk.W_J : kk.W_J + kk.NX] - gain
         ref = np.zeros_like(J)
         for j in used:

@@ -114,7 +114,7 @@ _C_KAPPA, _C_KHAT, _C_XHAT = (INDEX[k] for k in ("kappa", "kappa_hat", "x_hat"))
 _C_BHAT, _C_GHAT, _C_W, _C_Z1 = (INDEX[k] for k in ("beta_hat", "gamma_hat", "w_hat_1", "zeta_1"))
 #: The recorded rows hold sin(beta^) and sin(gamma^) in the beta_hat and gamma_hat
 #: columns and their cosines in two more rows (REC_ROWS in all): the driver turns them
-#: into the angles after each segment, vectorised (:func:`needlesim.control.angles`,
+#: into the angles after each segment, vectorised (:func:`needlesim.control.angle`,
 #: ~2 ns a value; atan2 here, twice a row, was ~15 % of a recorded run).
 _C_CBH, _C_CGH = len(INDEX), len(INDEX) + 1
 REC_ROWS = len(INDEX) + 2
@@ -304,8 +304,8 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, integ, work):
     stepped = False
     while dp_l[i] < l_to - 1e-12 * max(1.0, l_to):
         l0 = dp_l[i]
-        if rodas:  # the Jacobian at the step's start, for every attempt
-            _ros_jacobian(y, kap, est, ctrl, c, work)
+        if rodas:  # the Jacobian at the step's start, for every attempt, and f(y)
+            _ros_jacobian(y, kap, est, ctrl, c, work, kk)
         else:
             for j in range(NX):
                 kk[0, j] = kk[6, j]  # FSAL: the last step's end rates
@@ -332,8 +332,6 @@ def _dp_advance(i, S, kap, est, ctrl, c, l_to, l_end, integ, work):
             y[j] = ynew[j]
         if ctrl == CTRL_ADAPTIVE:
             y[9] = core.clip(y[9], c[C_KMIN], c[C_KMAX])
-        if rodas:  # the next step's f(y); dopri5's stage 6 is it already
-            _closed_loop_rates(y, kap, est, ctrl, c, kk, 6)
         dp_l[i] = l0 + h if l0 + h < l_end else l_end
         dp_hl[i] = h
         stepped = True
@@ -365,18 +363,29 @@ def _dp_try(y, kk, h, kap, est, ctrl, c, ytmp, ynew, err_v):
 
 
 @_jit_borrowed
-def _ros_jacobian(y, kap, est, ctrl, c, work):
+def _ros_jacobian(y, kap, est, ctrl, c, work, kk):
     """The closed loop's Jacobian at y into work[W_J:W_J + NX] (row: rate, column:
     component): forward differences of the rates without the observer's gain terms, whose
     exact entries are added (see ROS_FD). The columns of y and z are zero (no rate
     depends on the tip's y or z), as are those of components not integrated. With the
     high-gain observer the estimate, the law and the adaptation do not read the true
     pose, so the columns of x (only the gain terms) and of the angles (the plant's
-    :func:`needlesim.core.euler_rates_jacobian`) are exact and not differenced."""
+    :func:`needlesim.core.euler_rates_jacobian`) are exact and not differenced.
+
+    Also f(y) into kk[6] (the step's k_1 right-hand side), from the differences' base
+    evaluation: the gain terms H (x - w_hat_1) added to it are the same operations
+    :func:`needlesim.core.hgo_rates` does (w + 0 (x - w_hat_1) is w), so the same bits
+    as evaluating the rates again."""
     c0 = c[:7] + (0.0, 0.0, 0.0) + c[10:]  # the constants with H = 0 (C_H0..C_H2)
     J = work[W_J : W_J + NX]
     hgo = est == EST_HGO
     _closed_loop_rates(y, kap, est, ctrl, c0, work, W_F0)
+    for r in range(NX):
+        kk[6, r] = work[W_F0, r]
+    if hgo:
+        innov = y[0] - y[6]
+        for r in range(3):
+            kk[6, 6 + r] = work[W_F0, 6 + r] + c[C_H0 + r] * innov
     for j in range(NX):
         for r in range(NX):
             J[r, j] = 0.0
@@ -395,7 +404,7 @@ def _ros_jacobian(y, kap, est, ctrl, c, work):
         y[j] = yj
         for r in range(NX):
             J[r, j] = (work[W_F1, r] - work[W_F0, r]) / d
-    if est == EST_HGO:  # w_hat' = ... + H (x - w_hat_1)
+    if hgo:  # w_hat' = ... + H (x - w_hat_1)
         for r in range(3):
             J[6 + r, 0] += c[C_H0 + r]
             J[6 + r, 6] -= c[C_H0 + r]
