@@ -11,8 +11,7 @@ All in one run, so the ratios hold on a noisy machine:
    are measured against DOP853 at rtol 1e-12, and the competitor is the fastest of
    RK45, DOP853 and LSODA at rtol 1e-5 .. 1e-9 (three a decade) whose largest error on
    the subset is no larger than needlesim's default (dopri5, rtol 1e-8). The same
-   comparison in-process
-   too.
+   comparison in-process too.
 2. **10,000 runs, ``--workers 2`` against ``--workers 1``**, whole processes, with and
    without plots.
 3. **Validation per run**: the full validation of a run's scenario against the
