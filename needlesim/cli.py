@@ -41,14 +41,25 @@ def cmd_run(args) -> int:
     from . import runner
 
     _render_note(scen)
+    bar: list[_Progress] = []
+
+    def progress(done: int, total: int) -> None:  # rows done: a long run's steps so far
+        if not bar:
+            bar.append(_Progress(total, unit="step", quiet_s=RUN_PROGRESS_AFTER_S))
+        bar[0].update(done - bar[0].n)
+
     try:
-        result = runner.run(scen, out, sinks=sinks, warn=_warn)
+        result = runner.run(scen, out, sinks=sinks, warn=_warn, progress=progress)
     except KeyboardInterrupt:
+        for b in bar:
+            b.close()
         if (out / "summary.json").exists():  # removed at the start, written last
             print(f"needlesim: interrupted after the run ended; its results in {out} are "
                   "complete", file=sys.stderr)  # fmt: skip
             return 130
         raise
+    for b in bar:
+        b.close()
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
         err, clear, xm = summary["target_error"], summary["min_clearance"], summary["max_abs"]["x"]
@@ -84,6 +95,11 @@ def cmd_run(args) -> int:
         )
         return 1
     return 0
+
+
+#: A run streaming its rows (a recording, or a scene) shows its progress once it has
+#: taken this long (s): a bar on a terminal, a line in a log.
+RUN_PROGRESS_AFTER_S = 2.0
 
 
 def _max_steps() -> int:
@@ -167,23 +183,30 @@ def recording_args(parser: argparse.ArgumentParser) -> None:
 
 
 class _Progress:
-    """Runs done out of a total, on stderr: a tqdm bar on a terminal, closed as the last
-    run lands (the sweep's tables and plots come after); in a log (stderr not a
-    terminal) a plain line every LOG_EVERY_S seconds and one at the end, instead of a
-    bar whose carriage returns a log keeps (its final line twice)."""
+    """Items done out of a total, on stderr: a tqdm bar on a terminal, closed as the last
+    item lands (a sweep's tables and plots come after); in a log (stderr not a terminal)
+    a plain line every LOG_EVERY_S seconds and one at the end, instead of a bar whose
+    carriage returns a log keeps (its final line twice).
+
+    ``quiet_s``: for a run's steps: nothing shows (bar or line) until this many seconds
+    have passed, and a log's lines come every LOG_EVERY_S after that, so a run of a few
+    ms says nothing and a long one tells early that it is under way.
+    """
 
     LOG_EVERY_S = 30.0
 
-    def __init__(self, total: int, done: int = 0):
+    def __init__(self, total: int, done: int = 0, unit: str = "run", quiet_s: float = 0.0):
         import time
 
-        self.total, self.n, self._clock = total, done, time.monotonic
-        self._last = self._clock()
+        self.total, self.n, self.unit, self._clock = total, done, unit, time.monotonic
+        self._quiet_until = self._clock() + quiet_s
+        self._last = self._clock() + (quiet_s - self.LOG_EVERY_S if quiet_s else 0.0)
         self._bar = None
         if sys.stderr.isatty():
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, initial=done, unit="run", file=sys.stderr)
+            self._bar = tqdm(total=total, initial=done, unit=unit, file=sys.stderr,
+                             delay=quiet_s)  # fmt: skip
 
     def update(self, k: int) -> None:
         self.n += k
@@ -191,9 +214,12 @@ class _Progress:
             self._bar.update(k)
             if self.n >= self.total:
                 self.close()
-        elif self.n >= self.total or self._clock() - self._last >= self.LOG_EVERY_S:
-            self._last = self._clock()
-            print(f"needlesim: {self.n} of {self.total} runs done", file=sys.stderr)
+            return
+        now = self._clock()
+        due = self.n >= self.total or now - self._last >= self.LOG_EVERY_S
+        if due and now >= self._quiet_until:
+            self._last = now
+            print(f"needlesim: {self.n} of {self.total} {self.unit}s done", file=sys.stderr)
 
     def close(self) -> None:
         if self._bar is not None:

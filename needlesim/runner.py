@@ -21,22 +21,27 @@ from .simulation import simulate
 
 
 def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | None = None,
-        engine: str = "auto", interrupt: str = "stop") -> Result:  # fmt: skip
+        engine: str = "auto", interrupt: str = "stop",
+        progress: Callable[[int, int], None] | None = None) -> Result:  # fmt: skip
     """Simulate ``scenario`` and write its files into ``out``; returns the Result.
 
     ``sinks``: parsed Rerun flags (:func:`needlesim.recording.add_sink_args`) to record
     the run (``out/run.rrd`` by default) and stream it live; None records nothing.
     ``warn`` is called with each viewer warning (an unreachable viewer never stops a run).
+    ``progress`` is called as ``progress(rows_done, rows_total)`` as rows are computed,
+    where they are streamed anyway (a recording, or a scene's per-step loop); a run of
+    the compiled kernel without a recording, a few ms, reports nothing.
     """
     out = make_folder(out)
     with folder_lock(out):  # a second process writing to out is refused
         # An earlier run's summary.json must not stand beside this run's files, not even
         # while this one computes (written last, it marks a finished run).
         (out / "summary.json").unlink(missing_ok=True)
-        return _run(scenario, out, sinks, warn or (lambda _message: None), engine, interrupt)
+        return _run(scenario, out, sinks, warn or (lambda _message: None), engine, interrupt,
+                    progress)  # fmt: skip
 
 
-def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Result:
+def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str, progress) -> Result:
     from .loop.batch import Batch
     from .scene_loop import environment_for  # MuJoCo comes in for a scene only
 
@@ -56,7 +61,15 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str) -> Resul
             if env is not None:
                 rec.log_scene(env.scene.model, env.scene.data)
             on_rows = _Throttled(rec.log_chunk)
-        result = simulate(scenario, on_rows=on_rows, interrupt=interrupt, engine=engine,
+        stream = on_rows
+        if progress is not None and (on_rows is not None or env is not None):
+
+            def stream(start, stop, cols):
+                if on_rows is not None:
+                    on_rows(start, stop, cols)
+                progress(stop, steps + 1)
+
+        result = simulate(scenario, on_rows=stream, interrupt=interrupt, engine=engine,
                           environment=env)  # fmt: skip
         if on_rows is not None:
             on_rows.flush()  # every row before the frames and events that refer to them

@@ -242,13 +242,18 @@ def test_a_scenario_naming_a_broken_or_missing_model_gives_one_line(tmp_path):
 
 
 def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
+    import os
+    import re
+    import selectors
     import signal
     import time
 
     out = tmp_path / "run"
-    # 300,000 control steps in a scene (the numpy engine): minutes, so it is surely still
-    # running when the signal comes. Wait until rows are being streamed into the
-    # recording (it grows past its static part), i.e. the loop is running.
+    # 400,000 control steps in a scene (the numpy engine): a minute or more, so it is
+    # surely still running when the signal comes. Its progress line on stderr (a log: stderr is a pipe)
+    # says how many rows were computed; the signal comes after it, so at least those rows
+    # must be kept. (Waiting on the recording's size instead was a race: its static part
+    # can arrive in several writes while compiled code is still being built.)
     p = subprocess.Popen(
         [
             sys.executable,
@@ -267,25 +272,28 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 120
-    rrd, sizes = out / "run.rrd", []
-    # Two growths past the first size seen: the second can only be rows after the first
-    # flush, so the loop is running (the first one can come before compiled code is
-    # ready: a cold numba cache or a busy machine took more than 1.5 s there).
-    while time.monotonic() < deadline and p.poll() is None and len(set(sizes)) < 3:
-        if rrd.exists() and (not sizes or rrd.stat().st_size > sizes[-1]):
-            sizes.append(rrd.stat().st_size)
-        time.sleep(0.1)
-    assert len(set(sizes)) == 3, ("the run streamed no rows within 120 s", sizes)
-    time.sleep(0.5)  # rows go out every 0.25 s once the loop runs; let a few pass
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
+    try:
+        deadline, seen, done = time.monotonic() + 120, b"", None
+        with selectors.DefaultSelector() as sel:  # the pipe's bytes as they come (no buffer)
+            sel.register(p.stderr, selectors.EVENT_READ)
+            while done is None and time.monotonic() < deadline and p.poll() is None:
+                if sel.select(timeout=0.5):
+                    seen += os.read(p.stderr.fileno(), 1 << 16)
+                    m = re.search(rb"^needlesim: (\d+) of (\d+) steps done$", seen, re.M)
+                    done, total = (int(m.group(1)), int(m.group(2))) if m else (None, None)
+        assert done is not None, ("no progress line within 120 s", seen)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+        p.wait()
     assert p.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err
     summary = json.loads((out / "summary.json").read_text())
     cols = read_trajectory(out / "trajectory.csv")
     assert summary["stopped_reason"] == "interrupted"
-    assert 1 < len(cols["l"]) < 300_001
+    assert 1 < done <= len(cols["l"]) < total
+    assert np.array_equal(cols["step"], np.arange(len(cols["l"])))  # no row lost or torn
     assert summary["final_l"] == cols["l"][-1]
     assert summary["final_kappa_hat"] == cols["kappa_hat"][-1]  # the summary is of the last row
     assert summary["max_abs"]["x"] == np.abs(cols["x"]).max()
