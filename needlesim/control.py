@@ -203,12 +203,12 @@ def trig(p: np.ndarray) -> np.ndarray:
     return np.column_stack([p[:, 0], np.sin(b), np.cos(b), np.sin(g), np.cos(g)])
 
 
-def angle(s, c) -> np.ndarray:
-    """The angle of (cos, sin) = (c, s) on (-pi, pi], arrays: numpy's arctan2 (SIMD, ~2 ns
-    a value against libm's ~14; it differs from libm in the last bit of ~8 % of values,
-    and gives the same bits for any array length or stride). Both drivers record the
-    estimated angles through it, so they agree bit for bit."""
-    return np.arctan2(s, c)
+def angle(s, c, out=None) -> np.ndarray:
+    """The angle of (cos, sin) = (c, s) on (-pi, pi], arrays (into ``out`` if given):
+    numpy's arctan2 (SIMD, ~3 ns a value against libm's ~14; it differs from libm in the
+    last bit of ~8 % of values, and gives the same bits for any array length or stride).
+    Both drivers record the estimated angles through it, so they agree bit for bit."""
+    return np.arctan2(s, c, out=out)
 
 
 def angles(t: np.ndarray) -> np.ndarray:

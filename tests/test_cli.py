@@ -250,10 +250,10 @@ def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
 
     out = tmp_path / "run"
     # 400,000 control steps in a scene (the numpy engine): a minute or more, so it is
-    # surely still running when the signal comes. Its progress line on stderr (a log: stderr is a pipe)
-    # says how many rows were computed; the signal comes after it, so at least those rows
-    # must be kept. (Waiting on the recording's size instead was a race: its static part
-    # can arrive in several writes while compiled code is still being built.)
+    # surely still running when the signal comes. Its progress line on stderr (a log:
+    # stderr is a pipe) says how many rows were computed; the signal comes after it, so
+    # at least those rows must be kept. (Waiting on the recording's size instead was a
+    # race: it can grow before the first row is finished.)
     p = subprocess.Popen(
         [
             sys.executable,

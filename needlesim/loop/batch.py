@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import control as ctl
 from ..errors import ScenarioError
+from ..scenario import split_field
 
 # |u| counts as saturated when it is within this fraction of u_max: the law clips
 # exactly to u_max, so any tolerance far above rounding and far below 1 works.
@@ -103,7 +104,10 @@ def runs_alone(s) -> bool:
 
 
 def _column(scenarios, dotted: str) -> np.ndarray:
-    return np.array([s.get_field(dotted) for s in scenarios], dtype=float)
+    section, key = split_field(dotted)  # (once, not per run: a batch reads ~20 fields)
+    if section:
+        return np.array([s[section][key] for s in scenarios], dtype=float)
+    return np.array([s[key] for s in scenarios], dtype=float)
 
 
 def structure(s, index: int = 0) -> tuple:
@@ -117,6 +121,8 @@ def structure(s, index: int = 0) -> tuple:
 
 def group(scenarios: Sequence) -> list[list[int]]:
     """Indices of ``scenarios`` grouped into batches by :func:`structure`, in order."""
+    if len(scenarios) == 1:  # (one run: one batch, nothing to compare)
+        return [[0]]
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(scenarios):
         groups.setdefault(structure(s, i), []).append(i)

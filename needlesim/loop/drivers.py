@@ -117,7 +117,10 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     O(N x segment))."""
     n, K = b.n, b.steps
     record, slot = _slots(n, record)
-    rec = np.full((kk.REC_ROWS, record.size, K + 1), np.nan)  # (see kernel.REC_ROWS)
+    # (see kernel.REC_ROWS) Not filled: the kernel writes every row up to a run's stop,
+    # the rows after it are set to NaN below (filling the whole first was ~3 % of the
+    # paper case).
+    rec = np.empty((kk.REC_ROWS, record.size, K + 1))
     S, M = b.initial_state(), b.initial_stats()
     noise = NoiseStream(b.seeds, b.noise)
     sampled = b.mode == "sampled"
@@ -155,7 +158,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             segment(*args)
             if record.size:  # the estimated angles of the new rows from their sin and cos
                 for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
-                    rec[c, :, k0:k1] = angle(rec[c, :, k0:k1], rec[cc, :, k0:k1])
+                    angle(rec[c, :, k0:k1], rec[cc, :, k0:k1], out=rec[c, :, k0:k1])
             if on_rows is not None and record.size:
                 end = min(k1, int(stop_index[record[0]]) + 1)
                 if end > flushed:
@@ -170,6 +173,8 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     finally:
         if restore is not None:
             numba.set_num_threads(restore)
+        for j in np.flatnonzero(stop_index[record] < K):  # rows after a stop: NaN
+            rec[:, j, stop_index[record[j]] + 1 :] = np.nan
     reasons = ["non_finite" if f else "integration_stalled" if n < 0 else "completed"
                for f, n in zip(non_finite, S.dp_n, strict=True)]  # fmt: skip
     if interrupted:
