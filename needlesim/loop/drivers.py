@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import core
 from .._jit import jit as njit
-from ..control import angle, angles
+from ..control import angle
 from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
@@ -216,6 +216,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
     lengths = b.lengths
     flushed = 0
     row = np.empty((len(COLUMNS), n))
+    every = record.size == n and bool((record == np.arange(n)).all())  # rec's runs = rows'
     for k in range(K + 1):
         l = lengths[k]
         ang = euler_array(quat)
@@ -236,25 +237,41 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         row[INDEX["x"] : INDEX["x"] + 3] = pos.T
         row[INDEX["alpha"] : INDEX["alpha"] + 3] = ang.T
         row[INDEX["u"]], row[INDEX["kappa"]], row[INDEX["kappa_hat"]] = u, q.kappa, th
-        row[INDEX["x_hat"] : INDEX["x_hat"] + 3] = angles(t).T
+        xh = INDEX["x_hat"]  # (x_hat, beta_hat, gamma_hat) from the trigonometric form
+        row[xh] = t[:, 0]
+        angle(t[:, 1], t[:, 2], out=row[xh + 1])
+        angle(t[:, 3], t[:, 4], out=row[xh + 2])
         row[INDEX["w_hat_1"] : INDEX["w_hat_1"] + 3] = est.record().T
         row[INDEX["zeta_1"] : INDEX["zeta_1"] + 3] = ctrl.record().T
         keep = active[record]
-        rec[:, np.flatnonzero(keep), k] = row[:, record[keep]]
-        for name, v in q.columns.items():
-            extra[name][keep, k] = np.asarray(v, float)[record[keep]]
+        if every and keep.all():  # (the common case: plain slices, no index arrays)
+            rec[:, :, k] = row
+            for name, v in q.columns.items():
+                extra[name][:, k] = v
+        else:
+            rec[:, np.flatnonzero(keep), k] = row[:, record[keep]]
+            for name, v in q.columns.items():
+                extra[name][keep, k] = np.asarray(v, float)[record[keep]]
         h = lengths[k + 1] - l if k < K else 0.0
         finite = np.isfinite(pos).all(1) & np.isfinite(ang).all(1) & np.isfinite(u)
         finite &= np.isfinite(th)
-        for i in np.flatnonzero(active & ~finite):
-            non_finite[i] = True
-            reasons[i] = "non_finite"
+        # An active run's reason changes only here (a run is inactive once it has one).
+        ended = False
+        if not finite[active].all():
+            for i in np.flatnonzero(active & ~finite):
+                non_finite[i] = True
+                reasons[i] = "non_finite"
+            ended = True
         for i, text in q.events:
             if active[i]:
                 events[i].append((k, float(l), text))
                 if reasons[i] == "completed":
                     reasons[i] = text
-        stopping = active & np.array([r != "completed" for r in reasons])
+                ended = True
+        if ended:
+            stopping = active & np.array([r != "completed" for r in reasons])
+        else:
+            stopping = np.zeros(n, bool)
         # Row k is complete (recorded) and nothing has advanced yet: the one place a
         # Ctrl-C in "stop" mode ends the runs, consistently.
         if stop.raised:
