@@ -2,8 +2,10 @@
 
 The one run path. A list of scenarios is grouped into batches by their structure
 (:func:`needlesim.loop.batch.structure`); each batch gets its parts (environment,
-estimator, controller) from its scenarios and runs on the compiled kernel when every
-part has a compiled form, else on the per-step driver. Run i's numbers do not depend
+estimator, controller) from its scenarios and runs on the compiled kernel when the
+estimator and the controller have a compiled form (whole in homogeneous tissue, one
+step per call with a Python environment such as a scene), else on the per-step
+driver. Run i's numbers do not depend
 on the list it came in: its noise is a counter-based stream keyed by its own seed.
 """
 
@@ -18,7 +20,14 @@ from .control import HighGainObserver
 from .errors import AccuracyWarning, NeedlesimError, StiffnessWarning
 from .loop.batch import Batch, group, runs_alone
 from .loop.columns import COLUMNS
-from .loop.drivers import Output, RowsCallback, StopFlag, run_kernel, run_steps
+from .loop.drivers import (
+    Output,
+    RowsCallback,
+    StopFlag,
+    run_kernel,
+    run_kernel_per_step,
+    run_steps,
+)
 from .loop.environment import Homogeneous
 from .loop.result import Event, Result, Summary
 from .scenario import Scenario
@@ -34,11 +43,15 @@ def _environment_for(scenario, steps: int):
 
 
 def engines_for(scenario) -> list[str]:
-    """The engines that can run a scenario: "kernel" (homogeneous tissue, high-gain or
-    no observer, no latency), "steps" (the sampled mode)."""
+    """The engines that can run a scenario: "kernel" (high-gain or no observer, no
+    latency, not planar; in a scene only the sampled mode, the kernel's step body called
+    once per step), "steps" (the sampled mode)."""
     b = Batch.from_scenarios([scenario])
     out = []
-    if _compiled(b, _PYTHON_ENV if runs_alone(scenario) else None):
+    alone = runs_alone(scenario)
+    if _compiled(b, _PYTHON_ENV if alone else None) or (
+        alone and b.mode == "sampled" and _kernel_parts(b)
+    ):
         out.append("kernel")
     if b.mode == "sampled":
         out.append("steps")
@@ -53,9 +66,15 @@ _PYTHON_ENV = _PythonEnvironment()
 
 
 def _compiled(b: Batch, env) -> bool:
+    """Whether the kernel runs the batch whole (homogeneous tissue)."""
+    return (env is None or env.compiled) and _kernel_parts(b)
+
+
+def _kernel_parts(b: Batch) -> bool:
+    """Whether the kernel has the batch's parts: then a Python environment (a scene)
+    runs on its step body, called once per step (the sampled mode)."""
     return (
-        (env is None or env.compiled)
-        and estimators.REGISTRY[b.observer].kernel_code is not None
+        estimators.REGISTRY[b.observer].kernel_code is not None
         and controllers.REGISTRY[b.controller].kernel_code is not None
         and b.latency_steps == 0
         and bool(np.all(b.col("controller.direction") == -1))  # the kernel: gamma about 0
@@ -229,14 +248,19 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
             file=b.scenarios[0].path,
             field="measurement.mode",
         )
-    if engine == "kernel" and not compiled:
-        raise ValueError("the kernel covers homogeneous tissue without EKF or latency")
-    if engine == "auto" and compiled or engine == "kernel" or b.mode == "continuous":
-        # (the kernel needs only the parts' codes: their Python objects are not built)
-        est_code = estimators.REGISTRY[b.observer].kernel_code
-        ctrl_code = controllers.REGISTRY[b.controller].kernel_code
+    # (a Python environment, e.g. a scene, on the kernel's step body: once per step)
+    per_step = not compiled and b.mode == "sampled" and _kernel_parts(b)
+    if engine == "kernel" and not (compiled or per_step):
+        raise ValueError("the kernel has the high-gain or no observer, no latency and not "
+                         "the planar controller")  # fmt: skip
+    # (the kernel needs only the parts' codes: their Python objects are not built)
+    est_code = estimators.REGISTRY[b.observer].kernel_code
+    ctrl_code = controllers.REGISTRY[b.controller].kernel_code
+    if compiled and engine != "steps" or b.mode == "continuous":
         o = run_kernel(b, est_code, ctrl_code, rec_idx, on_rows, chunk, threads, stop)
         o.env_summary = env.summary()
+    elif engine in ("auto", "kernel") and per_step:
+        o = run_kernel_per_step(b, env, est_code, ctrl_code, rec_idx, on_rows, chunk, stop)
     else:
         est, ctrl = estimators.build(b), controllers.build(b, env)
         o = run_steps(b, env, est, ctrl, rec_idx, on_rows, chunk, stop)

@@ -53,7 +53,10 @@ def assert_same(a: needlesim.Result, b: needlesim.Result, rtol=0.0, atol=0.0):
         if isinstance(va, dict):  # max_abs, final_abs, rms: floats by state
             assert va.keys() == vb.keys(), k
             for j in va:
-                np.testing.assert_allclose(va[j], vb[j], rtol=rtol, atol=atol, err_msg=k)
+                if va[j] is None or vb[j] is None:  # (NaN: a run that turned non-finite)
+                    assert va[j] is vb[j] is None, (k, j)
+                else:
+                    np.testing.assert_allclose(va[j], vb[j], rtol=rtol, atol=atol, err_msg=k)
         elif isinstance(va, float):
             np.testing.assert_allclose(va, vb, rtol=rtol, atol=atol, err_msg=k)
         else:  # strings, flags, events, None: equal whatever the tolerance
@@ -149,7 +152,7 @@ def test_record_subset_and_streaming(engine):
 
 class _StopRunZeroAt(Homogeneous):
     """Homogeneous tissue that raises an event for run 0 at one step: a Python
-    environment, so it runs on the per-step driver."""
+    environment, so the kernel runs it one step per call (or the per-step driver)."""
 
     compiled = False
 
@@ -174,8 +177,60 @@ def test_a_custom_environment_runs_and_a_stopped_run_keeps_its_state_in_any_batc
     assert_same(batch[1], needlesim.simulate(scens[1]))
     # The frozen estimate is the one in the stop row.
     assert alone.summary.final_kappa_hat == alone["kappa_hat"][-1]
+    # The kernel one step per call (the default here) and the per-step driver: the same
+    # bits, the stopped run and the others; with some runs recorded only.
+    for record in (True, [2, 0]):
+        kern = needlesim.simulate(scens, environment=_StopRunZeroAt(kappas, 300),
+                                  engine="kernel", record=record)  # fmt: skip
+        steps = needlesim.simulate(scens, environment=_StopRunZeroAt(kappas, 300),
+                                   engine="steps", record=record)  # fmt: skip
+        for a, b in zip(kern, steps, strict=True):
+            if a.columns is None:
+                assert b.columns is None and a.summary.to_dict() == b.summary.to_dict()
+            else:
+                assert_same(a, b)
+    # A run stopped on a saturated row takes no step after it: its saturated length
+    # counts the steps before the stop row only (an independent count of the rows).
+    from needlesim.loop.batch import SAT_REL
+
+    sat = [s.replace(controller={"u_max": 0.3}) for s in scens]
+    for engine in ("kernel", "steps"):
+        r = needlesim.simulate(sat, environment=_StopRunZeroAt(kappas, 3), engine=engine)[0]
+        assert len(r["l"]) == 4 and np.abs(r["u"]).min() >= 0.3 * (1 - SAT_REL)  # all saturated
+        assert r.summary.saturated_length == pytest.approx(3 * (r["l"][1] - r["l"][0]), rel=1e-12)
+    # The kernel has no EKF: engine="kernel" is refused for it.
+    ekf = scens[0].replace(observer={"type": "ekf"}, measurement={"type": "position"},
+                           controller={"type": "kallem_cowan"})  # fmt: skip
     with pytest.raises(ValueError, match="kernel"):
-        needlesim.simulate(scens[0], environment=_StopRunZeroAt(kappas[:1], 3), engine="kernel")
+        needlesim.simulate(ekf, environment=_StopRunZeroAt(kappas[:1], 3), engine="kernel")
+
+
+class _NonFiniteKappaAt(Homogeneous):
+    """Homogeneous tissue whose curvature turns NaN for run 1 from one step on, with no
+    event: the run's next pose is not finite, and both drivers must stop it there."""
+
+    compiled = False
+
+    def __init__(self, kappa, step):
+        super().__init__(kappa)
+        self.step = step
+
+    def query(self, k, quat, pos, active):
+        kappa = self.kappa.copy()
+        if k >= self.step:
+            kappa[1] = np.nan
+        return Query(kappa, {}, [])
+
+
+def test_a_run_that_turns_non_finite_stops_alike_on_both_engines():
+    scens = _varied("paper_adaptive", "sampled", 3, 0.1, True)
+    kappas = np.array([s.needle.kappa for s in scens])
+    kern = needlesim.simulate(scens, environment=_NonFiniteKappaAt(kappas, 200), engine="kernel")
+    steps = needlesim.simulate(scens, environment=_NonFiniteKappaAt(kappas, 200), engine="steps")
+    assert [r.summary.stopped_reason for r in kern] == ["completed", "non_finite", "completed"]
+    assert len(kern[1]["l"]) == 202  # row 201, the first with a NaN pose, is the last
+    for a, b in zip(kern, steps, strict=True):
+        assert_same(a, b)
 
 
 def test_settle_and_saturated_lengths_match_an_independent_count():

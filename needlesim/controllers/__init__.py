@@ -24,7 +24,7 @@ Every controller implements, over the N runs of a batch:
 ``report()``
     what it adds to the run's result (the plans).
 
-``kernel_code`` is the compiled kernel's code for it (None: the per-step driver).
+``kernel_code`` is the compiled kernel's code for it (None: the per-step driver runs it).
 """
 
 from __future__ import annotations

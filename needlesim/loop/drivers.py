@@ -151,8 +151,9 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             k1 = min(K + 1, k0 + seg)
             # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
             block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-            args = (k0, k1, K, lengths, sampled, integ, est_code, ctrl_code, use_last, block,
-                    k0 + 1, b.params, S, M, active, stop_index, non_finite, slot, rec)  # fmt: skip
+            args = (k0, k1, K, lengths, sampled, integ, est_code, ctrl_code, use_last, False,
+                    block, k0 + 1, b.params, S, M, active, stop_index, non_finite, slot,
+                    rec)  # fmt: skip
             if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
                 segment = aot.serial_segment(args)
             segment(*args)
@@ -182,6 +183,119 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
                    for r, a in zip(reasons, active, strict=True)]  # fmt: skip
     return Output(rec, slot, {}, stop_index, reasons, [[] for _ in range(n)], M, non_finite,
                   np.full(n, np.nan))  # fmt: skip
+
+
+def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
+                        on_rows: RowsCallback | None, chunk: int,
+                        stop: StopFlag) -> Output:  # fmt: skip
+    """The compiled kernel's step body, called once per control step with an
+    environment in between: the sampled loop of a scene (or of any Python environment)
+    whose estimator and controller the kernel has.
+
+    At each step the environment is queried at the tip (curvature, extra columns,
+    events) and the sensor measures it (imaging, or the noisy true position); the
+    kernel then records and summarises the row with that curvature and measured x and,
+    unless a run stops there, advances it one step. The per-step driver
+    (:func:`run_steps`) does the same with the parts' Python methods, and gives the same
+    bits (tested on every bundled scene)."""
+    n, K = b.n, b.steps
+    record, slot = _slots(n, record)
+    rec = np.empty((kk.REC_ROWS, record.size, K + 1))  # (the rows after a stop: NaN below)
+    extra = {k: np.full((record.size, K + 1), np.nan) for k in env.extra_columns}
+    S, M = b.initial_state(), b.initial_stats()
+    sensor = Sensor(b, env.imager)
+    active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
+    reasons = ["completed"] * n
+    events: list[list] = [[] for _ in range(n)]
+    lengths, kappa = b.lengths, b.params.kappa  # kappa: the plant's, set at every step
+    y = np.zeros((n, 1))  # the step's measured x, the kernel's input
+    use_last = b.short_last_step
+    every = record.size == n and bool((record == np.arange(n)).all())  # rec's runs = rows'
+    segment, flushed, converted = None, 0, 0
+
+    def call(k, last, act):  # the kernel's step k for the runs in act (in place)
+        nonlocal segment
+        args = (k, k + 1, last, lengths, True, kk.INT_RK4, est_code, ctrl_code, use_last,
+                True, y, k + 1, b.params, S, M, act, stop_index, non_finite, slot, rec)  # fmt: skip
+        if segment is None:  # the ahead-of-time build if it fits, else the JIT
+            segment = aot.serial_segment(args)
+        segment(*args)
+
+    def convert(end):  # the estimated angles of rows converted .. end-1 from sin and cos
+        nonlocal converted
+        if end > converted and record.size:
+            for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
+                sl = slice(converted, end)
+                angle(rec[c, :, sl], rec[cc, :, sl], out=rec[c, :, sl])
+            converted = end
+
+    try:
+        for k in range(K + 1):
+            l = lengths[k]
+            q = env.query(k, S.quat, S.pos, active)
+            m = sensor.measure(k, S.pos, euler_array(S.quat) if sensor.state else None,
+                               active)  # fmt: skip
+            kappa[:] = q.kappa
+            y[:, 0] = m.position[:, 0]
+            if k == 0 and est_code == kk.EST_HGO:  # starts at the first measurement
+                S.w_hat[:] = 0.0
+                S.w_hat[:, 0] = m.position[:, 0]
+            ended = False  # an active run's reason changes only here
+            for i, text in q.events:
+                if active[i]:
+                    events[i].append((k, float(l), text))
+                    if reasons[i] == "completed":
+                        reasons[i] = text
+                    ended = True
+            stopping = active & np.array([r != "completed" for r in reasons]) if ended else None
+            if stop.raised:  # row k is the last: nothing has advanced yet
+                for i in np.flatnonzero(active & ~stopping if ended else active):
+                    reasons[i] = "interrupted"
+                stopping = active.copy()
+            keep = active[record]
+            if every and keep.all():  # (the common case: plain slices, no index arrays)
+                for name, v in q.columns.items():
+                    extra[name][:, k] = v
+            else:
+                for name, v in q.columns.items():
+                    extra[name][keep, k] = np.asarray(v, float)[record[keep]]
+            was = active.copy()
+            if stopping is None:  # every active run goes on: one call, active in place
+                call(k, K, active)
+            else:  # the stopping runs take row k as their last (K = k: no next step)
+                for part, last in ((stopping, k), (active & ~stopping, K)):
+                    if part.any():
+                        act = part.copy()
+                        call(k, last, act)
+                        active[part] = act[part]
+                stop_index[stopping] = k
+                active &= ~stopping
+            gone = was & ~active  # stopped at this row (events, Ctrl-C, non-finite)
+            if gone.any():
+                for i in np.flatnonzero(gone & non_finite):
+                    reasons[i] = "non_finite"  # (the kernel stopped it on this row)
+                env.stopped(k, gone)  # e.g. a camera frame at the stop
+            done = k == K or not active.any()
+            if (
+                on_rows is not None
+                and record.size
+                and (k + 1 - flushed >= chunk or done or not active[record[0]])
+            ):
+                end = min(k + 1, int(stop_index[record[0]]) + 1)
+                if end > flushed:
+                    convert(end)
+                    rows = _rows(rec, record, flushed, end)
+                    rows.update({nm: v[0, flushed:end] for nm, v in extra.items()})
+                    on_rows(flushed, end, rows)
+                flushed = k + 1
+            if done:
+                break
+    finally:
+        convert(K + 1 if not record.size else int(stop_index[record].max()) + 1)
+        for j in np.flatnonzero(stop_index[record] < K):  # rows after a stop: NaN
+            rec[:, j, stop_index[record[j]] + 1 :] = np.nan
+    return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,
+                  np.full(n, np.nan), env.summary())  # fmt: skip
 
 
 # ------------------------------------------------------------- the per-step driver

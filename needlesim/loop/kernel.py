@@ -8,8 +8,10 @@ Run i is computed from its own inputs only, so its numbers are bit-identical alo
 in any batch, and on any number of threads.
 
 The kernel composes the parts it knows by their codes (``kernel_code`` of an
-estimator or controller); :func:`needlesim.simulate` uses it when every part of a
-batch has one and the tissue is homogeneous, and the per-step driver otherwise.
+estimator or controller); :func:`needlesim.simulate` uses it when the parts of a
+batch have one: whole in homogeneous tissue, one step per call (the environment
+queried in between, :func:`needlesim.loop.drivers.run_kernel_per_step`) in a scene;
+the per-step driver otherwise.
 """
 
 from __future__ import annotations
@@ -573,8 +575,9 @@ def _dp_state_at(y, y0, kk, l_end, hl, l, out):
 
 
 @_jit_borrowed
-def _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noise_d0,
-             P, S, M, active, stop_index, non_finite, rec_slot, rec, work):  # fmt: skip
+def _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, measured, noise,
+             noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec,
+             work):  # fmt: skip
     """Run i through control steps k0 .. k1-1 (see :func:`run_segment`); ``work``
     (W_ROWS, NX) is its scratch space (stages, state, temporaries, Rodas4's matrices).
     Everything the step loop reads is taken out of the bundles before it."""
@@ -619,8 +622,9 @@ def _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, 
             if not abs(beta) <= _HALF_PI:
                 cbq = math.cos(beta)
                 alpha = math.atan2(math.sin(alpha) * cbq, math.cos(alpha) * cbq)
-        # Step k's measurement is draw k + 1 of the run's noise stream.
-        ymeas = x + noise[i, k + 1 - noise_d0]
+        # Step k's measurement is draw k + 1 of the run's noise stream added to the true
+        # x, or (``measured``) that column holds the measured x itself (e.g. imaging's).
+        ymeas = noise[i, k + 1 - noise_d0] if measured else x + noise[i, k + 1 - noise_d0]
         xh, sbh, cbh, sgh, cgh = estimate_trig(est, w[0], w[1], w[2], th, sb_max, sg_max,
                                                ymeas, beta, gamma)  # fmt: skip
         if k == 0 and ctrl == CTRL_ADAPTIVE:  # e(0) = 0
@@ -703,18 +707,22 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     return out[0]
 
 
-def _segment(k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noise_d0,
-             P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
+def _segment(k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, measured, noise,
+             noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec):  # fmt: skip
     """Advance every active run through control steps k0 .. k1-1, state in place.
 
-    noise[i, d - noise_d0] is run i's x noise of draw d (draw k + 1 at step k);
-    rec_slot[i] >= 0 selects run i's rows in rec (REC_ROWS, recorded runs, K + 1); integ
-    is the continuous mode's integrator (INT_RK4, INT_DOPRI5, INT_RODAS4).
+    noise[i, d - noise_d0] is run i's x noise of draw d (draw k + 1 at step k), or with
+    ``measured`` its measured x itself (sampled mode: an environment's sensor, one step
+    per call). A run ends at row K, recorded and summarised with no next step (a K
+    short of the grid's last row stops it there). rec_slot[i] >= 0 selects run i's rows
+    in rec (REC_ROWS, recorded runs, the grid's rows); integ is the continuous mode's
+    integrator (INT_RK4, INT_DOPRI5, INT_RODAS4).
     """
     for i in prange(active.shape[0]):
         work = np.empty((W_ROWS, NX))
-        _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, noise, noise_d0,
-                 P, S, M, active, stop_index, non_finite, rec_slot, rec, work)  # fmt: skip
+        _run_one(i, k0, k1, K, lengths, sampled, integ, est, ctrl, use_last, measured, noise,
+                 noise_d0, P, S, M, active, stop_index, non_finite, rec_slot, rec,
+                 work)  # fmt: skip
 
 
 def _twin(fn, name: str):
