@@ -9,7 +9,9 @@ Everything is measured in this one run, so the ratios hold on a noisy machine:
   alone on a prebuilt batch (``run_kernel``), and the same on the per-step driver
   (``engine="steps"``), which is what runs the parts that are Python code;
 - the same scenario inside the MuJoCo scene (mocap write, layer lookup, clearances,
-  events) without imaging, then with analytic imaging;
+  events) without imaging, then with analytic imaging: the kernel's step body called
+  once per control step (the default engine for a scene whose parts it has), and the
+  same on the per-step driver;
 - the pieces alone: one kinematics step, Scene.set_tip_pose + Scene.probe,
   one analytic imaging frame, one rendered imaging frame (two 640x480 renders + segmentation).
 """
@@ -84,6 +86,7 @@ def main() -> None:
         {"imaging.mode": "none", "imaging.save_frames": 0, "measurement.noise": 3e-4}, args.repeat
     )
     scene_img, _ = loop_cost({"imaging.save_frames": 0}, args.repeat)
+    scene_img_steps, _ = loop_cost({"imaging.save_frames": 0}, args.repeat, engine="steps")
 
     scene = Scene.from_file(MODELS_DIR / "scene_obstacles.xml")
     pts = np.column_stack(
@@ -115,6 +118,7 @@ def main() -> None:
         ("core closed loop, no scene, per-step driver", stepper),
         ("closed loop in the MuJoCo scene, no imaging", scene_only),
         ("closed loop in the scene, analytic imaging", scene_img),
+        ("the same on the per-step driver (engine='steps')", scene_img_steps),
         ("  one kinematics step (kin.step, N = 1)", t_kin),
         ("  scene queries: set_tip_pose + probe (layer, clearances)", t_scene),
         ("  one analytic imaging frame (project, noise, triangulate)", t_analytic),
