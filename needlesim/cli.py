@@ -110,8 +110,9 @@ def _max_steps() -> int:
 
 #: A render-mode control step (both cameras rendered and segmented) on this project's
 #: 2-core CPU machine: about a fixed part plus a part per megapixel of one camera
-#: (measured on obstacles_ekf: 74 ms at 640 x 480, 246 ms at 1920 x 1440).
-RENDER_S_PER_STEP = (0.052, 0.070)
+#: (measured on obstacles_ekf: 24 ms at 640 x 480, 207 ms at 1920 x 1440; the renders
+#: draw no shadows, see imaging.Imager.render).
+RENDER_S_PER_STEP = (0.001, 0.075)
 
 
 def _render_note(scen) -> None:
