@@ -126,23 +126,33 @@ def test_paper_case_unchanged_settle_and_estimate():
     assert r.summary.final_kappa_hat == pytest.approx(3.85545982, abs=5e-9)
 
 
-@pytest.mark.parametrize("engine", ["kernel", "steps"])
-def test_record_subset_and_streaming(engine):
+@pytest.mark.parametrize("engine, stop_at", [("kernel", None), ("steps", None), ("kernel", 55)])
+def test_record_subset_and_streaming(engine, stop_at):
+    # stop_at: a Python environment that stops run 0 at that row (mid-chunk), so the
+    # kernel runs one step per call (its streaming, stop and record subset paths)
     scens = _varied("paper_adaptive", "sampled", 5, 0.03, True)
-    full = needlesim.simulate(scens, engine=engine)
-    none = needlesim.simulate(scens, record=False, engine=engine)
+    kappas = np.array([s.needle.kappa for s in scens])
+
+    def simulate(**kw):
+        env = None if stop_at is None else _StopRunZeroAt(kappas, stop_at)
+        return needlesim.simulate(scens, engine=engine, environment=env, **kw)
+
+    full = simulate()
+    none = simulate(record=False)
     assert all(r.columns is None for r in none)
     for a, b in zip(full, none, strict=True):
         assert a.summary.to_dict() == b.summary.to_dict()
     got = []
     # the streamed rows as they were when streamed (copies: the callback gets views),
     # so a column converted after streaming (the kernel's estimate angles) would show
-    part = needlesim.simulate(scens, record=[3, 0], engine=engine, chunk=40,
-                              on_rows=lambda a, z, c: got.append(
-                                  (a, z, {k: v.copy() for k, v in c.items()})))  # fmt: skip
+    part = simulate(record=[3, 0], chunk=40,
+                    on_rows=lambda a, z, c: got.append(
+                        (a, z, {k: v.copy() for k, v in c.items()})))  # fmt: skip
     assert [r.columns is not None for r in part] == [True, False, False, True, False]
     assert_same(full[3], part[3])
+    assert_same(full[0], part[0])
     n_rows = len(full[0]["l"])
+    assert n_rows == (56 if stop_at else len(full[1]["l"]))
     assert got[0][0] == 0 and got[-1][1] == n_rows
     assert all(g[1] == h[0] for g, h in zip(got, got[1:], strict=False))
     for col in full[0].columns:
