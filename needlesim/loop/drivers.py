@@ -185,6 +185,44 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
                   np.full(n, np.nan))  # fmt: skip
 
 
+def _keep_columns(store, values, k: int, keep, record, every: bool) -> None:
+    """Row k of the recorded runs that are still active: ``values`` (a (columns, N)
+    array, or a dict of (N,) columns) into ``store`` (rec (columns, R, K + 1), or a dict
+    of (R, K + 1)). ``every``: the recorded runs are all the runs, in order."""
+    if isinstance(store, dict):
+        for name, v in values.items():
+            _keep_columns(store[name][None], np.asarray(v, float)[None], k, keep, record, every)
+    elif every and keep.all():  # (the common case: plain slices, no index arrays)
+        store[:, :, k] = values
+    else:
+        store[:, np.flatnonzero(keep), k] = values[:, record[keep]]
+
+
+def _take_events(step_events, active, k: int, l: float, events, reasons) -> bool:
+    """Keep step k's events of the active runs; an event is a run's stop reason unless
+    it has one. Whether an active run got one (an active run's reason changes only
+    here and on a non-finite row: a run is inactive once it has one)."""
+    ended = False
+    for i, text in step_events:
+        if active[i]:
+            events[i].append((k, float(l), text))
+            if reasons[i] == "completed":
+                reasons[i] = text
+            ended = True
+    return ended
+
+
+def _stopping(active, reasons, ended: bool, stop: StopFlag):
+    """The runs that end on this row (its event, a non-finite state, Ctrl-C in "stop"
+    mode: every active run, on a finished row before anything advances), or None."""
+    stopping = active & np.array([r != "completed" for r in reasons]) if ended else None
+    if stop.raised:
+        for i in np.flatnonzero(active & ~stopping if ended else active):
+            reasons[i] = "interrupted"
+        stopping = active.copy()
+    return stopping
+
+
 def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
                         on_rows: RowsCallback | None, chunk: int,
                         stop: StopFlag) -> Output:  # fmt: skip
@@ -240,25 +278,9 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
             if k == 0 and est_code == kk.EST_HGO:  # starts at the first measurement
                 S.w_hat[:] = 0.0
                 S.w_hat[:, 0] = m.position[:, 0]
-            ended = False  # an active run's reason changes only here
-            for i, text in q.events:
-                if active[i]:
-                    events[i].append((k, float(l), text))
-                    if reasons[i] == "completed":
-                        reasons[i] = text
-                    ended = True
-            stopping = active & np.array([r != "completed" for r in reasons]) if ended else None
-            if stop.raised:  # row k is the last: nothing has advanced yet
-                for i in np.flatnonzero(active & ~stopping if ended else active):
-                    reasons[i] = "interrupted"
-                stopping = active.copy()
-            keep = active[record]
-            if every and keep.all():  # (the common case: plain slices, no index arrays)
-                for name, v in q.columns.items():
-                    extra[name][:, k] = v
-            else:
-                for name, v in q.columns.items():
-                    extra[name][keep, k] = np.asarray(v, float)[record[keep]]
+            ended = _take_events(q.events, active, k, l, events, reasons)
+            stopping = _stopping(active, reasons, ended, stop)
+            _keep_columns(extra, q.columns, k, active[record], record, every)
             was = active.copy()
             if stopping is None:  # every active run goes on: one call, active in place
                 call(k, K, active)
@@ -358,14 +380,8 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         row[INDEX["w_hat_1"] : INDEX["w_hat_1"] + 3] = est.record().T
         row[INDEX["zeta_1"] : INDEX["zeta_1"] + 3] = ctrl.record().T
         keep = active[record]
-        if every and keep.all():  # (the common case: plain slices, no index arrays)
-            rec[:, :, k] = row
-            for name, v in q.columns.items():
-                extra[name][:, k] = v
-        else:
-            rec[:, np.flatnonzero(keep), k] = row[:, record[keep]]
-            for name, v in q.columns.items():
-                extra[name][keep, k] = np.asarray(v, float)[record[keep]]
+        _keep_columns(rec, row, k, keep, record, every)
+        _keep_columns(extra, q.columns, k, keep, record, every)
         h = lengths[k + 1] - l if k < K else 0.0
         finite = np.isfinite(pos).all(1) & np.isfinite(ang).all(1) & np.isfinite(u)
         finite &= np.isfinite(th)
@@ -376,22 +392,12 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
                 non_finite[i] = True
                 reasons[i] = "non_finite"
             ended = True
-        for i, text in q.events:
-            if active[i]:
-                events[i].append((k, float(l), text))
-                if reasons[i] == "completed":
-                    reasons[i] = text
-                ended = True
-        if ended:
-            stopping = active & np.array([r != "completed" for r in reasons])
-        else:
-            stopping = np.zeros(n, bool)
+        ended |= _take_events(q.events, active, k, l, events, reasons)
         # Row k is complete (recorded) and nothing has advanced yet: the one place a
         # Ctrl-C in "stop" mode ends the runs, consistently.
-        if stop.raised:
-            for i in np.flatnonzero(active & ~stopping):
-                reasons[i] = "interrupted"
-            stopping = active.copy()
+        stopping = _stopping(active, reasons, ended, stop)
+        if stopping is None:
+            stopping = np.zeros(n, bool)
         # The settle test and max |gamma| are about the bevel the controller holds
         # (gamma - pi after a flip); a stopping run takes no next step (h = 0).
         sign = ctrl.bevel_sign()
