@@ -126,10 +126,13 @@ def test_paper_case_unchanged_settle_and_estimate():
     assert r.summary.final_kappa_hat == pytest.approx(3.85545982, abs=5e-9)
 
 
-@pytest.mark.parametrize("engine, stop_at", [("kernel", None), ("steps", None), ("kernel", 55)])
+@pytest.mark.parametrize(
+    "engine, stop_at", [("kernel", None), ("steps", None), ("kernel", 55), ("steps", 55)]
+)
 def test_record_subset_and_streaming(engine, stop_at):
     # stop_at: a Python environment that stops run 0 at that row (mid-chunk), so the
-    # kernel runs one step per call (its streaming, stop and record subset paths)
+    # kernel runs one step per call (its streaming, stop and record subset paths); the
+    # streamed rows end at run 0's stop, with the other runs still going
     scens = _varied("paper_adaptive", "sampled", 5, 0.03, True)
     kappas = np.array([s.needle.kappa for s in scens])
 
@@ -213,6 +216,39 @@ def test_a_custom_environment_runs_and_a_stopped_run_keeps_its_state_in_any_batc
                            controller={"type": "kallem_cowan"})  # fmt: skip
     with pytest.raises(ValueError, match="kernel"):
         needlesim.simulate(ekf, environment=_StopRunZeroAt(kappas[:1], 3), engine="kernel")
+
+
+class _Travel(Homogeneous):
+    """Homogeneous tissue with an extra column: each tip's travel since the last step,
+    from the position array it was given last time, kept as given (not copied)."""
+
+    compiled = False
+    extra_columns = ("travel",)
+
+    def __init__(self, kappa):
+        super().__init__(kappa)
+        self.prev = None
+
+    def query(self, k, quat, pos, active):
+        travel = (
+            np.zeros(len(pos)) if self.prev is None else np.linalg.norm(pos - self.prev, axis=1)
+        )
+        self.prev = pos
+        return Query(self.kappa, {"travel": travel}, [])
+
+
+def test_an_environment_may_keep_the_pose_arrays_it_is_given():
+    # The kernel advances its state in place; the environment gets copies, as from the
+    # per-step driver, so a kept array still holds the pose it was given. Run 1 only is
+    # recorded: the extra column through the record subset.
+    scens = _varied("paper_adaptive", "sampled", 3, 0.02, True)
+    kappas = np.array([s.needle.kappa for s in scens])
+    kern, steps = (needlesim.simulate(scens, environment=_Travel(kappas), engine=e, record=[1])
+                   for e in ("kernel", "steps"))  # fmt: skip
+    assert_same(kern[1], steps[1])
+    dl = kern[1]["l"][1] - kern[1]["l"][0]
+    # the chord of an arc of length dl: dl (1 - (kappa dl)^2 / 24), within 1e-8 of dl here
+    np.testing.assert_allclose(kern[1]["travel"][1:], dl, rtol=1e-6)
 
 
 class _NonFiniteKappaAt(Homogeneous):
@@ -309,12 +345,18 @@ def test_the_default_kernel_runs_from_several_python_threads():
 
 
 @pytest.mark.parametrize(
-    "engine, mode, step", [("kernel", "continuous", 1e-7), ("steps", "sampled", 1e-5)]
+    "engine, mode, step, python_env",
+    [
+        ("kernel", "continuous", 1e-7, False),
+        ("steps", "sampled", 1e-5, False),
+        ("kernel", "sampled", 1e-5, True),
+    ],
 )
-def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, mode, step):
+def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, mode, step, python_env):
     # Long enough (seconds) that the signal, sent from another thread after 0.5 s, lands
     # mid-run; record=False keeps memory small. The kernel sees it between segments,
-    # the per-step driver between steps.
+    # the per-step driver between steps, and the kernel in a Python environment (one
+    # step per call) between calls.
     rate = 1e-3 / step  # sampled: the control step is speed / rate
     # (continuous: fixed-step RK4, whose steps are the rows; an error-controlled run's
     # steps depend on where it ends, so a shorter run differs from it by its tolerance)
@@ -322,10 +364,13 @@ def test_ctrl_c_in_stop_mode_ends_every_run_on_a_finished_row(engine, mode, step
         s.replace(measurement={"step": step, "rate": rate, "integrator": "rk4"})
         for s in _varied("paper_adaptive", mode, 2, 0.3 if mode == "continuous" else 3.0, False)
     ]
+    kappas = np.array([s.needle.kappa for s in scens])
+    env = _StopRunZeroAt(kappas, -1) if python_env else None  # (an event never raised)
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     try:
-        r = needlesim.simulate(scens, record=False, engine=engine, interrupt="stop")
+        r = needlesim.simulate(scens, record=False, engine=engine, interrupt="stop",
+                               environment=env)  # fmt: skip
     finally:
         timer.cancel()
     assert [x.summary.stopped_reason for x in r] == ["interrupted"] * 2

@@ -74,6 +74,11 @@ def test_short_run_on_each_engine_is_finite_and_reruns_bitwise(name):
         a, b = results.values()
         for k in a.columns:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        assert a.summary.to_dict() == b.summary.to_dict()  # events, reasons, scene fields
+        assert len(a.frames) == len(b.frames)
+        for fa, fb in zip(a.frames, b.frames, strict=True):  # (step, camera, image, tip)
+            assert fa[:2] == fb[:2] and np.array_equal(fa[2], fb[2])
+            np.testing.assert_array_equal(fa[3], fb[3])
 
 
 def _row_of_single_run(spec, values, i):

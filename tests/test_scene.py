@@ -376,3 +376,33 @@ def test_obstacle_scene_reference_run_reaches_target_first(obstacles):
     # Reached near l = 0.30 m (README); 1 cm of slack in insertion length.
     assert abs(first * 1e-3 - 0.30) < 0.01
     assert min(obstacles.clearances(p).min() for p in P[: first + 1]) > 0.01
+
+
+@pytest.mark.parametrize(
+    "name, overrides, reason",
+    [
+        ("obstacles_offplane", {"initial.beta": -0.4, "insertion.length": 0.5}, "left_tissue"),
+        (
+            "layered_kallem_cowan",
+            {"insertion.length": 1.0, "imaging.save_frames": 2},
+            "left_tissue",
+        ),
+    ],
+)
+def test_a_scene_run_that_stops_is_the_same_on_both_engines(name, overrides, reason):
+    # The kernel one step per call (the default for these parts) against the per-step
+    # driver, on a run that stops on an event: columns, summary (its events, scene
+    # fields) and the kept frames, the one at the stop included, bit for bit.
+    import needlesim
+
+    s = needlesim.load(name, overrides)
+    kern, steps = (needlesim.simulate(s, engine=e) for e in ("kernel", "steps"))
+    assert kern.summary.stopped_reason == reason and kern.summary.events[-1].event == reason
+    for k in steps.columns:
+        np.testing.assert_array_equal(kern[k], steps[k], err_msg=k)
+    assert kern.summary.to_dict() == steps.summary.to_dict()
+    assert len(kern.frames) == len(steps.frames) > 0
+    assert kern.frames[-1][0] == len(kern["l"]) - 1  # a frame of the stop row
+    for fa, fb in zip(kern.frames, steps.frames, strict=True):
+        assert fa[:2] == fb[:2] and np.array_equal(fa[2], fb[2])
+        np.testing.assert_array_equal(fa[3], fb[3])

@@ -107,6 +107,13 @@ def _rows(rec, record, start, stop) -> dict[str, np.ndarray]:
     return {nm: rec[j, 0, start:stop] for j, nm in enumerate(COLUMNS)}
 
 
+def _stream(on_rows, rec, extra, record, start: int, stop: int) -> None:
+    """Rows start .. stop-1 of the first recorded run, with its extra columns."""
+    rows = _rows(rec, record, start, stop)
+    rows.update({nm: v[0, start:stop] for nm, v in extra.items()})
+    on_rows(start, stop, rows)
+
+
 # ------------------------------------------------------------------- the kernel
 
 
@@ -163,7 +170,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             if on_rows is not None and record.size:
                 end = min(k1, int(stop_index[record[0]]) + 1)
                 if end > flushed:
-                    on_rows(flushed, end, _rows(rec, record, flushed, end))
+                    _stream(on_rows, rec, {}, record, flushed, end)
                     flushed = end
             if stop.raised and k1 <= K:  # rows 0 .. k1-1 are complete for every run
                 interrupted = True
@@ -270,9 +277,11 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
     try:
         for k in range(K + 1):
             l = lengths[k]
-            q = env.query(k, S.quat, S.pos, active)
-            m = sensor.measure(k, S.pos, euler_array(S.quat) if sensor.state else None,
-                               active)  # fmt: skip
+            # (copies: the kernel advances S in place, and an environment may keep what
+            # it is given, as it may from the per-step driver, which passes new arrays)
+            quat, pos = S.quat.copy(), S.pos.copy()
+            q = env.query(k, quat, pos, active)
+            m = sensor.measure(k, pos, euler_array(quat) if sensor.state else None, active)
             kappa[:] = q.kappa
             y[:, 0] = m.position[:, 0]
             if k == 0 and est_code == kk.EST_HGO:  # starts at the first measurement
@@ -306,9 +315,7 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
                 end = min(k + 1, int(stop_index[record[0]]) + 1)
                 if end > flushed:
                     convert(end)
-                    rows = _rows(rec, record, flushed, end)
-                    rows.update({nm: v[0, flushed:end] for nm, v in extra.items()})
-                    on_rows(flushed, end, rows)
+                    _stream(on_rows, rec, extra, record, flushed, end)
                 flushed = k + 1
             if done:
                 break
@@ -417,10 +424,9 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
             and record.size
             and (k + 1 - flushed >= chunk or done or not active[record[0]])
         ):
-            if flushed <= k:
-                rows = _rows(rec, record, flushed, k + 1)
-                rows.update({nm: v[0, flushed : k + 1] for nm, v in extra.items()})
-                on_rows(flushed, k + 1, rows)
+            end = min(k + 1, int(stop_index[record[0]]) + 1)  # (none after its stop)
+            if end > flushed:
+                _stream(on_rows, rec, extra, record, flushed, end)
             flushed = k + 1
         if done:
             break
