@@ -196,10 +196,14 @@ def _keep_columns(store, values, k: int, keep, record, every: bool) -> None:
     """Row k of the recorded runs that are still active: ``values`` (a (columns, N)
     array, or a dict of (N,) columns) into ``store`` (rec (columns, R, K + 1), or a dict
     of (R, K + 1)). ``every``: the recorded runs are all the runs, in order."""
+    plain = every and keep.all()  # (the common case: plain slices, no index arrays)
     if isinstance(store, dict):
         for name, v in values.items():
-            _keep_columns(store[name][None], np.asarray(v, float)[None], k, keep, record, every)
-    elif every and keep.all():  # (the common case: plain slices, no index arrays)
+            if plain:
+                store[name][:, k] = v
+            else:
+                store[name][keep, k] = np.asarray(v, float)[record[keep]]
+    elif plain:
         store[:, :, k] = values
     else:
         store[:, np.flatnonzero(keep), k] = values[:, record[keep]]
