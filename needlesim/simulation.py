@@ -5,8 +5,8 @@ The one run path. A list of scenarios is grouped into batches by their structure
 estimator, controller) from its scenarios and runs on the compiled kernel when the
 estimator and the controller have a compiled form (whole in homogeneous tissue, one
 step per call with a Python environment such as a scene), else on the per-step
-driver. Run i's numbers do not depend
-on the list it came in: its noise is a counter-based stream keyed by its own seed.
+driver. Run i's numbers do not depend on the list it came in: its noise is a
+counter-based stream keyed by its own seed.
 """
 
 from __future__ import annotations
@@ -251,8 +251,8 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
     # (a Python environment, e.g. a scene, on the kernel's step body: once per step)
     per_step = not compiled and b.mode == "sampled" and _kernel_parts(b)
     if engine == "kernel" and not (compiled or per_step):
-        raise ValueError("the kernel has the high-gain or no observer, no latency and not "
-                         "the planar controller")  # fmt: skip
+        raise ValueError("engine='kernel' needs the high-gain or no observer, no latency "
+                         "and no planar plan; allowed here: engine 'auto' or 'steps'")  # fmt: skip
     # (the kernel needs only the parts' codes: their Python objects are not built)
     est_code = estimators.REGISTRY[b.observer].kernel_code
     ctrl_code = controllers.REGISTRY[b.controller].kernel_code
