@@ -211,10 +211,16 @@ def angle(s, c, out=None) -> np.ndarray:
     return np.arctan2(s, c, out=out)
 
 
-def angles(t: np.ndarray) -> np.ndarray:
-    """The trigonometric form (N, 5) -> (x, beta, gamma) (N, 3) (:func:`angle`)."""
+def angles(t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The trigonometric form (N, 5) -> (x, beta, gamma) (N, 3) (:func:`angle`), into
+    ``out`` (N, 3) if given (a strided view, e.g. a transposed row block, is fine)."""
     t = np.asarray(t, dtype=float)
-    return np.column_stack([t[:, 0], angle(t[:, 1], t[:, 2]), angle(t[:, 3], t[:, 4])])
+    if out is None:
+        out = np.empty((t.shape[0], 3))
+    out[:, 0] = t[:, 0]
+    angle(t[:, 1], t[:, 2], out=out[:, 1])
+    angle(t[:, 3], t[:, 4], out=out[:, 2])
+    return out
 
 
 def regulation_frame(t: np.ndarray, th_s: np.ndarray) -> np.ndarray:

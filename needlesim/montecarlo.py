@@ -935,10 +935,9 @@ def _save(plt, fig, path: Path, bottom: float = 0.17) -> Path:
 
 def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Path]:
     """Histograms of settle length, kappa_hat error, final |x|; settle length vs each key."""
-    import matplotlib
+    from .plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     folder.mkdir(parents=True, exist_ok=True)
     paths = []

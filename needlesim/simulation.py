@@ -48,10 +48,7 @@ def engines_for(scenario) -> list[str]:
     once per step), "steps" (the sampled mode)."""
     b = Batch.from_scenarios([scenario])
     out = []
-    alone = runs_alone(scenario)
-    if _compiled(b, _PYTHON_ENV if alone else None) or (
-        alone and b.mode == "sampled" and _kernel_parts(b)
-    ):
+    if _kernel_mode(b, _PYTHON_ENV if runs_alone(scenario) else None):
         out.append("kernel")
     if b.mode == "sampled":
         out.append("steps")
@@ -65,14 +62,20 @@ class _PythonEnvironment:
 _PYTHON_ENV = _PythonEnvironment()
 
 
-def _compiled(b: Batch, env) -> bool:
-    """Whether the kernel runs the batch whole (homogeneous tissue)."""
-    return (env is None or env.compiled) and _kernel_parts(b)
+def _kernel_mode(b: Batch, env) -> str | None:
+    """How the kernel can run the batch: "whole" (homogeneous tissue), "per_step" (a
+    Python environment such as a scene, in the sampled mode: its step body called once
+    per control step) or None (it lacks a part)."""
+    if not _kernel_parts(b):
+        return None
+    if env is None or env.compiled:
+        return "whole"
+    return "per_step" if b.mode == "sampled" else None
 
 
 def _kernel_parts(b: Batch) -> bool:
-    """Whether the kernel has the batch's parts: then a Python environment (a scene)
-    runs on its step body, called once per step (the sampled mode)."""
+    """Whether the kernel has the batch's estimator and controller (and no latency, no
+    planar plan)."""
     return (
         estimators.REGISTRY[b.observer].kernel_code is not None
         and controllers.REGISTRY[b.controller].kernel_code is not None
@@ -238,7 +241,8 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
         _check_rk4_step(b)
     elif b.mode == "continuous" and b.integrator == "dopri5":
         _check_dopri_stiffness(b)
-    compiled = _compiled(b, env)
+    mode = _kernel_mode(b, env)
+    compiled, per_step = mode == "whole", mode == "per_step"
     if engine == "steps" and b.mode == "continuous":
         raise ValueError("the per-step driver runs the sampled mode; the kernel the continuous")
     if b.mode == "continuous" and not compiled:
@@ -248,8 +252,6 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
             file=b.scenarios[0].path,
             field="measurement.mode",
         )
-    # (a Python environment, e.g. a scene, on the kernel's step body: once per step)
-    per_step = not compiled and b.mode == "sampled" and _kernel_parts(b)
     if engine == "kernel" and not (compiled or per_step):
         raise ValueError("engine='kernel' needs the high-gain or no observer, no latency "
                          "and no planar plan; allowed here: engine 'auto' or 'steps'")  # fmt: skip

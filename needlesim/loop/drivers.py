@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import core
 from .._jit import jit as njit
-from ..control import angle
+from ..control import angle, angles
 from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
@@ -107,6 +107,20 @@ def _rows(rec, record, start, stop) -> dict[str, np.ndarray]:
     return {nm: rec[j, 0, start:stop] for j, nm in enumerate(COLUMNS)}
 
 
+def _rec_angles(rec, start: int, stop: int) -> None:
+    """The kernel's recorded rows start .. stop-1: their estimate angles from the sines
+    and cosines it records (kernel.REC_ROWS), in place; once per row."""
+    for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
+        angle(rec[c, :, start:stop], rec[cc, :, start:stop], out=rec[c, :, start:stop])
+
+
+def _nan_after_stops(rec, record, stop_index, K: int) -> None:
+    """The rows after each recorded run's stop hold no numbers: NaN (the kernel's row
+    buffer is not pre-filled)."""
+    for j in np.flatnonzero(stop_index[record] < K):
+        rec[:, j, stop_index[record[j]] + 1 :] = np.nan
+
+
 def _stream(on_rows, rec, extra, record, start: int, stop: int) -> None:
     """Rows start .. stop-1 of the first recorded run, with its extra columns."""
     rows = _rows(rec, record, start, stop)
@@ -165,8 +179,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
                 segment = aot.serial_segment(args)
             segment(*args)
             if record.size:  # the estimated angles of the new rows from their sin and cos
-                for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
-                    angle(rec[c, :, k0:k1], rec[cc, :, k0:k1], out=rec[c, :, k0:k1])
+                _rec_angles(rec, k0, k1)
             if on_rows is not None and record.size:
                 end = min(k1, int(stop_index[record[0]]) + 1)
                 if end > flushed:
@@ -181,8 +194,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     finally:
         if restore is not None:
             numba.set_num_threads(restore)
-        for j in np.flatnonzero(stop_index[record] < K):  # rows after a stop: NaN
-            rec[:, j, stop_index[record[j]] + 1 :] = np.nan
+        _nan_after_stops(rec, record, stop_index, K)
     reasons = ["non_finite" if f else "integration_stalled" if n < 0 else "completed"
                for f, n in zip(non_finite, S.dp_n, strict=True)]  # fmt: skip
     if interrupted:
@@ -270,12 +282,10 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
             segment = aot.serial_segment(args)
         segment(*args)
 
-    def convert(end):  # the estimated angles of rows converted .. end-1 from sin and cos
+    def convert(end):  # the estimated angles of rows converted .. end-1
         nonlocal converted
         if end > converted and record.size:
-            for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
-                sl = slice(converted, end)
-                angle(rec[c, :, sl], rec[cc, :, sl], out=rec[c, :, sl])
+            _rec_angles(rec, converted, end)
             converted = end
 
     try:
@@ -325,8 +335,7 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
                 break
     finally:
         convert(K + 1 if not record.size else int(stop_index[record].max()) + 1)
-        for j in np.flatnonzero(stop_index[record] < K):  # rows after a stop: NaN
-            rec[:, j, stop_index[record[j]] + 1 :] = np.nan
+        _nan_after_stops(rec, record, stop_index, K)
     return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,
                   np.full(n, np.nan), env.summary())  # fmt: skip
 
@@ -384,10 +393,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         row[INDEX["x"] : INDEX["x"] + 3] = pos.T
         row[INDEX["alpha"] : INDEX["alpha"] + 3] = ang.T
         row[INDEX["u"]], row[INDEX["kappa"]], row[INDEX["kappa_hat"]] = u, q.kappa, th
-        xh = INDEX["x_hat"]  # (x_hat, beta_hat, gamma_hat) from the trigonometric form
-        row[xh] = t[:, 0]
-        angle(t[:, 1], t[:, 2], out=row[xh + 1])
-        angle(t[:, 3], t[:, 4], out=row[xh + 2])
+        angles(t, out=row[INDEX["x_hat"] : INDEX["x_hat"] + 3].T)  # (straight into the row)
         row[INDEX["w_hat_1"] : INDEX["w_hat_1"] + 3] = est.record().T
         row[INDEX["zeta_1"] : INDEX["zeta_1"] + 3] = ctrl.record().T
         keep = active[record]
