@@ -107,18 +107,17 @@ def _rows(rec, record, start, stop) -> dict[str, np.ndarray]:
     return {nm: rec[j, 0, start:stop] for j, nm in enumerate(COLUMNS)}
 
 
-def _rec_angles(rec, start: int, stop: int) -> None:
-    """The kernel's recorded rows start .. stop-1: their estimate angles from the sines
-    and cosines it records (kernel.REC_ROWS), in place; once per row."""
+def _finish_rows(rec, record, stop_index, start: int, stop: int) -> None:
+    """Rows start .. stop-1 of the recorded runs, once the kernel has passed them: NaN
+    after each run's stop (the row buffer is not pre-filled), then the estimate angles
+    from the sines and cosines the kernel records (kernel.REC_ROWS), in place. Call it
+    once per row: the angles overwrite their sines."""
+    if stop <= start or not record.size:
+        return
+    for j in np.flatnonzero(stop_index[record] + 1 < stop):
+        rec[:, j, max(start, int(stop_index[record[j]]) + 1) : stop] = np.nan
     for c, cc in ((kk._C_BHAT, kk._C_CBH), (kk._C_GHAT, kk._C_CGH)):
         angle(rec[c, :, start:stop], rec[cc, :, start:stop], out=rec[c, :, start:stop])
-
-
-def _nan_after_stops(rec, record, stop_index, K: int) -> None:
-    """The rows after each recorded run's stop hold no numbers: NaN (the kernel's row
-    buffer is not pre-filled)."""
-    for j in np.flatnonzero(stop_index[record] < K):
-        rec[:, j, stop_index[record[j]] + 1 :] = np.nan
 
 
 def _stream(on_rows, rec, extra, record, start: int, stop: int) -> None:
@@ -166,7 +165,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
         segment = kk.run_segment_parallel
     lengths = b.lengths
     use_last = sampled and b.short_last_step
-    flushed, interrupted = 0, False
+    flushed, interrupted, finished = 0, False, 0  # finished: rows 0 .. finished-1 done
     try:
         for k0 in range(0, K + 1, seg):
             k1 = min(K + 1, k0 + seg)
@@ -178,8 +177,8 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
                 segment = aot.serial_segment(args)
             segment(*args)
-            if record.size:  # the estimated angles of the new rows from their sin and cos
-                _rec_angles(rec, k0, k1)
+            _finish_rows(rec, record, stop_index, k0, k1)
+            finished = k1
             if on_rows is not None and record.size:
                 end = min(k1, int(stop_index[record[0]]) + 1)
                 if end > flushed:
@@ -194,7 +193,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
     finally:
         if restore is not None:
             numba.set_num_threads(restore)
-        _nan_after_stops(rec, record, stop_index, K)
+        _finish_rows(rec, record, stop_index, finished, K + 1)  # (rows never reached)
     reasons = ["non_finite" if f else "integration_stalled" if n < 0 else "completed"
                for f, n in zip(non_finite, S.dp_n, strict=True)]  # fmt: skip
     if interrupted:
@@ -282,10 +281,10 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
             segment = aot.serial_segment(args)
         segment(*args)
 
-    def convert(end):  # the estimated angles of rows converted .. end-1
+    def convert(end):  # rows converted .. end-1 finished (_finish_rows)
         nonlocal converted
-        if end > converted and record.size:
-            _rec_angles(rec, converted, end)
+        if end > converted:
+            _finish_rows(rec, record, stop_index, converted, end)
             converted = end
 
     try:
@@ -334,8 +333,7 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
             if done:
                 break
     finally:
-        convert(K + 1 if not record.size else int(stop_index[record].max()) + 1)
-        _nan_after_stops(rec, record, stop_index, K)
+        convert(K + 1)
     return Output(rec, slot, extra, stop_index, reasons, events, M, non_finite,
                   np.full(n, np.nan), env.summary())  # fmt: skip
 
