@@ -464,12 +464,34 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
         _default_show(message, category, filename, lineno, file, line)
 
 
+class _NoPandas:
+    """An import finder that makes pandas unimportable while a command runs.
+
+    The command line never handles a pandas object, but pyarrow (under Rerun) imports
+    pandas, when it is installed, at its first conversion of a Python list, only to ask
+    whether the list is a pandas object: 0.2-0.35 s of a 0.7 s recorded run. pyarrow
+    takes the ImportError as "no pandas" and imports it again for any real use.
+    """
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(
+                f"No module named {name!r} (not used by the needlesim command line)", name=name
+            )
+        return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    with warnings.catch_warnings():
-        warnings.showwarning = _show_warning
-        rc = _main(args)
+    finder = _NoPandas()
+    sys.meta_path.insert(0, finder)
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            rc = _main(args)
+    finally:
+        sys.meta_path.remove(finder)
     if argv is None and rc == 0:  # the command's work is done: a Ctrl-C now would only
         # turn a finished run's exit status into death by SIGINT, in the interpreter's exit
         signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -721,6 +721,40 @@ def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_uncha
     assert any(k.startswith("/world/target") for k in static)
 
 
+def test_a_recorded_cli_run_does_not_import_pandas_and_keeps_its_blueprint(tmp_path):
+    """pyarrow (under Rerun) imports pandas at its first list conversion, to ask whether
+    the list is a pandas object; the command line makes pandas unimportable while it
+    runs (0.2-0.35 s of a recorded run). The blueprint's visible time ranges are such a
+    conversion (a list of timeline names), so they show that it still works; strict
+    mode turns any failed Rerun conversion into an error. After the command, pandas
+    imports as usual."""
+    pytest.importorskip("pandas")  # with no pandas installed there is nothing to avoid
+    code = (
+        "import sys\n"
+        "import rerun as rr\n"
+        "rr.set_strict_mode(True)\n"
+        "from needlesim import cli\n"
+        f"rc = cli.main(['run', 'paper_adaptive', '--headless', '--out', {str(tmp_path)!r}])\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'pandas'))\n"
+        "import pandas\n"
+        "print(pandas.DataFrame({'a': [1.0]}).shape)\n"
+        "sys.exit(rc)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-2:] == ["[]", "(1, 1)"]
+    assert "Warning" not in p.stderr, p.stderr
+    reader = RrdReader(tmp_path / "run.rrd")
+    ranges = [
+        row["VisibleTimeRanges:ranges"]
+        for chunk in reader.stream(store=reader.blueprints()[0])
+        if chunk.entity_path.endswith("/VisibleTimeRanges")
+        for row in chunk.to_record_batch().to_pylist()
+    ]
+    assert [[r["timeline"] for r in rr] for rr in ranges] == [["step", "l"]]
+    assert len(scalar_column(read_rrd(tmp_path / "run.rrd"), "/plots/control/u")) == 4001
+
+
 def test_the_sink_flags_are_rerun_script_add_args():
     # needlesim declares Rerun's script flags itself (so parsing a command line never
     # imports rerun); they must stay those of rr.script_add_args: names, defaults, kinds.
