@@ -54,14 +54,17 @@ def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
 
 def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None, *,
           workers: int = 1, out: str | Path | None = None, chunk_size: int = 200,
-          scheduler: str | None = None, plots: bool = True):  # fmt: skip
+          scheduler: str | None = None, plots: bool = True,
+          start_method: str = "spawn"):  # fmt: skip
     """Monte Carlo over sampled fields of ``base`` (a Scenario, name or path); returns
     the per-run table {column: array} (see :mod:`needlesim.sweep`).
 
     ``vary``: {"needle.kappa": "uniform(4, 8)", ...} or ["needle.kappa=uniform(4, 8)"].
     Row i equals :func:`needlesim.simulate` of run i. With ``out`` the chunk files and
     reports are written there (and a rerun resumes), with plots unless ``plots`` is
-    False; without ``out``, a temporary folder and no plots.
+    False; without ``out``, a temporary folder and no plots. ``start_method``: how the
+    ``workers - 1`` worker processes start (see :func:`needlesim.montecarlo.run_sweep`;
+    "fork" saves ~0.3 s of imports per worker where this process has no other threads).
     """
     import tempfile
 
@@ -71,9 +74,11 @@ def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None
     spec = sw.SweepSpec.build(base, [], texts, runs, chunk_size, ())
     if out is None:
         with tempfile.TemporaryDirectory() as tmp:
-            res = sw.run_sweep(spec, Path(tmp), workers, scheduler, plots=False)
+            res = sw.run_sweep(spec, Path(tmp), workers, scheduler, plots=False,
+                               start_method=start_method)  # fmt: skip
             return sw.read_table(Path(tmp) / "runs.csv") if res.complete else None
-    res = sw.run_sweep(spec, Path(out), workers, scheduler, plots=plots)
+    res = sw.run_sweep(spec, Path(out), workers, scheduler, plots=plots,
+                       start_method=start_method)  # fmt: skip
     return sw.read_table(Path(out) / "runs.csv")
 
 

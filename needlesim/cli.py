@@ -228,6 +228,14 @@ class _Progress:
             self._bar = None
 
 
+#: How `needlesim sweep --workers N` starts its workers. This process has no thread but
+#: OpenBLAS's when they start (OpenBLAS stops its threads around a fork; the progress bar
+#: comes later), so on Linux they are forked: ready at once, where a spawned worker
+#: spends ~0.3 s importing. A library call spawns (run_sweep's default): a user's
+#: process may have threads that a fork would copy in a bad state.
+SWEEP_START_METHOD = "fork" if sys.platform == "linux" else "spawn"
+
+
 def cmd_sweep(args) -> int:
     from . import montecarlo as sweep
     from .errors import ScenarioError
@@ -258,6 +266,7 @@ def cmd_sweep(args) -> int:
         res = sweep.run_sweep(
             spec, out, args.workers, args.scheduler, progress=lambda k: bars[0].update(k),
             max_chunks=args.max_chunks, on_start=start, plots=not args.no_plots,
+            start_method=SWEEP_START_METHOD,
         )  # fmt: skip
     except KeyboardInterrupt:
         close()

@@ -564,20 +564,35 @@ def run_sweep(
     max_chunks: int | None = None,
     on_start: Callable[[int, int], None] | None = None,
     plots: bool = True,
+    start_method: str = "spawn",
 ) -> SweepResult:
     """Run (or resume) a sweep into ``out``.
 
     workers : local processes, this one included (1: chunks run here only; N: here and
-        in N - 1 spawned processes). scheduler : address of a Dask distributed
+        in N - 1 worker processes). scheduler : address of a Dask distributed
         scheduler ("tcp://host:port"); chunks go there instead.
+    start_method : how the worker processes start (:mod:`multiprocessing`): "spawn", a
+        fresh interpreter (~0.3 s of imports each, safe in any process); "fork" (Linux:
+        a copy of this process, ready at once; only for a process whose other threads
+        hold no lock the workers need, as the command line's, which passes it);
+        "forkserver".
     progress : called with the number of runs of each chunk as it lands on disk.
     max_chunks : run at most this many new chunks, then return (complete=False).
     on_start : called as on_start(total_runs, runs_already_on_disk) once the
         arguments are validated, before any chunk runs.
-    plots : write plots/ (matplotlib: ~1 s, its import included) with the tables.
+    plots : write plots/ (matplotlib: ~0.6 s, its import included) with the tables;
+        with worker processes, one of them draws them (it imports matplotlib while the
+        sweep starts).
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
+    import multiprocessing as mp
+
+    if start_method not in mp.get_all_start_methods():
+        raise NeedlesimError(
+            f"got {start_method!r}; allowed: one of {', '.join(mp.get_all_start_methods())}",
+            file="start_method",
+        )
     if scheduler is not None and not _scheduler_address_ok(scheduler):
         raise NeedlesimError(
             f"got {scheduler!r}; allowed: a Dask scheduler address tcp://HOST:PORT",
@@ -589,9 +604,11 @@ def run_sweep(
                 f"got {max_chunks!r}; allowed: an integer >= 1", file="--max-chunks"
             )
     out = Path(out)
-    # Spawned workers start now: they import and load the compiled kernel while this
-    # process samples and validates (a spawned worker's start is ~1 s).
-    pool = _start_pool(spec, workers - 1) if workers > 1 and scheduler is None else None
+    # The workers start now: they import and load the compiled kernel (and matplotlib,
+    # for the plots) while this process samples and validates.
+    pool = None
+    if workers > 1 and scheduler is None:
+        pool = _start_pool(spec, workers - 1, start_method, plots)
     client = None
     try:
         all_values = sample(spec.varies, spec.runs, spec.seed)
@@ -638,7 +655,7 @@ def _sweep_into(spec, out, all_values, pool, client, progress, max_chunks, on_st
         complete = skipped + done == spec.n_chunks
         res = SweepResult(out, spec.runs, spec.n_chunks, done, skipped, complete)
         if complete:
-            res.table, res.aggregates = finish(spec, out, plots)
+            res.table, res.aggregates = finish(spec, out, plots, pool)
         return res
 
 
@@ -676,16 +693,16 @@ def _kill_pool(pool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _start_pool(spec: SweepSpec, workers: int):
-    """A pool of ``workers`` spawned processes, each warming up (:func:`_warm_up`) at
-    once; the pool keeps its size in ``pool.n_workers``."""
+def _start_pool(spec: SweepSpec, workers: int, start_method: str, plots: bool):
+    """A pool of ``workers`` processes, each warming up (:func:`_warm_up`) at once; the
+    pool keeps its size in ``pool.n_workers``."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(start_method),
                                initializer=_die_with_parent, initargs=(os.getpid(),))  # fmt: skip
-    for _ in range(workers):  # one task each: the pool spawns a process per waiting task
-        pool.submit(_warm_up, spec.base)
+    for _ in range(workers):  # one task each: the pool starts a process per waiting task
+        pool.submit(_warm_up, spec.base, plots)
     pool.n_workers = workers
     return pool
 
@@ -694,13 +711,18 @@ def _start_pool(spec: SweepSpec, workers: int):
 WARM_UP_LENGTH = 0.005
 
 
-def _warm_up(base: scn.Scenario) -> None:
+def _warm_up(base: scn.Scenario, plots: bool = False) -> None:
     """Import the simulation and load its compiled kernel (the ahead-of-time build, or
     numba's cache) with one short run of the sweep's base, so a worker's first chunk
-    pays none of it. Best effort: a
+    pays none of it; with ``plots``, import matplotlib too, so that the worker that
+    draws the plots at the end (:func:`finish`) does not import it then. Best effort: a
     base that cannot be shortened only imports; a scene or planar base (the per-step
     driver, no kernel to load; a render or a plan would only delay the chunks) imports
     the scene modules."""
+    if plots:
+        from .plots import pyplot
+
+        pyplot()
     if base["planar"] or base["scene"]["model"]:
         from . import scene_loop  # noqa: F401 - MuJoCo and the imaging
 
@@ -1003,8 +1025,9 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
     return paths
 
 
-def finish(spec: SweepSpec, out: Path, plots: bool = True):
-    """Concatenate the chunks into runs.csv; write aggregates and (``plots``) plots."""
+def finish(spec: SweepSpec, out: Path, plots: bool = True, pool=None):
+    """Concatenate the chunks into runs.csv; write aggregates and (``plots``) plots, in a
+    worker of ``pool`` if given (the same files either way)."""
     parts = []
     for c in range(spec.n_chunks):
         text = _chunk_path(out, c).read_text()
@@ -1015,5 +1038,20 @@ def finish(spec: SweepSpec, out: Path, plots: bool = True):
     write_atomic(out / "aggregates.json", json.dumps(agg, indent=2) + "\n")
     write_atomic(out / "aggregates.md", _markdown(agg))
     if plots:
-        plot(table, spec, out / "plots")
+        _plot_somewhere(table, spec, out / "plots", pool)
     return table, agg
+
+
+def _plot_somewhere(table, spec: SweepSpec, folder: Path, pool) -> list[Path]:
+    """:func:`plot` in a pool worker, whose warm-up imported matplotlib while this process
+    sampled (every chunk is done, so the workers are idle): this process is spared
+    matplotlib's import, ~0.35 s of a sweep's serial end. Here if there is no pool, or
+    it broke."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if pool is not None:
+        try:
+            return pool.submit(plot, table, spec, folder.absolute()).result()
+        except BrokenProcessPool:
+            pass
+    return plot(table, spec, folder)

@@ -238,9 +238,9 @@ def test_an_interrupt_before_the_results_never_reports_an_older_run(tmp_path, mo
 
 
 def test_sweep_workers_die_with_their_parent(tmp_path):
-    # SIGKILL of `sweep --workers 3` (this process and two spawned ones): the workers
-    # (and so the resource tracker, whose pipe they hold) must not live on holding the
-    # caller's stdout/stderr.
+    # SIGKILL of `sweep --workers 3` (this process and two forked ones): the workers
+    # (and, for spawned workers, the resource tracker, whose pipe they hold) must not
+    # live on holding the caller's stdout/stderr.
     import psutil
 
     args = ["sweep", "paper_adaptive", "--runs", "20000", "--workers", "3", "--chunk-size",
@@ -251,8 +251,8 @@ def test_sweep_workers_die_with_their_parent(tmp_path):
     deadline = time.monotonic() + 120
     workers = []
     while time.monotonic() < deadline and len(workers) < 2:
-        workers = [c for c in parent.children(recursive=True) if "spawn_main" in " ".join(
-            c.cmdline())]  # fmt: skip
+        workers = [c for c in parent.children(recursive=True)
+                   if "resource_tracker" not in " ".join(c.cmdline())]  # fmt: skip
         time.sleep(0.2)
     assert len(workers) >= 2, "the workers never started"
     everyone = parent.children(recursive=True)

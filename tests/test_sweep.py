@@ -204,6 +204,41 @@ def test_chunking_and_workers_do_not_change_results(tmp_path):
     assert _table_text(tmp_path / "one") == _table_text(tmp_path / "seven")
 
 
+@pytest.mark.parametrize("start_method", ["fork", "spawn"])
+def test_a_worker_draws_the_plots_and_they_equal_those_drawn_here(tmp_path, start_method):
+    """With worker processes, one of them (matplotlib imported in its warm-up) draws the
+    plots, so the sweep's own process never imports matplotlib; the files are the same
+    bytes as those drawn in one process (Agg is deterministic; no time stamp)."""
+    spec_args = ("paper_adaptive", BASE_SET, VARY, 40, 10)
+    code = (
+        "import sys\n"
+        "from needlesim import montecarlo as sweep\n"
+        f"spec = sweep.SweepSpec.build(*{spec_args!r})\n"
+        f"res = sweep.run_sweep(spec, {str(tmp_path / 'two')!r}, workers=2,"
+        f" start_method={start_method!r})\n"
+        "print(res.complete, 'matplotlib' in sys.modules)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["True", "False"]
+    sweep.run_sweep(sweep.SweepSpec.build(*spec_args), tmp_path / "one")
+    names = sorted(f.name for f in (tmp_path / "one/plots").iterdir())
+    assert len(names) == 4 + len(VARY) and names == sorted(
+        f.name for f in (tmp_path / "two/plots").iterdir()
+    )
+    for name in names:
+        assert (tmp_path / "one/plots" / name).read_bytes() == (
+            tmp_path / "two/plots" / name
+        ).read_bytes(), name
+    assert _table_text(tmp_path / "one") == _table_text(tmp_path / "two")
+
+
+def test_an_unknown_start_method_is_one_line(tmp_path):
+    with pytest.raises(NeedlesimError, match=r"start_method: got 'thread'; allowed: .*spawn"):
+        sweep.run_sweep(_spec(), tmp_path / "s", workers=2, start_method="thread")
+    assert not (tmp_path / "s").exists()
+
+
 def test_interrupt_and_resume(tmp_path):
     ref = tmp_path / "ref"
     sweep.run_sweep(_spec(), ref)
@@ -268,7 +303,9 @@ def _children(pid: int) -> list[int]:
                 cmd = (p / "cmdline").read_bytes()
             except (OSError, IndexError, ValueError):
                 continue
-            if ppid == pid and b"spawn_main" in cmd:
+            # the workers: forked by the command line, spawned by a library call; not
+            # the resource tracker that spawned workers come with
+            if ppid == pid and b"resource_tracker" not in cmd:
                 out.append(int(p.name))
     return out
 
