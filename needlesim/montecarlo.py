@@ -659,11 +659,21 @@ def _sweep_into(spec, out, all_values, pool, client, progress, max_chunks, on_st
         return res
 
 
-def _lost(out: Path, spec: SweepSpec, exc: BaseException) -> NeedlesimError:
+def _lost(out: Path, spec: SweepSpec, exc: BaseException, pool=None) -> NeedlesimError:
     have = sum(_chunk_path(out, c).exists() for c in range(spec.n_chunks))
+    why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    started = pool is None or any(
+        f.done() and not f.cancelled() and f.exception() is None for f in pool.warm_ups
+    )
+    if not started and pool.start_method != "fork":  # most often a script without the guard
+        why += (
+            f"; no worker finished starting: with start_method {pool.start_method!r} each "
+            "worker imports the main script, so a script must start the sweep under "
+            "`if __name__ == '__main__':`"
+        )
     return NeedlesimError(
-        f"a worker failed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
-        f"{have} of {spec.n_chunks} chunks are on disk; rerun the same command to resume",
+        f"a worker failed ({why}); {have} of {spec.n_chunks} chunks are on disk; "
+        "rerun the same command to resume",
         file=str(out),
     )
 
@@ -695,15 +705,16 @@ def _kill_pool(pool) -> None:
 
 def _start_pool(spec: SweepSpec, workers: int, start_method: str, plots: bool):
     """A pool of ``workers`` processes, each warming up (:func:`_warm_up`) at once; the
-    pool keeps its size in ``pool.n_workers``."""
+    pool keeps its size, start method and warm-up futures (``n_workers``,
+    ``start_method``, ``warm_ups``)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(start_method),
                                initializer=_die_with_parent, initargs=(os.getpid(),))  # fmt: skip
-    for _ in range(workers):  # one task each: the pool starts a process per waiting task
-        pool.submit(_warm_up, spec.base, plots)
-    pool.n_workers = workers
+    # one task each: the pool starts a process per waiting task
+    pool.warm_ups = [pool.submit(_warm_up, spec.base, plots) for _ in range(workers)]
+    pool.n_workers, pool.start_method = workers, start_method
     return pool
 
 
@@ -734,7 +745,7 @@ def _warm_up(base: scn.Scenario, plots: bool = False) -> None:
         pass
 
 
-#: Chunks kept queued per spawned worker: one running and one waiting, so a worker
+#: Chunks kept queued per pool worker: one running and one waiting, so a worker
 #: never idles while this process is busy with a chunk of its own.
 IN_FLIGHT_PER_WORKER = 2
 
@@ -767,7 +778,7 @@ def _run_local(spec, pending, values_of, land, pool, out) -> int:
             elif inflight:
                 wait(inflight, return_when=FIRST_COMPLETED)
     except BrokenProcessPool as exc:
-        raise _lost(out, spec, exc) from None
+        raise _lost(out, spec, exc, pool) from None
     return done
 
 

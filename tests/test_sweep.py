@@ -233,6 +233,24 @@ def test_a_worker_draws_the_plots_and_they_equal_those_drawn_here(tmp_path, star
     assert _table_text(tmp_path / "one") == _table_text(tmp_path / "two")
 
 
+def test_a_script_without_the_main_guard_is_told_about_it(tmp_path):
+    """A spawned worker imports the main script; without ``if __name__ == "__main__":``
+    it would start a sweep of its own, which multiprocessing refuses, so every worker
+    dies while starting. The error says so, instead of only "a worker failed"."""
+    script = tmp_path / "my_sweep.py"
+    script.write_text(
+        "import needlesim\n"
+        "needlesim.sweep('paper_adaptive', {'needle.kappa': 'uniform(4, 8)'}, runs=2000,\n"
+        f"                workers=2, out={str(tmp_path / 's')!r})\n"
+    )
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=180, cwd=tmp_path)  # fmt: skip
+    assert p.returncode == 1
+    last = p.stderr.strip().splitlines()[-1]
+    assert "a worker failed" in last and "no worker finished starting" in last, last
+    assert "if __name__ == '__main__':" in last, last
+
+
 def test_an_unknown_start_method_is_one_line(tmp_path):
     with pytest.raises(NeedlesimError, match=r"start_method: got 'thread'; allowed: .*spawn"):
         sweep.run_sweep(_spec(), tmp_path / "s", workers=2, start_method="thread")
