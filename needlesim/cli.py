@@ -49,7 +49,8 @@ def cmd_run(args) -> int:
         bar[0].update(done - bar[0].n)
 
     try:
-        result = runner.run(scen, out, sinks=sinks, warn=_warn, progress=progress)
+        result = runner.run(scen, out, sinks=sinks, warn=_warn, progress=progress,
+                            trajectory_format=args.trajectory_format)  # fmt: skip
     except KeyboardInterrupt:
         for b in bar:
             b.close()
@@ -445,6 +446,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-recording",
         action="store_true",
         help="write no Rerun recording (the CSV and JSON are the same)",
+    )
+    p_run.add_argument(
+        "--trajectory-format",
+        choices=["csv", "npz"],
+        default="csv",
+        help="trajectory.csv (default), or trajectory.npz: the same columns as numpy "
+        "arrays, bit for bit, ~20x faster to write (numpy.load reads it)",
     )
     recording_args(p_run)
     p_run.set_defaults(func=cmd_run)

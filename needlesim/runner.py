@@ -1,8 +1,9 @@
 """One scenario to files: what ``needlesim run`` does, as a function.
 
 :func:`run` loads nothing and prints nothing: it simulates a scenario through
-:func:`needlesim.simulate`, writes ``trajectory.csv``, ``summary.json`` and the kept
-imaging frames (:meth:`needlesim.Result.save`) and, given Rerun sink flags, a Rerun
+:func:`needlesim.simulate`, writes ``trajectory.csv`` (or ``.npz``), ``summary.json``
+and the kept imaging frames (:meth:`needlesim.Result.save`) and, given Rerun sink
+flags, a Rerun
 recording streamed live as the run goes. Whatever stops the run (an event, Ctrl-C in
 "stop" mode, a viewer that goes away), the rows computed so far are written.
 """
@@ -16,13 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from ._io import deferred_interrupt, folder_lock, make_folder, write_atomic
-from .loop.result import Result
+from .loop.result import Result, trajectory_path
 from .simulation import simulate
 
 
 def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | None = None,
         engine: str = "auto", interrupt: str = "stop",
-        progress: Callable[[int, int], None] | None = None) -> Result:  # fmt: skip
+        progress: Callable[[int, int], None] | None = None,
+        trajectory_format: str = "csv") -> Result:  # fmt: skip
     """Simulate ``scenario`` and write its files into ``out``; returns the Result.
 
     ``sinks``: parsed Rerun flags (:func:`needlesim.recording.add_sink_args`) to record
@@ -31,17 +33,21 @@ def run(scenario, out: str | Path, *, sinks=None, warn: Callable[[str], None] | 
     ``progress`` is called as ``progress(rows_done, rows_total)`` as rows are computed,
     where they are streamed anyway (a recording, or a scene's per-step loop); a run of
     the compiled kernel without a recording, a few ms, reports nothing.
+    ``trajectory_format``: "csv" (trajectory.csv) or "npz" (trajectory.npz), see
+    :meth:`needlesim.Result.save`.
     """
+    trajectory_path(out, trajectory_format)  # an unknown format fails before the run
     out = make_folder(out)
     with folder_lock(out):  # a second process writing to out is refused
         # An earlier run's summary.json must not stand beside this run's files, not even
         # while this one computes (written last, it marks a finished run).
         (out / "summary.json").unlink(missing_ok=True)
         return _run(scenario, out, sinks, warn or (lambda _message: None), engine, interrupt,
-                    progress)  # fmt: skip
+                    progress, trajectory_format)  # fmt: skip
 
 
-def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str, progress) -> Result:
+def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str, progress,
+         trajectory_format: str) -> Result:  # fmt: skip
     from .loop.batch import Batch
     from .scene_loop import environment_for  # MuJoCo comes in for a scene only
 
@@ -75,16 +81,17 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str, progress
             on_rows.flush()  # every row before the frames and events that refer to them
         with deferred_interrupt():  # the results and the recording's end, whole
             done_rec, done_env, rec, env = rec, env, None, None  # _finish closes them
-            _finish(out, scenario, result, done_rec, done_env, on_rows, warn)
+            _finish(out, scenario, result, done_rec, done_env, on_rows, warn,
+                    trajectory_format)  # fmt: skip
     finally:  # what was computed stays in the file, whatever stopped the run
         _close(rec, env, on_rows, warn)
     return result
 
 
-def _finish(out, scenario, result, rec, env, on_rows, warn) -> None:
+def _finish(out, scenario, result, rec, env, on_rows, warn, trajectory_format) -> None:
     """Write the results, log the events, frames and plans, close the recording."""
     try:
-        result.save(out)
+        result.save(out, trajectory_format)
         if result.plans:
             write_plans(out, scenario, result)
         if rec is not None:

@@ -142,6 +142,48 @@ def test_run_writes_trajectory_and_summary_and_is_bit_identical(tmp_path):
     assert (tmp_path / "c/trajectory.csv").read_bytes() != a
 
 
+def test_the_npz_trajectory_holds_the_csvs_values_bit_for_bit(tmp_path):
+    """--trajectory-format npz: the same columns, names, order and float64 values as the
+    CSV (whose 17 significant digits round-trip exactly), step and layer as int64; the
+    same summary.json; and a rerun in the other format leaves no stale trajectory."""
+    from needlesim.recording.results import read_results_dir
+
+    base = ["run", "obstacles_offplane", "--set", "insertion.length=0.03", "--no-recording"]
+    assert cli.main([*base, "--out", str(tmp_path / "c")]) == 0
+    assert cli.main([*base, "--out", str(tmp_path / "n"), "--trajectory-format", "npz"]) == 0
+    assert not (tmp_path / "n/trajectory.csv").exists()
+    csv_cols, csv_summary, _ = read_results_dir(tmp_path / "c")
+    npz_cols, npz_summary, _ = read_results_dir(tmp_path / "n")
+    assert list(npz_cols) == list(csv_cols) and "layer" in npz_cols
+    for k, v in csv_cols.items():
+        assert npz_cols[k].dtype == v.dtype and np.array_equal(npz_cols[k], v, equal_nan=True), k
+    assert (tmp_path / "c/summary.json").read_bytes() == (tmp_path / "n/summary.json").read_bytes()
+    with np.load(tmp_path / "n/trajectory.npz") as z:  # what a user's numpy.load sees
+        assert z["step"].dtype == np.int64 and z["x"].dtype == np.float64
+        assert z["step"].tolist() == list(range(len(csv_cols["l"])))
+    assert cli.main([*base, "--out", str(tmp_path / "n")]) == 0  # now CSV, same folder
+    assert sorted(p.name for p in (tmp_path / "n").glob("trajectory.*")) == ["trajectory.csv"]
+
+
+def test_a_broken_npz_trajectory_and_an_unknown_format_are_one_line(tmp_path):
+    from needlesim import runner
+    from needlesim.errors import NeedlesimError
+
+    bad = tmp_path / "trajectory.npz"
+    bad.write_bytes(b"not a zip archive")
+    with pytest.raises(NeedlesimError, match=r"trajectory\.npz: not a numpy archive"):
+        read_trajectory(bad)
+    np.savez(bad, l=np.zeros((3, 2)))
+    with pytest.raises(NeedlesimError, match="other shapes or types"):
+        read_trajectory(bad)
+    np.savez(bad, l=np.zeros(3))
+    with pytest.raises(NeedlesimError, match=r"missing columns \['x'\]"):
+        read_trajectory(bad, required=("l", "x"))
+    with pytest.raises(NeedlesimError, match="trajectory_format: got 'parquet'; allowed: csv, npz"):
+        runner.run(needlesim.load("paper_adaptive"), tmp_path / "out", trajectory_format="parquet")
+    assert not (tmp_path / "out").exists()  # refused before the folder or the run
+
+
 def test_list_shows_every_bundled_scenario(capsys):
     assert cli.main(["list"]) == 0
     out = capsys.readouterr().out.splitlines()

@@ -146,16 +146,23 @@ class Result:
 
         return run_figure(self, path)
 
-    def save(self, out_dir: str | Path) -> dict:
-        """Write what ``needlesim run`` writes: trajectory.csv, summary.json and the kept
-        imaging frames (frames/*.png). Returns summary.json's content."""
-        out = Path(out_dir)
+    def save(self, out_dir: str | Path, trajectory_format: str = "csv") -> dict:
+        """Write what ``needlesim run`` writes: the trajectory (``trajectory.csv``, or
+        with ``trajectory_format="npz"`` ``trajectory.npz``: the same columns as numpy
+        arrays, ~20x faster to write), summary.json and the kept imaging frames
+        (frames/*.png). Returns summary.json's content."""
+        path = trajectory_path(out_dir, trajectory_format)
+        out = path.parent
         out.mkdir(parents=True, exist_ok=True)
         # summary.json last: an earlier run's goes first, so a folder without one is a
-        # run that did not finish writing (every file appears whole or not at all)
+        # run that did not finish writing (every file appears whole or not at all); an
+        # earlier run's trajectory in the other format must not stand beside this one
         (out / "summary.json").unlink(missing_ok=True)
+        for other in TRAJECTORY_FORMATS:
+            if other != trajectory_format:
+                trajectory_path(out, other).unlink(missing_ok=True)
         if self.columns is not None:
-            write_trajectory(out / "trajectory.csv", self.columns)
+            write_trajectory(path, self.columns)
         data = self.summary.to_dict()
         data["scenario"] = self.scenario.to_dict()
         write_atomic(out / "summary.json", json.dumps(data, indent=2) + "\n")
@@ -166,8 +173,35 @@ class Result:
         return data
 
 
+#: The trajectory's file formats: ``csv`` (a header line, one row per control step,
+#: every float to 17 significant digits) and ``npz`` (numpy's uncompressed archive of one
+#: array per column, ``step`` and ``layer`` int64, the others float64: the same values,
+#: bit for bit, written ~20x faster; ``numpy.load`` reads it).
+TRAJECTORY_FORMATS = ("csv", "npz")
+
+
+def trajectory_path(out_dir: str | Path, trajectory_format: str = "csv") -> Path:
+    """``out_dir/trajectory.<format>``; an unknown format is a one-line error."""
+    if trajectory_format not in TRAJECTORY_FORMATS:
+        raise NeedlesimError(
+            f"got {trajectory_format!r}; allowed: {', '.join(TRAJECTORY_FORMATS)}",
+            file="trajectory_format",
+        )
+    return Path(out_dir) / f"trajectory.{trajectory_format}"
+
+
 def write_trajectory(path: Path, columns: dict[str, np.ndarray]) -> None:
-    """CSV with a header line and one row per control step; full float precision."""
+    """The columns to ``path``, atomically: a .npz archive if its name ends so, else CSV
+    with a header line and one row per control step; full precision either way."""
+    path = Path(path)
+    if path.suffix == ".npz":
+        arrays = {
+            n: np.asarray(v, np.int64 if n in INTEGER_COLUMNS else float)
+            for n, v in columns.items()
+        }
+        with atomic_open(path, "wb") as fh:
+            np.savez(fh, **arrays)
+        return
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], float) for n in names])
     fmt = ["%d" if n in INTEGER_COLUMNS else "%.17g" for n in names]
@@ -178,7 +212,7 @@ def write_trajectory(path: Path, columns: dict[str, np.ndarray]) -> None:
 
 
 def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """Read a trajectory.csv back into {column: float array}.
+    """Read a trajectory.csv (or .npz) back into {column: float array}.
 
     ``required``: columns that must be in the header. A missing file, a missing column
     or a cell that is not a number is a one-line :class:`NeedlesimError`.
@@ -186,8 +220,11 @@ def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarra
     path = Path(path)
     if not path.is_file():
         raise NeedlesimError(
-            "no such file; allowed: a results folder's trajectory.csv", file=str(path)
+            "no such file; allowed: a results folder's trajectory.csv or trajectory.npz",
+            file=str(path),
         )
+    if path.suffix == ".npz":
+        return _read_npz(path, required)
     with open(path) as fh:
         names = [h.strip() for h in fh.readline().strip().split(",")]
     missing = [k for k in required if k not in names]
@@ -208,3 +245,26 @@ def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarra
     if data.size == 0:
         data = np.zeros((0, len(names)))
     return {n: data[:, j] for j, n in enumerate(names)}
+
+
+def _read_npz(path: Path, required: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """A trajectory.npz as {column: float array} (as the CSV reader gives), validated."""
+    import zipfile
+
+    allowed = "allowed: a trajectory.npz written by needlesim (one 1-D array per column)"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            cols = {n: z[n] for n in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise NeedlesimError(f"not a numpy archive ({exc}); {allowed}", file=str(path)) from None
+    missing = [k for k in required if k not in cols]
+    if missing:
+        raise NeedlesimError(
+            f"missing columns {missing}; allowed: arrays named {', '.join(required)}",
+            file=str(path),
+            field="columns",
+        )
+    lengths = {v.shape for v in cols.values()}
+    if any(v.ndim != 1 or v.dtype.kind not in "iuf" for v in cols.values()) or len(lengths) > 1:
+        raise NeedlesimError(f"columns of other shapes or types; {allowed}", file=str(path))
+    return {n: np.asarray(v, float) for n, v in cols.items()}

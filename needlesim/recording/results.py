@@ -1,4 +1,4 @@
-"""Read a results folder (``trajectory.csv`` + ``summary.json``) back into columns.
+"""Read a results folder (``trajectory.csv`` or ``.npz``, + ``summary.json``) back.
 
 Used by the viewer scripts to replay and overlay runs. The CSV has one header line with
 the column names of :data:`needlesim.recording.REQUIRED_COLUMNS` (and optionally
@@ -18,11 +18,12 @@ from needlesim.loop.result import read_trajectory
 from .recorder import REQUIRED_COLUMNS
 
 TRAJECTORY = "trajectory.csv"
+TRAJECTORY_NPZ = "trajectory.npz"
 SUMMARY = "summary.json"
 
 
 def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a trajectory.csv (``step`` and ``layer`` as int64), validated."""
+    """Columns of a trajectory.csv or .npz (``step`` and ``layer`` as int64), validated."""
     cols = read_trajectory(path, required=tuple(REQUIRED_COLUMNS))
     for k in ("step", "layer"):
         if k in cols:
@@ -31,9 +32,13 @@ def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def read_results_dir(folder: str | Path) -> tuple[dict[str, np.ndarray], dict, list]:
-    """(columns, summary dict (empty if no summary.json), events [(step, text)])."""
+    """(columns, summary dict (empty if no summary.json), events [(step, text)]); the
+    trajectory from trajectory.csv, or trajectory.npz where there is no CSV."""
     folder = Path(folder)
-    cols = read_trajectory_csv(folder / TRAJECTORY)
+    path = folder / TRAJECTORY
+    if not path.is_file() and (folder / TRAJECTORY_NPZ).is_file():
+        path = folder / TRAJECTORY_NPZ
+    cols = read_trajectory_csv(path)
     summary: dict = {}
     spath = folder / SUMMARY
     if spath.is_file():
