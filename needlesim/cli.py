@@ -229,11 +229,12 @@ class _Progress:
             self._bar = None
 
 
-#: How `needlesim sweep --workers N` starts its workers. This process has no thread but
-#: OpenBLAS's when they start (OpenBLAS stops its threads around a fork; the progress bar
-#: comes later), so on Linux they are forked: ready at once, where a spawned worker
-#: spends ~0.3 s importing. A library call spawns (run_sweep's default): a user's
-#: process may have threads that a fork would copy in a bad state.
+#: How `needlesim sweep --workers N` starts its workers when the command line is the
+#: whole process. It has no thread but OpenBLAS's when they start (OpenBLAS stops its
+#: threads around a fork; the progress bar comes later), so on Linux they are forked:
+#: ready at once, where a spawned worker spends ~0.3 s importing. An in-process
+#: ``main([...])`` and a library call spawn (run_sweep's default): their process may
+#: have threads that a fork would copy in a bad state.
 SWEEP_START_METHOD = "fork" if sys.platform == "linux" else "spawn"
 
 
@@ -267,7 +268,7 @@ def cmd_sweep(args) -> int:
         res = sweep.run_sweep(
             spec, out, args.workers, args.scheduler, progress=lambda k: bars[0].update(k),
             max_chunks=args.max_chunks, on_start=start, plots=not args.no_plots,
-            start_method=SWEEP_START_METHOD,
+            start_method=SWEEP_START_METHOD if getattr(args, "whole_process", False) else "spawn",
         )  # fmt: skip
     except KeyboardInterrupt:
         close()
@@ -482,12 +483,14 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 class _NoPandas:
-    """An import finder that makes pandas unimportable while a command runs.
+    """An import finder that makes pandas unimportable in a ``needlesim`` process.
 
     The command line never handles a pandas object, but pyarrow (under Rerun) imports
     pandas, when it is installed, at its first conversion of a Python list, only to ask
     whether the list is a pandas object: 0.2-0.35 s of a 0.7 s recorded run. pyarrow
-    takes the ImportError as "no pandas" and imports it again for any real use.
+    then remembers "no pandas" for that question for the rest of the process, so the
+    finder is installed only when the command line is the whole process (``main()``
+    with no argv), never for an in-process ``main([...])`` whose caller may use pandas.
     """
 
     def find_spec(self, name, path=None, target=None):
@@ -501,14 +504,19 @@ class _NoPandas:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    finder = _NoPandas()
-    sys.meta_path.insert(0, finder)
+    # Only a whole process forks sweep workers: an in-process caller may have threads
+    # (Rerun's, after a recorded run) that a fork would copy in a bad state.
+    args.whole_process = argv is None
+    finder = _NoPandas() if argv is None else None
+    if finder is not None:
+        sys.meta_path.insert(0, finder)
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
             rc = _main(args)
     finally:
-        sys.meta_path.remove(finder)
+        if finder is not None:
+            sys.meta_path.remove(finder)
     if argv is None and rc == 0:  # the command's work is done: a Ctrl-C now would only
         # turn a finished run's exit status into death by SIGINT, in the interpreter's exit
         signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -62,6 +62,7 @@ import json
 import math
 import os
 import re
+import sys
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -581,8 +582,8 @@ def run_sweep(
     on_start : called as on_start(total_runs, runs_already_on_disk) once the
         arguments are validated, before any chunk runs.
     plots : write plots/ (matplotlib: ~0.6 s, its import included) with the tables;
-        with worker processes, one of them draws them (it imports matplotlib while the
-        sweep starts).
+        with forked workers, one of them draws them (it imports matplotlib while the
+        sweep starts), unless this process has matplotlib already.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
@@ -608,7 +609,12 @@ def run_sweep(
     # for the plots) while this process samples and validates.
     pool = None
     if workers > 1 and scheduler is None:
-        pool = _start_pool(spec, workers - 1, start_method, plots)
+        # Forked workers (ready at once) import matplotlib while this process samples,
+        # and one draws the plots; spawned ones would import it after ~0.3 s of their
+        # own start, delaying their chunks, and in a fresh process at every call, with
+        # the default style rather than the caller's (which needs matplotlib imported).
+        plot_there = plots and start_method == "fork" and "matplotlib" not in sys.modules
+        pool = _start_pool(spec, workers - 1, start_method, plot_there)
     client = None
     try:
         all_values = sample(spec.varies, spec.runs, spec.seed)
@@ -667,8 +673,8 @@ def _lost(out: Path, spec: SweepSpec, exc: BaseException, pool=None) -> Needlesi
     )
     if not started and pool.start_method != "fork":  # most often a script without the guard
         why += (
-            f"; no worker finished starting: with start_method {pool.start_method!r} each "
-            "worker imports the main script, so a script must start the sweep under "
+            f"; no worker finished starting. With start_method {pool.start_method!r} each "
+            "worker imports the main script: a script must start the sweep under "
             "`if __name__ == '__main__':`"
         )
     return NeedlesimError(
@@ -678,13 +684,16 @@ def _lost(out: Path, spec: SweepSpec, exc: BaseException, pool=None) -> Needlesi
     )
 
 
-def _die_with_parent(parent: int) -> None:
-    """Worker initialiser: on Linux, have the kernel kill this worker when its parent
-    dies (even by SIGKILL), so no worker outlives a killed sweep or holds its caller's
-    pipes open; elsewhere (or if prctl is missing) a no-op."""
+def _init_worker(parent: int) -> None:
+    """Worker initialiser: ignore SIGINT (a terminal's Ctrl-C reaches the whole process
+    group; the sweep's own process then ends the pool, and a worker's KeyboardInterrupt
+    would only print its traceback); and on Linux, have the kernel kill this worker when
+    its parent dies (even by SIGKILL), so no worker outlives a killed sweep or holds its
+    caller's pipes open (elsewhere, or if prctl is missing, that part is a no-op)."""
     import ctypes
     import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
@@ -704,17 +713,18 @@ def _kill_pool(pool) -> None:
 
 
 def _start_pool(spec: SweepSpec, workers: int, start_method: str, plots: bool):
-    """A pool of ``workers`` processes, each warming up (:func:`_warm_up`) at once; the
-    pool keeps its size, start method and warm-up futures (``n_workers``,
-    ``start_method``, ``warm_ups``)."""
+    """A pool of ``workers`` processes, each warming up (:func:`_warm_up`) at once, with
+    matplotlib if they are to draw the plots (``plots``); the pool keeps its size, start
+    method, warm-up futures and that choice (``n_workers``, ``start_method``,
+    ``warm_ups``, ``plots``)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(start_method),
-                               initializer=_die_with_parent, initargs=(os.getpid(),))  # fmt: skip
+                               initializer=_init_worker, initargs=(os.getpid(),))  # fmt: skip
     # one task each: the pool starts a process per waiting task
     pool.warm_ups = [pool.submit(_warm_up, spec.base, plots) for _ in range(workers)]
-    pool.n_workers, pool.start_method = workers, start_method
+    pool.n_workers, pool.start_method, pool.plots = workers, start_method, plots
     return pool
 
 
@@ -1038,7 +1048,8 @@ def plot(table: dict[str, np.ndarray], spec: SweepSpec, folder: Path) -> list[Pa
 
 def finish(spec: SweepSpec, out: Path, plots: bool = True, pool=None):
     """Concatenate the chunks into runs.csv; write aggregates and (``plots``) plots, in a
-    worker of ``pool`` if given (the same files either way)."""
+    worker of ``pool`` if its workers are to draw them (the same files either way: both
+    draw with matplotlib's default style)."""
     parts = []
     for c in range(spec.n_chunks):
         text = _chunk_path(out, c).read_text()
@@ -1053,16 +1064,17 @@ def finish(spec: SweepSpec, out: Path, plots: bool = True, pool=None):
     return table, agg
 
 
-def _plot_somewhere(table, spec: SweepSpec, folder: Path, pool) -> list[Path]:
-    """:func:`plot` in a pool worker, whose warm-up imported matplotlib while this process
-    sampled (every chunk is done, so the workers are idle): this process is spared
-    matplotlib's import, ~0.35 s of a sweep's serial end. Here if there is no pool, or
-    it broke."""
+def _plot_somewhere(table, spec: SweepSpec, folder: Path, pool) -> None:
+    """:func:`plot` in a pool worker whose warm-up imported matplotlib (a forked one:
+    see :func:`run_sweep`), while every chunk is done and the workers are idle: this
+    process is spared matplotlib's import, ~0.35 s of a sweep's serial end. Here
+    otherwise, or if the pool broke."""
     from concurrent.futures.process import BrokenProcessPool
 
-    if pool is not None:
+    if pool is not None and pool.plots:
         try:
-            return pool.submit(plot, table, spec, folder.absolute()).result()
+            pool.submit(plot, table, spec, folder.absolute()).result()
+            return
         except BrokenProcessPool:
             pass
-    return plot(table, spec, folder)
+    plot(table, spec, folder)

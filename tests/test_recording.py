@@ -723,28 +723,39 @@ def test_needlesim_run_recording_equals_its_csv_and_logging_leaves_the_csv_uncha
 
 def test_a_recorded_cli_run_does_not_import_pandas_and_keeps_its_blueprint(tmp_path):
     """pyarrow (under Rerun) imports pandas at its first list conversion, to ask whether
-    the list is a pandas object; the command line makes pandas unimportable while it
-    runs (0.2-0.35 s of a recorded run). The blueprint's visible time ranges are such a
-    conversion (a list of timeline names), so they show that it still works; strict
-    mode turns any failed Rerun conversion into an error. After the command, pandas
-    imports as usual."""
+    the list is a pandas object; the command line, as a whole process, makes pandas
+    unimportable (0.2-0.35 s of a recorded run). The blueprint's visible time ranges are
+    such a conversion (a list of timeline names), so they show that it still works;
+    strict mode turns any failed Rerun conversion into an error. An in-process
+    ``cli.main([...])`` leaves pandas alone: pyarrow would remember "no pandas" and then
+    stop recognising a pandas Series (its missing values) for the rest of the process."""
     pytest.importorskip("pandas")  # with no pandas installed there is nothing to avoid
-    code = (
+    argv = ["run", "paper_adaptive", "--headless", "--out"]
+    whole = (
         "import sys\n"
         "import rerun as rr\n"
         "rr.set_strict_mode(True)\n"
         "from needlesim import cli\n"
-        f"rc = cli.main(['run', 'paper_adaptive', '--headless', '--out', {str(tmp_path)!r}])\n"
+        f"sys.argv = ['needlesim', *{[*argv, str(tmp_path / 'whole')]!r}]\n"
+        "rc = cli.main()\n"  # the whole process, as `needlesim run` calls it
         "print(sorted(m for m in sys.modules if m.split('.')[0] == 'pandas'))\n"
-        "import pandas\n"
-        "print(pandas.DataFrame({'a': [1.0]}).shape)\n"
         "sys.exit(rc)\n"
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    assert p.stdout.strip().splitlines()[-2:] == ["[]", "(1, 1)"]
-    assert "Warning" not in p.stderr, p.stderr
-    reader = RrdReader(tmp_path / "run.rrd")
+    in_process = (
+        "import sys\n"
+        "from needlesim import cli\n"
+        f"rc = cli.main({[*argv, str(tmp_path / 'in_process')]!r})\n"
+        "import pandas, pyarrow\n"
+        "print(pyarrow.array(pandas.Series([1.0, None, 3.0])).null_count)\n"
+        "sys.exit(rc)\n"
+    )
+    for code, last in ((whole, "[]"), (in_process, "1")):
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=120)  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        assert p.stdout.strip().splitlines()[-1] == last, p.stdout
+        assert "Warning" not in p.stderr, p.stderr
+    reader = RrdReader(tmp_path / "whole/run.rrd")
     ranges = [
         row["VisibleTimeRanges:ranges"]
         for chunk in reader.stream(store=reader.blueprints()[0])
@@ -752,7 +763,7 @@ def test_a_recorded_cli_run_does_not_import_pandas_and_keeps_its_blueprint(tmp_p
         for row in chunk.to_record_batch().to_pylist()
     ]
     assert [[r["timeline"] for r in rr] for rr in ranges] == [["step", "l"]]
-    assert len(scalar_column(read_rrd(tmp_path / "run.rrd"), "/plots/control/u")) == 4001
+    assert len(scalar_column(read_rrd(tmp_path / "whole/run.rrd"), "/plots/control/u")) == 4001
 
 
 def test_the_sink_flags_are_rerun_script_add_args():

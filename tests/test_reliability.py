@@ -264,6 +264,45 @@ def test_sweep_workers_die_with_their_parent(tmp_path):
     assert not alive, [proc.cmdline() for proc in alive]
 
 
+@pytest.mark.parametrize("plots", [True, False])
+def test_ctrl_c_of_a_sweep_with_workers_is_one_line_and_leaves_no_worker(tmp_path, plots):
+    """A terminal's Ctrl-C reaches the whole process group: the sweep's own process
+    ends with its one line (rc 130) and ends the pool; the (forked) workers ignore
+    SIGINT, so none prints a KeyboardInterrupt traceback, and none is left."""
+    import psutil
+
+    out = tmp_path / "s"
+    args = ["sweep", "paper_adaptive", "--runs", "20000", "--workers", "2",
+            "--vary", "needle.kappa=uniform(4, 8)", "--out", str(out),
+            *([] if plots else ["--no-plots"])]  # fmt: skip
+    p = subprocess.Popen([sys.executable, "-m", "needlesim", *args], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)  # fmt: skip
+    parent = psutil.Process(p.pid)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(list(out.glob("chunks/chunk_*.csv"))) < 3:
+            time.sleep(0.05)  # a few chunks landed: both processes are at work
+        everyone = parent.children(recursive=True)
+        assert everyone, "no worker process found"
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    gone, alive = psutil.wait_procs(everyone, timeout=20)
+    for proc in alive:
+        proc.kill()
+    assert not alive, [proc.cmdline() for proc in alive]
+    assert p.returncode == 130, err
+    lines = [ln for ln in err.strip().splitlines() if not ln.endswith(" runs done")]
+    assert lines == [  # (a progress line, every 30 s, may come first on a slow machine)
+        f"needlesim: interrupted; finished chunks are kept in {out}; "
+        "rerun the same command to resume"
+    ], err
+
+
 def test_a_full_disk_with_the_recording_on_ends_with_one_line(tmp_path):
     # A 1 MiB tmpfs: the recording fills it, then the trajectory cannot be written. The
     # run must end (it used to hang in Rerun's disconnect), exit 2 with the file named,

@@ -204,11 +204,14 @@ def test_chunking_and_workers_do_not_change_results(tmp_path):
     assert _table_text(tmp_path / "one") == _table_text(tmp_path / "seven")
 
 
-@pytest.mark.parametrize("start_method", ["fork", "spawn"])
-def test_a_worker_draws_the_plots_and_they_equal_those_drawn_here(tmp_path, start_method):
-    """With worker processes, one of them (matplotlib imported in its warm-up) draws the
-    plots, so the sweep's own process never imports matplotlib; the files are the same
-    bytes as those drawn in one process (Agg is deterministic; no time stamp)."""
+@pytest.mark.parametrize("start_method, drawn_here", [("fork", False), ("spawn", True)])
+def test_forked_workers_draw_the_plots_and_they_equal_those_drawn_here(
+    tmp_path, start_method, drawn_here
+):
+    """With forked workers one of them (matplotlib imported in its warm-up) draws the
+    plots, so the sweep's own process never imports matplotlib; spawned ones leave them
+    to it. The files are the same bytes as one process's (Agg is deterministic; no time
+    stamp)."""
     spec_args = ("paper_adaptive", BASE_SET, VARY, 40, 10)
     code = (
         "import sys\n"
@@ -220,7 +223,7 @@ def test_a_worker_draws_the_plots_and_they_equal_those_drawn_here(tmp_path, star
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["True", "False"]
+    assert p.stdout.split() == ["True", str(drawn_here)]
     sweep.run_sweep(sweep.SweepSpec.build(*spec_args), tmp_path / "one")
     names = sorted(f.name for f in (tmp_path / "one/plots").iterdir())
     assert len(names) == 4 + len(VARY) and names == sorted(
@@ -231,6 +234,54 @@ def test_a_worker_draws_the_plots_and_they_equal_those_drawn_here(tmp_path, star
             tmp_path / "two/plots" / name
         ).read_bytes(), name
     assert _table_text(tmp_path / "one") == _table_text(tmp_path / "two")
+
+
+@pytest.mark.parametrize("start_method", ["fork", "spawn"])
+def test_a_callers_matplotlib_style_is_kept_with_workers(tmp_path, start_method):
+    """A caller's matplotlib style (a changed rcParams) is in the plots whatever the
+    workers: a spawned worker would draw with the default style, so spawned workers
+    never draw them; a forked one is a copy of the caller, style included."""
+    spec_args = ("paper_adaptive", BASE_SET, VARY[:1], 20, 10)
+    code = (
+        "import matplotlib\n"
+        "matplotlib.use('Agg')\n"
+        "import matplotlib.pyplot as plt\n"
+        "plt.rcParams['axes.facecolor'] = '#ffe0e0'\n"
+        "from needlesim import montecarlo as sweep\n"
+        f"spec = sweep.SweepSpec.build(*{spec_args!r})\n"
+        f"sweep.run_sweep(spec, {str(tmp_path / 'one')!r})\n"
+        f"sweep.run_sweep(spec, {str(tmp_path / 'two')!r}, workers=2,"
+        f" start_method={start_method!r})\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr
+    sweep.run_sweep(sweep.SweepSpec.build(*spec_args), tmp_path / "default")
+    for f in sorted((tmp_path / "one/plots").iterdir()):
+        assert f.read_bytes() == (tmp_path / "two/plots" / f.name).read_bytes(), f.name
+        assert f.read_bytes() != (tmp_path / "default/plots" / f.name).read_bytes(), f.name
+
+
+def test_plots_fall_back_to_this_process_when_the_pool_broke(tmp_path):
+    """The worker that was to draw the plots is gone (SIGKILL): they are drawn here, the
+    same bytes as without a pool."""
+    spec = _spec(runs=20)
+    res = sweep.run_sweep(spec, tmp_path / "s", plots=False)
+    pool = sweep._start_pool(spec, 1, "spawn", True)
+    try:
+        for f in pool.warm_ups:
+            f.result(timeout=120)
+        (pid,) = list(pool._processes)
+        os.kill(pid, signal.SIGKILL)
+        sweep._plot_somewhere(res.table, spec, tmp_path / "fallback", pool)
+    finally:
+        sweep._kill_pool(pool)
+    sweep.plot(res.table, spec, tmp_path / "direct")
+    names = sorted(f.name for f in (tmp_path / "direct").iterdir())
+    assert names and names == sorted(f.name for f in (tmp_path / "fallback").iterdir())
+    for name in names:
+        assert (tmp_path / "direct" / name).read_bytes() == (
+            tmp_path / "fallback" / name
+        ).read_bytes(), name
 
 
 def test_a_script_without_the_main_guard_is_told_about_it(tmp_path):
