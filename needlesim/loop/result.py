@@ -227,13 +227,7 @@ def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarra
         return _read_npz(path, required)
     with open(path) as fh:
         names = [h.strip() for h in fh.readline().strip().split(",")]
-    missing = [k for k in required if k not in names]
-    if missing:
-        raise NeedlesimError(
-            f"missing columns {missing}; allowed: a header with {', '.join(required)}",
-            file=str(path),
-            field="header",
-        )
+    _require(names, required, path, "header", "a header with")
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except ValueError as exc:
@@ -247,6 +241,17 @@ def read_trajectory(path, required: tuple[str, ...] = ()) -> dict[str, np.ndarra
     return {n: data[:, j] for j, n in enumerate(names)}
 
 
+def _require(names, required: tuple[str, ...], path: Path, field: str, allowed: str) -> None:
+    """A one-line error naming the ``required`` columns missing from ``names``."""
+    missing = [k for k in required if k not in names]
+    if missing:
+        raise NeedlesimError(
+            f"missing columns {missing}; allowed: {allowed} {', '.join(required)}",
+            file=str(path),
+            field=field,
+        )
+
+
 def _read_npz(path: Path, required: tuple[str, ...]) -> dict[str, np.ndarray]:
     """A trajectory.npz as {column: float array} (as the CSV reader gives), validated."""
     import zipfile
@@ -257,13 +262,7 @@ def _read_npz(path: Path, required: tuple[str, ...]) -> dict[str, np.ndarray]:
             cols = {n: z[n] for n in z.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise NeedlesimError(f"not a numpy archive ({exc}); {allowed}", file=str(path)) from None
-    missing = [k for k in required if k not in cols]
-    if missing:
-        raise NeedlesimError(
-            f"missing columns {missing}; allowed: arrays named {', '.join(required)}",
-            file=str(path),
-            field="columns",
-        )
+    _require(cols, required, path, "columns", "arrays named")
     lengths = {v.shape for v in cols.values()}
     if any(v.ndim != 1 or v.dtype.kind not in "iuf" for v in cols.values()) or len(lengths) > 1:
         raise NeedlesimError(f"columns of other shapes or types; {allowed}", file=str(path))
