@@ -52,15 +52,16 @@ def cmd_run(args) -> int:
         result = runner.run(scen, out, sinks=sinks, warn=_warn, progress=progress,
                             trajectory_format=args.trajectory_format)  # fmt: skip
     except KeyboardInterrupt:
-        for b in bar:
+        for b in bar:  # (before the line below; closing twice is a no-op)
             b.close()
         if (out / "summary.json").exists():  # removed at the start, written last
             print(f"needlesim: interrupted after the run ended; its results in {out} are "
                   "complete", file=sys.stderr)  # fmt: skip
             return 130
         raise
-    for b in bar:
-        b.close()
+    finally:  # (the bar ends before any line that follows it, an error's included)
+        for b in bar:
+            b.close()
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
         err, clear, xm = summary["target_error"], summary["min_clearance"], summary["max_abs"]["x"]

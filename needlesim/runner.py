@@ -3,9 +3,9 @@
 :func:`run` loads nothing and prints nothing: it simulates a scenario through
 :func:`needlesim.simulate`, writes ``trajectory.csv`` (or ``.npz``), ``summary.json``
 and the kept imaging frames (:meth:`needlesim.Result.save`) and, given Rerun sink
-flags, a Rerun
-recording streamed live as the run goes. Whatever stops the run (an event, Ctrl-C in
-"stop" mode, a viewer that goes away), the rows computed so far are written.
+flags, a Rerun recording streamed live as the run goes. Whatever stops the run (an
+event, Ctrl-C in "stop" mode, a viewer that goes away), the rows computed so far are
+written.
 """
 
 from __future__ import annotations

@@ -103,6 +103,12 @@ def _slots(n: int, record) -> tuple[np.ndarray, np.ndarray]:
     return record, slot
 
 
+def _every(n: int, record) -> bool:
+    """Whether the recorded runs are all the runs, in order (rec's runs are the rows'):
+    :func:`_keep_columns` then stores plain slices."""
+    return record.size == n and bool((record == np.arange(n)).all())
+
+
 def _rows(rec, record, start, stop) -> dict[str, np.ndarray]:
     return {nm: rec[j, 0, start:stop] for j, nm in enumerate(COLUMNS)}
 
@@ -270,7 +276,7 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
     lengths, kappa = b.lengths, b.params.kappa  # kappa: the plant's, set at every step
     y = np.zeros((n, 1))  # the step's measured x, the kernel's input
     use_last = b.short_last_step
-    every = record.size == n and bool((record == np.arange(n)).all())  # rec's runs = rows'
+    every = _every(n, record)
     segment, flushed, converted = None, 0, 0
 
     def call(k, last, act):  # the kernel's step k for the runs in act (in place)
@@ -370,7 +376,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
     lengths = b.lengths
     flushed = 0
     row = np.empty((len(COLUMNS), n))
-    every = record.size == n and bool((record == np.arange(n)).all())  # rec's runs = rows'
+    every = _every(n, record)
     for k in range(K + 1):
         l = lengths[k]
         ang = euler_array(quat)

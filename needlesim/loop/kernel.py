@@ -375,19 +375,19 @@ def _ros_jacobian(y, kap, est, ctrl, c, work, kk):
     :func:`needlesim.core.euler_rates_jacobian`) are exact and not differenced.
 
     Also f(y) into kk[6] (the step's k_1 right-hand side), from the differences' base
-    evaluation: the gain terms H (x - w_hat_1) added to it are the same operations
-    :func:`needlesim.core.hgo_rates` does (w + 0 (x - w_hat_1) is w), so the same bits
-    as evaluating the rates again."""
+    evaluation: :func:`needlesim.core.hgo_rates` adds the gain terms H (x - w_hat_1) to
+    the base's observer rates (w + 0 (x - w_hat_1) is w), so the same bits as evaluating
+    the rates again."""
     c0 = c[:7] + (0.0, 0.0, 0.0) + c[10:]  # the constants with H = 0 (C_H0..C_H2)
     J = work[W_J : W_J + NX]
     hgo = est == EST_HGO
     _closed_loop_rates(y, kap, est, ctrl, c0, work, W_F0)
     for r in range(NX):
         kk[6, r] = work[W_F0, r]
-    if hgo:
-        innov = y[0] - y[6]
-        for r in range(3):
-            kk[6, 6 + r] = work[W_F0, 6 + r] + c[C_H0 + r] * innov
+    if hgo:  # the base's (w_hat_2, w_hat_3, phi0) with the gain terms: core.hgo_rates
+        kk[6, 6], kk[6, 7], kk[6, 8] = core.hgo_rates(
+            y[6], work[W_F0, 6], work[W_F0, 7], y[0], work[W_F0, 8], c[C_H0], c[C_H1], c[C_H2]
+        )
     for j in range(NX):
         for r in range(NX):
             J[r, j] = 0.0

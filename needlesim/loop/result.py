@@ -263,7 +263,7 @@ def _read_npz(path: Path, required: tuple[str, ...]) -> dict[str, np.ndarray]:
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise NeedlesimError(f"not a numpy archive ({exc}); {allowed}", file=str(path)) from None
     _require(cols, required, path, "columns", "arrays named")
-    lengths = {v.shape for v in cols.values()}
-    if any(v.ndim != 1 or v.dtype.kind not in "iuf" for v in cols.values()) or len(lengths) > 1:
+    shapes = {v.shape for v in cols.values()}
+    if any(v.ndim != 1 or v.dtype.kind not in "iuf" for v in cols.values()) or len(shapes) > 1:
         raise NeedlesimError(f"columns of other shapes or types; {allowed}", file=str(path))
     return {n: np.asarray(v, float) for n, v in cols.items()}

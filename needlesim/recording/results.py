@@ -13,12 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from needlesim.errors import NeedlesimError
-from needlesim.loop.result import read_trajectory
+from needlesim.loop.result import read_trajectory, trajectory_path
 
 from .recorder import REQUIRED_COLUMNS
 
-TRAJECTORY = "trajectory.csv"
-TRAJECTORY_NPZ = "trajectory.npz"
 SUMMARY = "summary.json"
 
 
@@ -35,9 +33,9 @@ def read_results_dir(folder: str | Path) -> tuple[dict[str, np.ndarray], dict, l
     """(columns, summary dict (empty if no summary.json), events [(step, text)]); the
     trajectory from trajectory.csv, or trajectory.npz where there is no CSV."""
     folder = Path(folder)
-    path = folder / TRAJECTORY
-    if not path.is_file() and (folder / TRAJECTORY_NPZ).is_file():
-        path = folder / TRAJECTORY_NPZ
+    path = trajectory_path(folder, "csv")
+    if not path.is_file() and trajectory_path(folder, "npz").is_file():
+        path = trajectory_path(folder, "npz")
     cols = read_trajectory_csv(path)
     summary: dict = {}
     spath = folder / SUMMARY
