@@ -86,28 +86,42 @@ def plan(scenario, planner: str | None = None, seed: int | None = None):
     """Plan a planar scenario (one with a ``[planar]`` table) from its start, with the
     curvature its controller assumes (controller.kappa_nominal); returns a
     :class:`needlesim.planning.Plan`. ``planner`` defaults to planning.planner,
-    ``seed`` to the scenario's seed; the time budget is planning.time_budget, and the
-    plan aims within planning.goal_tolerance of the target (as executed plans do)."""
+    ``seed`` to the scenario's seed; the budget is planning.max_expansions (with the
+    wall-clock guard planning.time_limit), and the plan aims within
+    planning.goal_tolerance of the target (as executed plans do)."""
     from .controllers.plan_following import plan_within
-    from .planning import problem_for
 
     s = scenario if isinstance(scenario, scn.Scenario) else load(scenario)
+    if planner is not None:  # the arguments are checked as the scenario's own fields
+        scn._check_value("needlesim.plan()", "planner", scn.SCHEMA["planning"]["planner"],
+                         planner)  # fmt: skip
+    if seed is not None:
+        seed = scn._check_value("needlesim.plan()", "seed", scn.SCHEMA[""]["seed"], seed)
+    problem = planar_problem(s)
+    name = planner or s["planning"]["planner"]
+    return plan_within(problem, name, s["seed"] if seed is None else seed,
+                       s["planning"]["max_expansions"], s["planning"]["time_limit"],
+                       s["planning"]["goal_tolerance"])  # fmt: skip
+
+
+def planar_problem(s: scn.Scenario):
+    """The planar problem of a scenario with a ``[planar]`` table, as its planner sees it
+    (:func:`needlesim.planning.problem_for`; a ``scene.model`` is loaded for its
+    sections with the plane and closed again)."""
+    from .planning import problem_for
+
     if not s["planar"]:
         raise ScenarioError(
             "has no [planar] table; allowed: a planar scenario (needlesim list: planar/...)",
             file=s.path,
             field="planar",
         )
-    scene = None
-    if s["scene"]["model"]:
-        from .scene_loop import environment_for
+    if not s["scene"]["model"]:
+        return problem_for(s)
+    from .scene_loop import environment_for
 
-        scene = environment_for(s, 1).scene
-    name = planner or s["planning"]["planner"]
-    if name not in scn.SCHEMA["planning"]["planner"].choices:
-        raise ScenarioError(
-            f"got {name!r}; allowed: {scn.SCHEMA['planning']['planner'].allowed()}",
-            file="--planner",
-        )
-    return plan_within(problem_for(s, scene), name, s["seed"] if seed is None else seed,
-                       s["planning"]["time_budget"], s["planning"]["goal_tolerance"])  # fmt: skip
+    env = environment_for(s, 1)
+    try:
+        return problem_for(s, env.scene)
+    finally:
+        env.close()

@@ -65,12 +65,18 @@ def cmd_run(args) -> int:
     summary = result.summary.to_dict()
     if result.plans:  # a planar run: how the plan went
         err, clear, xm = summary["target_error"], summary["min_clearance"], summary["max_abs"]["x"]
+        first = result.plans[0][1]
+        timed = sum(a.reason == "time_limit" for a in result.plan_attempts)
+        notes = "" if first.found else f", no first plan ({first.reason}: {first.message})"
+        if timed:
+            notes += (f", {timed} planning attempts ended by the wall-clock guard "
+                      "planning.time_limit (their plans depend on the machine)")  # fmt: skip
         print(
             f"{out}: {summary['stopped_reason']} at l = {_fmt(summary['final_l'], ' m')}, "
             f"target error {_fmt(None if err is None else err * 1e3, ' mm')}, "
             f"min clearance {_fmt(None if clear is None else clear * 1e3, ' mm')}, "
             f"{len(result.plans) - 1} replans, "
-            f"max |x| {_fmt(None if xm is None else xm * 1e3, ' mm')}"
+            f"max |x| {_fmt(None if xm is None else xm * 1e3, ' mm')}{notes}"
         )
     else:
         scene = "".join(  # a scene's target and obstacles, where it has them
@@ -86,6 +92,14 @@ def cmd_run(args) -> int:
     if summary["stopped_reason"] == "interrupted":
         print(f"needlesim: interrupted; the rows computed so far are in {out}", file=sys.stderr)
         return 130
+    if summary["stopped_reason"] == "no_plan":
+        print(
+            f"needlesim: no first plan was found, so nothing was inserted; allowed: a larger "
+            f"planning.max_expansions (now {scen['planning']['max_expansions']}), another "
+            "seed or planner, or planning.on_no_plan = 'straight' to insert straight ahead",
+            file=sys.stderr,
+        )
+        return 1
     if summary["stopped_reason"] == "integration_stalled":
         print(
             f"needlesim: the integrator stalled (its step underflowed or it took "
@@ -330,32 +344,32 @@ def _add_sweep_parser(sub) -> None:
 
 
 def cmd_plan(args) -> int:
-    from .planning import problem_for
     from .planning.report import plan_points_3d, write_plan
-    from .scene_loop import environment_for
 
     scen = _load(args.scenario, args.set)
     out = make_folder(Path(args.out) if args.out else _default_out(args.scenario))
     p = api.plan(scen, args.planner, args.seed)
-    env = environment_for(scen, 1)
-    problem = problem_for(scen, env.scene if scen["scene"]["model"] else None)
-    paths = write_plan(out, problem, p)
+    paths = write_plan(out, api.planar_problem(scen), p)
     if not args.no_recording:
         from . import recording
+        from .scene_loop import environment_for
 
-        rec = recording.Recorder.from_args(args, out, recording_name=f"{scen['name']} plan")
-        for w in rec.warnings:
-            _warn(w)
-        rec.log_scene(env.scene.model, env.scene.data)
-        rec.log_planned_path("plan", plan_points_3d(p))
-        for w in rec.close():
-            _warn(w)
-    env.close()
+        env = environment_for(scen, 1)
+        try:
+            rec = recording.Recorder.from_args(args, out, recording_name=f"{scen['name']} plan")
+            for w in rec.warnings:
+                _warn(w)
+            rec.log_scene(env.scene.model, env.scene.data)
+            rec.log_planned_path("plan", plan_points_3d(p))
+            for w in rec.close():
+                _warn(w)
+        finally:
+            env.close()
     what = "found" if p.found else f"not found ({p.reason}: {p.message})"
     print(f"{paths['json']}: {p.planner} {what} in {p.planning_time_s * 1e3:.1f} ms, "
           f"{len(p.segments)} segments, predicted target error "
           f"{_fmt(p.predicted_target_error * 1e3, ' mm')}")  # fmt: skip
-    return 0
+    return 0 if p.found else 1
 
 
 def cmd_compare(args) -> int:

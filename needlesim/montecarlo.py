@@ -112,6 +112,7 @@ PLANAR_COLUMNS = (
     "planning_time_ms",  # median over every planning attempt of the run
     "replans",
     "failed_plans",
+    "time_limited_plans",  # attempts the wall-clock guard ended (0 unless the machine stalls)
     "rms_x",
     "path_length",
 )
@@ -470,7 +471,7 @@ def summary_row(result) -> dict:
     )
     if plans:
         first = plans[0]
-        times = [t for _, _, t in attempts] or [p.planning_time_s for p in plans]
+        times = [a.planning_time_s for a in attempts] or [p.planning_time_s for p in plans]
         row.update(
             plan_found=bool(first.found),
             plan_success_probability=(
@@ -479,7 +480,8 @@ def summary_row(result) -> dict:
             predicted_target_error=float(first.predicted_target_error),
             planning_time_ms=float(np.median(times) * 1e3),
             replans=len(plans) - 1,
-            failed_plans=sum(not ok for _, ok, _ in attempts),
+            failed_plans=sum(not a.found for a in attempts),
+            time_limited_plans=sum(a.reason == "time_limit" for a in attempts),
             rms_x=sm.rms[0],
             path_length=sm.final_l,
         )

@@ -91,9 +91,9 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str, progress
 def _finish(out, scenario, result, rec, env, on_rows, warn, trajectory_format) -> None:
     """Write the results, log the events, frames and plans, close the recording."""
     try:
-        result.save(out, trajectory_format)
-        if result.plans:
+        if result.plans:  # before summary.json, which is written last: it marks a whole run
             write_plans(out, scenario, result)
+        result.save(out, trajectory_format)
         if rec is not None:
             rec.log_events([(e.step, e.l, e.event) for e in result.summary.events])
             if result.frames:
@@ -121,8 +121,10 @@ def _close(rec, env, on_rows, warn) -> None:
 
 
 def write_plans(out: Path, scenario, result: Result) -> None:
-    """A planar run's plans: plans.json (each plan with the l at which it starts) and
-    plane.png (the plans and the executed path in the insertion plane)."""
+    """A planar run's plans: plans.json (each plan with the l at which it starts; no
+    timing, so a rerun writes the same bytes), timings.json (every planning attempt:
+    l, found, reason and its wall time) and plane.png (the plans and the executed path
+    in the insertion plane)."""
     import json
 
     from .planning import problem_for
@@ -130,6 +132,8 @@ def write_plans(out: Path, scenario, result: Result) -> None:
 
     data = [{"l": float(l), **plan_json(p)} for l, p in result.plans]
     write_atomic(Path(out) / "plans.json", json.dumps(data, indent=2) + "\n")
+    timings = {"plan_attempts": [a._asdict() for a in result.plan_attempts]}
+    write_atomic(Path(out) / "timings.json", json.dumps(timings, indent=2) + "\n")
     executed = []
     if result.columns is not None:
         executed = [("executed", np.column_stack([result["y"], result["z"]]))]

@@ -498,13 +498,33 @@ SCHEMA: dict[str, dict[str, Field]] = {
             hi=10.0,
             why=_WHY_LENGTH,
         ),
-        "time_budget": _f(
-            0.5,
-            "Planning time budget per plan, s.",
+        "max_expansions": Field(
+            "int",
+            25_000,
+            "Planning budget of each planner call, in expansions (arcs tried from a tree "
+            "node: an RRT iteration or an SMR exploration step tries one per control, 5 by "
+            "default; an OMPL iteration one), so the same seed gives the same plan on any "
+            "machine and under any load.",
+            lo=1,
+            hi=10_000_000,
+            why="1e7 expansions: hours of planning per plan",
+        ),
+        "time_limit": _f(
+            60.0,
+            "Wall-clock guard of each planner call, s: a search it ends says so (reason "
+            "'time_limit'), and only then does the plan depend on the machine.",
             lo=0.0,
             lo_open=True,
             hi=3600.0,
             why="an hour per plan",
+        ),
+        "on_no_plan": _c(
+            "stop",
+            "What a run does when its first plan is not found: 'stop' (stopped_reason "
+            "'no_plan', nothing inserted) or 'straight' (insert straight ahead, replanning "
+            "every replan_interval).",
+            "stop",
+            "straight",
         ),
         "goal_tolerance": _f(
             0.001,

@@ -90,12 +90,15 @@ def test_sweep_returns_the_table_and_row_i_is_run_i(tmp_path):
 
 
 def test_plan_of_a_planar_scenario_and_the_error_for_another():
-    s = needlesim.load("planar/target_behind", planning={"time_budget": 2.0})
+    s = needlesim.load("planar/target_behind")
     p = needlesim.plan(s, "rrt", seed=1)
     assert p.found and p.planner == "rrt" and p.kappa == s.controller.kappa_nominal
     # planning.goal_tolerance: the plan aims within 1 mm of the target
     assert p.predicted_target_error <= s.planning.goal_tolerance
     with pytest.raises(needlesim.ScenarioError, match=r"planar: has no \[planar\] table"):
         needlesim.plan("paper_adaptive")
-    with pytest.raises(needlesim.ScenarioError, match="--planner: got 'astar'"):
+    with pytest.raises(needlesim.ScenarioError, match=r"needlesim.plan\(\): planner: got 'astar'"):
         needlesim.plan(s, "astar")
+    for bad in (-1, "3", 1.5, 2**64, True):  # the seed is checked as the scenario's seed
+        with pytest.raises(needlesim.ScenarioError, match=r"needlesim.plan\(\): seed: got "):
+            needlesim.plan(s, "rrt", seed=bad)

@@ -80,9 +80,9 @@ def _duty_path(d: float, mode="spin", kappa=20.0, length=0.05, step=1e-3, cycle=
                spin=25133.0):  # fmt: skip
     """The 6-DOF plant driven by the plan-following controller's pieces for one
     segment of duty cycle d, u = 0 while holding (no plane control): the tip's path."""
-    cfg = {"planner": "rrt", "replan_interval": 0.0, "time_budget": 1.0,
-           "goal_tolerance": 1e-3, "cycle_length": cycle, "spin_rate": spin,
-           "duty_cycling": mode}  # fmt: skip
+    cfg = {"planner": "rrt", "replan_interval": 0.0, "max_expansions": 25_000,
+           "time_limit": 60.0, "on_no_plan": "stop", "goal_tolerance": 1e-3,
+           "cycle_length": cycle, "spin_rate": spin, "duty_cycling": mode}  # fmt: skip
     pf = PlanFollowing(_Holder(), None, cfg, 0)
     seg = Segment(length, -1, d)
     pf.plans = [(0.0, Plan("test", True, None, 0.0, kappa, (seg,)))]
@@ -134,9 +134,9 @@ def test_a_bevel_flip_mirrors_the_roll_and_keeps_the_out_of_plane_bending(g0):
     # the flip starts at l = 0 from roll g; to 1e-5 rad: the roll also drifts by
     # -kappa cos g tan b while the flip bends the needle out of the plane (b up to
     # kappa 0.125 mm = 2.5e-3 rad over 0.125 mm: < 1e-5 rad).
-    cfg = {"planner": "rrt", "replan_interval": 0.0, "time_budget": 1.0,
-           "goal_tolerance": 1e-3, "cycle_length": 2e-3, "spin_rate": 25133.0,
-           "duty_cycling": "spin"}  # fmt: skip
+    cfg = {"planner": "rrt", "replan_interval": 0.0, "max_expansions": 25_000,
+           "time_limit": 60.0, "on_no_plan": "stop", "goal_tolerance": 1e-3,
+           "cycle_length": 2e-3, "spin_rate": 25133.0, "duty_cycling": "spin"}  # fmt: skip
     pf = PlanFollowing(_Holder(), None, cfg, 0)
     segs = (Segment(5e-3, 1, 0.0),)
     pf.plans = [(0.0, Plan("test", True, None, 0.0, 20.0, segs))]
@@ -168,11 +168,9 @@ def test_a_full_duty_cycle_goes_straight(mode):
 # ------------------------------------------------------------------ execution
 
 
-# Planners stop at a wall-clock budget; the tests give them one well beyond what they
-# need (~0.1 s; 2 s, split between the 1 mm goal and the tolerance) so that a loaded
-# machine cannot change a result (the RRT and the SMR
-# are deterministic for a seed once they finish).
-BUDGET = {"planning.time_budget": 2.0}
+# The planners' budgets are counted (planning.max_expansions), so the defaults give the
+# same plans on a loaded machine as on an idle one.
+BUDGET: dict = {}
 
 
 def _ideal(name, planner):
@@ -225,11 +223,11 @@ def test_replanning_under_the_scenario_uncertainty_reaches_the_target(tmp_path):
 
 def test_needlesim_plan_writes_its_files(tmp_path, capsys):
     out = tmp_path / "p"
-    budget = ["--set", "planning.time_budget=2"]
+    budget: list[str] = []
     assert cli.main(["plan", "planar/target_behind", "--planner", "rrt", "--seed", "3",
                      "--out", str(out), "--no-recording", *budget]) == 0  # fmt: skip
     d = json.loads((out / "plan.json").read_text())
-    for k in ("planner", "found", "reason", "planning_time_s", "kappa", "segments",
+    for k in ("planner", "found", "reason", "kappa", "segments",
               "predicted_target_error", "min_clearance"):  # fmt: skip
         assert k in d, k
     assert d["planner"] == "rrt" and d["found"] is True and d["reason"] is None
@@ -242,9 +240,10 @@ def test_needlesim_plan_writes_its_files(tmp_path, capsys):
     # the same seed, the same plan
     assert cli.main(["plan", "planar/target_behind", "--planner", "rrt", "--seed", "3",
                      "--out", str(tmp_path / "q"), "--no-recording", *budget]) == 0  # fmt: skip
-    again = json.loads((tmp_path / "q" / "plan.json").read_text())
-    del again["planning_time_s"], d["planning_time_s"]  # wall time: the only difference
-    assert again == d
+    # bit for bit: the one timing is in timings.json
+    assert (tmp_path / "q" / "plan.json").read_bytes() == (out / "plan.json").read_bytes()
+    assert "planning_time_s" not in d
+    assert json.loads((out / "timings.json").read_text())["planning_time_s"] > 0
 
 
 @pytest.mark.parametrize(

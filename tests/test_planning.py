@@ -46,10 +46,9 @@ ALL_PLANNERS = [
 
 
 def budget(planner: str) -> dict:
-    """A time budget that never binds here (the default 0.5 s is the benchmark's target,
-    benchmarks/planners.py): these tests check plans, not speed, on a shared machine, and
-    a search cut by the clock is not reproducible. The SMR has no budget (fixed work)."""
-    return {} if planner == "smr" else {"time_budget": 10.0}
+    """The default budget (counted in expansions, so a result never depends on the
+    machine's load); the tests check plans, not speed."""
+    return {}
 
 
 def load(path: Path) -> PlanarProblem:
@@ -187,12 +186,34 @@ def test_unknown_planner_or_option_is_a_one_line_error(problems):
     assert set(PLANNERS) == {"rrt", "smr", "ompl"}
 
 
-def test_time_budget_failure(problems):
-    r = plan(problems["cluttered"], "rrt", 0, time_budget=0.0)
-    assert not r.found and r.reason == "time_budget"
+@pytest.mark.parametrize("planner", ALL_PLANNERS)
+def test_budget_and_time_limit_failures_say_which(problems, planner):
+    # The counted budget ends the search: reason "budget", on any machine.
+    r = plan(problems["cluttered"], planner, 0, max_expansions=1)
+    assert not r.found and r.reason == "budget", r.message
+    assert "1 " in r.message  # the budget is named
     d = r.to_dict()
     json.dumps(d)
     assert d["segments"] == [] and d["found"] is False
+    # The wall-clock guard ends it: reason "time_limit" (a plan that depends on the machine)
+    r = plan(problems["cluttered"], planner, 0, time_limit=1e-9)
+    assert not r.found and r.reason == "time_limit", r.message
+    assert "wall-clock guard" in r.message
+
+
+def test_a_boxed_in_start_is_no_path_not_a_budget(problems):
+    # The start's every expansion collides (a wall of discs just ahead): the tree cannot
+    # grow, which is "no_path", said after a few iterations, not "the budget ran out".
+    from dataclasses import replace
+
+    from needlesim.planning import Circle
+
+    p = problems["open_central"]
+    y, z, _ = p.start
+    wall = tuple(Circle((y + dy, z + 0.0065), 0.002) for dy in np.linspace(-0.02, 0.02, 21))
+    r = plan(replace(p, obstacles=p.obstacles + wall), "rrt", 0)
+    assert not r.found and r.reason == "no_path", r.message
+    assert "cannot grow" in r.message
 
 
 def test_to_dict_keys(problems):

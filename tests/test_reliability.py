@@ -272,7 +272,9 @@ def test_ctrl_c_of_a_sweep_with_workers_is_one_line_and_leaves_no_worker(tmp_pat
     import psutil
 
     out = tmp_path / "s"
-    args = ["sweep", "paper_adaptive", "--runs", "20000", "--workers", "2",
+    # 100,000 runs (~30 s of work here): the signal lands long before the sweep ends,
+    # on any machine (20,000 runs once finished first, and the test saw rc 0).
+    args = ["sweep", "paper_adaptive", "--runs", "100000", "--workers", "2",
             "--vary", "needle.kappa=uniform(4, 8)", "--out", str(out),
             *([] if plots else ["--no-plots"])]  # fmt: skip
     p = subprocess.Popen([sys.executable, "-m", "needlesim", *args], cwd=ROOT,

@@ -27,8 +27,6 @@ SUMMARY_KEYS = {
 def _short(name):
     s = needlesim.load(name)
     s = s.replace(insertion={"length": min(SHORT, s.insertion.length)})
-    if s.planar:  # a planner's wall-clock budget far beyond its need: load-proof results
-        s = s.replace(planning={"time_budget": 2.0})
     return s
 
 

@@ -47,7 +47,7 @@ import numpy as np
 from ..control import regulation_frame
 from ..planning import PlanarProblem, plan
 from ..planning.geometry import arc_end
-from ..planning.plan import PATH_SPACING
+from ..planning.plan import PATH_SPACING, PlanAttempt
 
 TWO_PI = 2.0 * math.pi
 #: (|x| m, |beta| rad) beyond which duty-cycle spins wait (see PlanFollowing.begin).
@@ -60,23 +60,21 @@ FIRST_PLAN_ATTEMPTS = 4
 _EPS = 1e-12
 
 
-def plan_within(problem: PlanarProblem, planner: str, seed: int, budget: float,
-                goal_tolerance: float | None = None):  # fmt: skip
-    """Plan with a time budget (s) for the planners that take one, aiming within
-    ``goal_tolerance`` (m) of the target when given (it keeps the execution's own
-    errors inside the target's tolerance), and within the target's tolerance if no
-    plan reaches that."""
+def plan_within(problem: PlanarProblem, planner: str, seed: int, max_expansions: int,
+                time_limit: float, goal_tolerance: float | None = None):  # fmt: skip
+    """Plan with a budget of ``max_expansions`` tree expansions per planner call (the
+    same unit for every planner, so the same seed gives the same plan on any machine)
+    and a wall-clock guard of ``time_limit`` s, aiming within ``goal_tolerance`` (m) of
+    the target when given (it keeps the execution's own errors inside the target's
+    tolerance), and within the target's tolerance if no plan reaches that (a second
+    call, with the same budget and seed)."""
     from dataclasses import replace
 
+    opts = {"max_expansions": int(max_expansions), "time_limit": float(time_limit)}
     if goal_tolerance is not None and goal_tolerance < problem.tolerance:
-        # half the budget each, so one call stays within it
-        budget /= 2.0
-        tight = plan_within(replace(problem, tolerance=goal_tolerance), planner, seed, budget)
-        if tight.found:
+        tight = plan(replace(problem, tolerance=goal_tolerance), planner, seed=seed, **opts)
+        if tight.found or tight.reason == "time_limit":
             return tight
-    from ..planning import option_names
-
-    opts = {"time_budget": budget} if "time_budget" in option_names(planner) else {}
     return plan(problem, planner, seed=seed, **opts)
 
 
@@ -90,14 +88,17 @@ class PlanFollowing:
         self.problem = problem
         self.planner = cfg["planner"]
         self.interval = cfg["replan_interval"]
-        self.budget = cfg["time_budget"]
+        self.budget = cfg["max_expansions"]
+        self.time_limit = cfg["time_limit"]
+        self.on_no_plan = cfg["on_no_plan"]
+        self._events: list[tuple[int, str]] = []
         self.goal_tolerance = cfg["goal_tolerance"]
         self.cycle = cfg["cycle_length"]
         self.spin_rate = cfg["spin_rate"]
         self.flipping = cfg["duty_cycling"] == "flip"
         self.seed = int(seed)
         self.plans: list[tuple[float, object]] = []  # (l at which it starts, Plan)
-        self.attempts: list[tuple[float, bool, float]] = []  # (l, found, planning time s)
+        self.attempts: list[PlanAttempt] = []
         self.sign = 1.0  # the bevel held: +1 gamma about 0, -1 about pi
         self._gen_sign = 1.0  # the same, as far as the pieces generated so far go
         self.spin_left = 0.0  # rad still to spin of the spin in progress
@@ -121,8 +122,8 @@ class PlanFollowing:
 
         prob = replace(self.problem, start=tuple(float(v) for v in start), kappa=float(kappa))
         p = plan_within(prob, self.planner, self.seed + len(self.attempts), self.budget,
-                        self.goal_tolerance)  # fmt: skip
-        self.attempts.append((l, p.found, p.planning_time_s))
+                        self.time_limit, self.goal_tolerance)  # fmt: skip
+        self.attempts.append(PlanAttempt(float(l), p.found, p.reason, p.planning_time_s))
         if self.plans and self.plans[-1][0] == l and not self._current().found:
             self.plans.pop()  # a retry before the needle moves replaces the failed attempt
         if p.found or not self.plans:
@@ -217,6 +218,8 @@ class PlanFollowing:
                 self._plan_from(l, self.problem.start, kappa)
                 if self._current().found:
                     break
+            if not self._current().found and self.on_no_plan == "stop":
+                self._events.append((0, "no_plan"))  # the run stops: no blind insertion
         elif (
             self.interval > 0
             and l - self.plans[-1][0] >= self.interval - 1e-9
@@ -245,6 +248,11 @@ class PlanFollowing:
 
     def record(self) -> np.ndarray:
         return self.base.record()
+
+    def events(self) -> list[tuple[int, str]]:
+        """This step's events [(run, text)] (a first plan not found: "no_plan"), once."""
+        out, self._events = self._events, []
+        return out
 
     def report(self) -> dict:
         return {"plans": list(self.plans), "plan_attempts": list(self.attempts)}

@@ -53,6 +53,7 @@ import numpy as np
 
 from .. import kinematics as kin
 from ..kinematics import wrap
+from .base import EstimatorBase
 
 #: Largest roll (rad) of one covariance sub-step while the bevel spins.
 SPIN_SUBSTEP = 0.2
@@ -214,7 +215,7 @@ class EKF:
         return s_new, P_new
 
 
-class EKFEstimator:
+class EKFEstimator(EstimatorBase):
     """The EKF behind the estimator interface (observer.type = "ekf").
 
     It corrects with step k's measurement before the controller acts (so ``update``

@@ -16,6 +16,7 @@ from .. import core
 from .._jit import jit as njit
 from ..control import HighGainObserver, discretise_unique, inverse_map, regulation_frame
 from ..loop.kernel import EST_HGO
+from .base import EstimatorBase
 
 
 @njit(cache=True, error_model="numpy")
@@ -26,7 +27,7 @@ def _zoh_all(w, y, t, th, u, Ad, by, bphi, active):
                          Ad[i], by[i], bphi[i])  # fmt: skip
 
 
-class HighGainEstimator:
+class HighGainEstimator(EstimatorBase):
     kernel_code = EST_HGO
 
     def __init__(self, params, dl: float, last_h: float | None, a, eps):
@@ -61,9 +62,6 @@ class HighGainEstimator:
         self._t = inverse_map(self.w, th_s, self.p.sb_max, self.p.sg_max)
         return regulation_frame(self._t, self._th)
 
-    def kappa_hat(self):
-        return None
-
     def _discretisation(self, h: float) -> tuple:
         p = self.p
         if abs(h - self.dl) <= 1e-9 * self.dl:
@@ -87,11 +85,5 @@ class HighGainEstimator:
         u = np.zeros(self.n) if spin else np.asarray(u, float)
         _zoh_all(self.w, self.y, self._t, self._th, u, Ad, by, bphi, active)
 
-    def pose(self):
-        return None
-
     def record(self) -> np.ndarray:
         return self.w
-
-    def kappa_std(self) -> np.ndarray:
-        return np.full(self.n, np.nan)

@@ -6,9 +6,10 @@ import numpy as np
 
 from ..control import trig
 from ..loop.kernel import EST_NONE
+from .base import EstimatorBase
 
 
-class FullStateEstimator:
+class FullStateEstimator(EstimatorBase):
     """The estimate is the measured x (with its noise) and the true angles."""
 
     kernel_code = EST_NONE
@@ -30,17 +31,5 @@ class FullStateEstimator:
     def estimate(self, th) -> np.ndarray:
         return self._t
 
-    def kappa_hat(self):
-        return None
-
     def predict(self, u, h, active, spin=False) -> None:
         pass
-
-    def pose(self):
-        return None
-
-    def record(self) -> np.ndarray:
-        return np.full((self.n, 3), np.nan)
-
-    def kappa_std(self) -> np.ndarray:
-        return np.full(self.n, np.nan)

@@ -387,6 +387,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
         else:
             est.update(m, active)
         ctrl.begin(k, l, m, est)
+        step_events = [*q.events, *ctrl.events()]  # the scene's, then the controller's
         th = np.array(ctrl.kappa_value(est.kappa_hat()), float)
         th_s = ctrl.bevel_sign() * th  # the curvature value in the regulation frame
         t = est.estimate(th_s)
@@ -413,7 +414,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
                 non_finite[i] = True
                 reasons[i] = "non_finite"
             ended = True
-        ended |= _take_events(q.events, active, k, l, events, reasons)
+        ended |= _take_events(step_events, active, k, l, events, reasons)
         # Row k is complete (recorded) and nothing has advanced yet: the one place a
         # Ctrl-C in "stop" mode ends the runs, consistently.
         stopping = _stopping(active, reasons, ended, stop)

@@ -112,7 +112,9 @@ class Result:
     frames: list = field(default_factory=list)
     path: np.ndarray | None = None  # (M, 3) inserted tip path of a scene run, m
     plans: list = field(default_factory=list)  # planar runs: [(l at which it starts, Plan)]
-    plan_attempts: list = field(default_factory=list)  # [(l, found, planning time s)]
+    #: planar runs: every planning attempt (:class:`needlesim.planning.plan.PlanAttempt`:
+    #: l, found, reason, planning_time_s)
+    plan_attempts: list = field(default_factory=list)
 
     @property
     def units(self) -> dict[str, str]:

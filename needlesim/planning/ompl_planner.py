@@ -19,9 +19,12 @@ against OMPL's distance) and converted to segments: L and R are full-curvature a
 converted plan is checked again with our own arc checker.
 
 Determinism: OMPL's RNG is seeded with seed + 1 (OMPL refuses 0) before the planner
-is made; with the default planner ("rrt", stopping at the first exact solution) the
-same seed gives the same plan unless the time budget runs out. "rrtstar" improves
-until the budget ends, so its result depends on the machine's speed.
+is made, and the search is bounded by a count of the planner's iterations (a
+termination condition that counts its own evaluations, one per iteration of OMPL's
+RRT and RRT* loops), not by the wall clock: the same seed gives the same plan on any
+machine and under any load, "rrtstar" (which improves until its budget ends)
+included. ``time_limit`` (s) is a wall-clock guard only; a search it ends says so
+(reason "time_limit").
 """
 
 from __future__ import annotations
@@ -165,7 +168,8 @@ def plan_ompl(
     problem: PlanarProblem,
     seed: int = 0,
     *,
-    time_budget: float = 0.5,
+    max_expansions: int = 25_000,
+    time_limit: float = 60.0,
     planner: str = "rrt",
     goal_bias: float = 0.2,
     range: float = 0.03,  # noqa: A002 (OMPL's name for the extension distance)
@@ -173,9 +177,12 @@ def plan_ompl(
 ) -> Plan:
     """Plan with OMPL in a Dubins space of radius 1/kappa; a Plan named "ompl".
 
-    planner: "rrt" (og.RRT, stops at the first exact solution) or "rrtstar" (og.RRTstar,
-    runs the whole time budget). range: OMPL's maximum extension (m). simplify: reduce
-    the path's vertices with OMPL's PathSimplifier (fixed number of steps, seeded).
+    max_expansions: the planner's iterations at most, each one extension tried (reason
+    "budget" when they run out); time_limit (s): a wall-clock guard (reason
+    "time_limit"). planner: "rrt" (og.RRT, stops at the first exact solution) or
+    "rrtstar" (og.RRTstar, uses the whole budget). range: OMPL's maximum extension (m).
+    simplify: reduce the path's vertices with OMPL's PathSimplifier (fixed number of
+    steps, seeded).
     Raises NeedlesimError if ompl is not installed.
     """
     ob, og, ou = _import_ompl()
@@ -185,17 +192,18 @@ def plan_ompl(
     level = ou.getLogLevel()
     ou.setLogLevel(ou.LogLevel.LOG_NONE)  # planners return data, they do not log
     try:
-        result = _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, range, simplify)
+        count = _Budget(max_expansions, time_limit, t0)
+        result = _solve(problem, seed, ob, og, ou, count, planner, goal_bias, range, simplify)
     finally:
         ou.setLogLevel(level)
     if result is None:
-        return failed_plan(
-            problem,
-            "ompl",
-            "time_budget",
-            f"OMPL {planner} found no exact solution within {time_budget} s",
-            time.perf_counter() - t0,
-        )
+        if count.timed_out:
+            reason, why = "time_limit", (f"the wall-clock guard of {time_limit:g} s ended the "
+                                         f"search after {count.n} iterations")  # fmt: skip
+        else:
+            reason, why = "budget", f"no exact solution within {max_expansions} iterations"
+        return failed_plan(problem, "ompl", reason, f"OMPL {planner}: {why}",
+                           time.perf_counter() - t0)  # fmt: skip
     path, ompl_lengths = result
     segments: list[Segment] = []
     for q0, q1, length in zip(path[:-1], path[1:], ompl_lengths, strict=True):
@@ -231,11 +239,30 @@ def plan_ompl(
         "ompl",
         segments,
         time.perf_counter() - t0,
-        message=f"OMPL {planner}: {len(path)} waypoints",
+        message=f"OMPL {planner}: {len(path)} waypoints after {count.n} iterations",
     )
 
 
-def _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, rng_range, simplify):
+class _Budget:
+    """OMPL's termination condition as a count: called once per planner iteration, it
+    says stop after ``limit`` calls, or when the wall clock passes the guard."""
+
+    def __init__(self, limit: int, time_limit: float, t0: float):
+        self.limit, self.time_limit, self.t0 = int(limit), float(time_limit), t0
+        self.n = 0
+        self.timed_out = False
+
+    def __call__(self) -> bool:
+        if time.perf_counter() - self.t0 > self.time_limit:
+            self.timed_out = True
+            return True
+        if self.n >= self.limit:
+            return True
+        self.n += 1
+        return False
+
+
+def _solve(problem, seed, ob, og, ou, budget, planner, goal_bias, rng_range, simplify):
     """Run OMPL: (waypoints [(y, z, heading)], OMPL's Dubins length between each), or None."""
     ou.RNG.setSeed(int(seed) + 1)
     kappa = problem.kappa
@@ -305,15 +332,15 @@ def _solve(problem, seed, ob, og, ou, time_budget, planner, goal_bias, rng_range
     pdef.addStartState(start)
     goal = TargetDisc(si)
     pdef.setGoal(goal)
+    counted = ob.PlannerTerminationCondition(budget)
     if planner == "rrt":
         pl = og.RRT(si)
         ptc = ob.plannerOrTerminationCondition(
-            ob.timedPlannerTerminationCondition(time_budget),
-            ob.exactSolnPlannerTerminationCondition(pdef),
+            counted, ob.exactSolnPlannerTerminationCondition(pdef)
         )
     else:
         pl = og.RRTstar(si)
-        ptc = ob.timedPlannerTerminationCondition(time_budget)
+        ptc = counted
     pl.setGoalBias(goal_bias)
     pl.setRange(rng_range)
     pl.setProblemDefinition(pdef)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,13 +19,26 @@ from needlesim.planning.problem import PlanarProblem
 
 #: Reason codes of a plan that was not found (Plan.reason).
 REASONS = (
-    "time_budget",
+    "budget",  # the search's iteration (expansion) budget ran out
+    "time_limit",  # the wall-clock guard ended the search (a result of the machine's load)
     "no_path",
     "target_in_obstacle",
     "target_outside_workspace",
     "start_in_obstacle",
     "start_outside_workspace",
 )
+
+
+class PlanAttempt(NamedTuple):
+    """One planning attempt of an executed run: at insertion ``l`` (m), whether a plan
+    was found, why not (a :data:`REASONS` code, None if found), and the wall time it
+    took (s: a timing, the one field that two identical runs do not share)."""
+
+    l: float
+    found: bool
+    reason: str | None
+    planning_time_s: float
+
 
 #: Spacing of the predicted path stored in a Plan (m).
 PATH_SPACING = 5e-4
@@ -57,7 +71,8 @@ class Plan:
     planner : name ("rrt", "smr", "ompl")
     found : whether the segments reach the target region
     reason : None if found, else one of REASONS; message : a human sentence
-    planning_time_s : wall time of the planner (s)
+    planning_time_s : wall time of the planner (s): a timing, the one field that differs
+        between two identical calls
     kappa : the needle curvature planned with (1/m)
     segments : tuple of Segment, from the start
     path : (M, 3) predicted (y, z, heading) along the segments, start first

@@ -25,13 +25,13 @@ def random_problem(
     margin: float = 0.002,
     tolerance: float = 0.003,
     max_tries: int = 100,
-    check_time_budget: float = 1.0,
+    check_expansions: int = 10_000,
 ) -> PlanarProblem:
-    """A random planar problem that the RRT (seed 0, check_time_budget s) solves.
+    """A random planar problem that the RRT (seed 0, check_expansions) solves.
 
-    Deterministic for a seed. Obstacles: discs of radius 6-15 mm (60 %) or bars 6-40 mm
-    long and 6-16 mm thick, horizontal or vertical, centred in the middle 60 % of the
-    depth. Start: 5 mm deep, heading 0 (along +z), y in the middle 60 %; target: 10-25
+    Deterministic for a seed, on any machine (the check's budget is counted). Obstacles:
+    discs of radius 6-15 mm (60 %) or bars 6-40 mm long and 6-16 mm thick, horizontal
+    or vertical, centred in the middle 60 % of the depth. Start: 5 mm deep, heading 0 (along +z), y in the middle 60 %; target: 10-25
     mm above the bottom. Coordinates are rounded to 0.1 mm. Raises ValueError if no
     draw in max_tries is feasible.
     """
@@ -65,7 +65,7 @@ def random_problem(
         )
         if p.infeasibility() is not None:
             continue
-        if plan_rrt(p, seed=0, time_budget=check_time_budget).found:
+        if plan_rrt(p, seed=0, max_expansions=check_expansions).found:
             return p
     raise ValueError(f"no feasible random scene in {max_tries} draws (seed {seed})")
 

@@ -18,11 +18,13 @@ from .problem import Circle, PlanarProblem
 
 
 def plan_json(plan: Plan) -> dict:
-    """plan.json's content: planner, found, reason, planning_time_s, kappa (1/m),
-    segments [{length m, direction, duty_cycle}], predicted_target_error (m),
-    min_clearance (m), success_probability (SMR, else null), message."""
+    """plan.json's content: planner, found, reason, kappa (1/m), segments [{length m,
+    direction, duty_cycle}], predicted_target_error (m), min_clearance (m),
+    success_probability (SMR, else null), message. No timing: the same problem and seed
+    give the same plan.json bit for bit (the wall time is in timings.json)."""
     d = plan.to_dict()
-    for k in ("predicted_target_error", "min_clearance", "planning_time_s"):
+    del d["planning_time_s"]
+    for k in ("predicted_target_error", "min_clearance"):
         v = d.get(k)
         if isinstance(v, float) and not math.isfinite(v):
             d[k] = None
@@ -30,11 +32,15 @@ def plan_json(plan: Plan) -> dict:
 
 
 def write_plan(out: Path, problem: PlanarProblem, plan: Plan) -> dict[str, Path]:
-    """plan.json, path.csv (y, z, heading per 0.5 mm) and plan.png into ``out``."""
+    """plan.json, path.csv (y, z, heading per 0.5 mm), plan.png and timings.json (the
+    planner's wall time, the one thing a rerun changes) into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "plan.json", "csv": out / "path.csv", "png": out / "plan.png"}
+    paths = {"json": out / "plan.json", "csv": out / "path.csv", "png": out / "plan.png",
+             "timings": out / "timings.json"}  # fmt: skip
     write_atomic(paths["json"], json.dumps(plan_json(plan), indent=2) + "\n")
+    timing = {"planning_time_s": float(plan.planning_time_s)}
+    write_atomic(paths["timings"], json.dumps(timing, indent=2) + "\n")
     with atomic_open(paths["csv"]) as fh:
         fh.write("y,z,heading\n")
         if len(plan.path):

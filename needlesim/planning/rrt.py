@@ -20,8 +20,13 @@ truncated at its closest sample. The path found is then shortcut (the earliest n
 on it with a collision-free goal connection takes over) and consecutive equal
 segments are merged.
 
-Deterministic for a seed (numpy default_rng(seed)) as long as the time budget does
-not run out; the search stops at ``time_budget`` seconds or ``max_iterations``.
+The budget is counted in expansions (``max_expansions``): one expansion is one arc
+tried from a node, the unit every planner here counts (an RRT iteration tries one arc
+per control, so it costs as many expansions as there are controls; an SMR exploration
+step the same; an OMPL iteration one). So the same problem and seed give the same plan
+on any machine and under any load (numpy default_rng(seed)). ``time_limit`` (s) is only a
+guard against a search that would run for far too long: when it ends a search, the
+plan says so (reason "time_limit"), and the result then depends on the machine.
 """
 
 from __future__ import annotations
@@ -261,8 +266,8 @@ def plan_rrt(
     problem: PlanarProblem,
     seed: int = 0,
     *,
-    time_budget: float = 0.5,
-    max_iterations: int = 50_000,
+    max_expansions: int = 25_000,
+    time_limit: float = 60.0,
     goal_bias: float = 0.2,
     duty_cycles: tuple = (0.0, 0.5, 1.0),
     length_range: tuple = (0.005, 0.02),
@@ -273,8 +278,10 @@ def plan_rrt(
 ) -> Plan:
     """Plan with the kinodynamic RRT (module docstring). Returns a Plan named "rrt".
 
-    time_budget (s) and max_iterations bound the search; a search that runs out (or
-    whose every node is dead) gives found False and reason "time_budget".
+    max_expansions bounds the search: arcs tried, one per control per iteration (reason
+    "budget" when it runs out); time_limit (s)
+    is a wall-clock guard only (reason "time_limit"). A tree that cannot grow (every
+    node dead: the start boxed in by obstacles or the workspace) gives "no_path".
     heading_weight (m/rad) weighs the bearing in the nearest-node metric, default
     0.5/kappa. max_fails: failed expansions before a node is dropped. spacing:
     collision-check spacing (m), default min(margin/4, 0.5 mm).
@@ -295,8 +302,9 @@ def plan_rrt(
         length_range,
         w,
         max_fails,
-        capacity=min(max_iterations * 6, 1 << 20),
+        capacity=min(max_expansions + 6, 1 << 20),
     )
+    max_iterations = max_expansions // tree.A  # every iteration tries each control once
 
     def finish(segments: list[Segment], iters: int) -> Plan:
         segments = shortcut(problem, segments, checker) if goal_connect else segments
@@ -314,13 +322,19 @@ def plan_rrt(
             return finish([c], 0)
 
     it = 0
-    while it < max_iterations and not tree.full:
-        it += 1
-        if time.perf_counter() - t0 > time_budget:
+    reason = "budget"
+    while it < max_iterations:
+        if tree.full:
+            reason = "tree_full"
             break
+        if time.perf_counter() - t0 > time_limit:
+            reason = "time_limit"
+            break
+        it += 1
         q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
         i = tree.nearest(q)
         if i < 0:
+            reason = "dead"
             break
         added, pts, L = tree.expand(i, rng)
         if added.size == 0:
@@ -340,14 +354,17 @@ def plan_rrt(
                 if cs is not None:
                     return finish(tree.branch(node) + [cs], it)
 
-    return failed_plan(
-        problem,
-        "rrt",
-        "time_budget",
-        f"no path within the search budget ({time_budget} s or {max_iterations} iterations; "
-        f"{tree.n} nodes)",
-        time.perf_counter() - t0,
-    )
+    code, why = {
+        "budget": ("budget", f"no path within the budget of {max_expansions} expansions "
+                   f"({it} iterations of {tree.A} controls)"),
+        "time_limit": ("time_limit", f"the wall-clock guard of {time_limit:g} s ended the "
+                       f"search after {it} iterations"),
+        "tree_full": ("no_path", f"the tree is full after {it} iterations"),
+        "dead": ("no_path", f"the tree cannot grow after {it} iterations: every node's "
+                 "expansions collide (the start is boxed in by obstacles or the workspace)"),
+    }[reason]  # fmt: skip
+    return failed_plan(problem, "rrt", code, f"{why} ({tree.n} nodes)",
+                       time.perf_counter() - t0)  # fmt: skip
 
 
 def shortcut(problem: PlanarProblem, segments: list[Segment], checker: ArcChecker):

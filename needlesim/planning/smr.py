@@ -63,7 +63,11 @@ Limits. success_probability is the roadmap's estimate for its feedback policy: i
 depends on the binning (radii above) and represents drift accumulated over many
 steps only as far as outcomes are binned away from the nominal successor. The
 planner does not check it by simulation. Deterministic per seed (numpy
-default_rng(seed)); nothing is cached.
+default_rng(seed)); nothing is cached. The budget is counted: the exploration makes at
+most ``max_expansions`` expansions (arcs tried from a node, one per control per
+exploration step: the RRT's unit, so the planners' budgets are equal in kind), and
+``time_limit`` (s) is only a wall-clock guard (a plan it ends says so: reason
+"time_limit").
 """
 
 from __future__ import annotations
@@ -105,6 +109,8 @@ def plan_smr(
     max_heading: float = 0.5 * math.pi,
     roadmap_spacing: float = 0.001,
     max_sweeps: int = 2000,
+    max_expansions: int = 25_000,
+    time_limit: float = 60.0,
 ) -> Plan:
     """Plan with the Stochastic Motion Roadmap (module docstring); a Plan named "smr".
 
@@ -112,7 +118,10 @@ def plan_smr(
     state and action; heading_weight: metres per radian of heading in the metric;
     nominal_radius, snap_radius: binning radii (metric, m; step 4 of the module
     docstring); reachable_fraction: share of states from the forward exploration (the
-    rest uniform); roadmap_spacing: collision-check spacing h of every arc (m).
+    rest uniform); roadmap_spacing: collision-check spacing h of every arc (m);
+    max_expansions: the exploration's arcs tried at most, one per control per step
+    (reason "budget" when the roadmap has no path by then); time_limit: a wall-clock
+    guard, s.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -137,11 +146,21 @@ def plan_smr(
         capacity=max_states_factor * (n_reach + 1),
     )
 
+    spent = [0, False]  # expansions made; whether the wall-clock guard ended the search
+
+    def out_of_budget() -> bool:
+        if time.perf_counter() - t0 > time_limit:
+            spent[1] = True
+        return spent[1] or spent[0] >= max_expansions
+
     def explore(until: int) -> None:
         # Grow to `until` nodes, and on until an arc has passed through the target region
-        # or a node can aim at the target (while there is room and a live node).
+        # or a node can aim at the target (while there is room, a live node and budget).
         reached = False
         while not explorer.full and (explorer.n < until or not reached):
+            if out_of_budget():
+                return
+            spent[0] += explorer.A  # one arc tried per control
             q = target if rng.random() < goal_bias else rng.uniform(lo, hi)
             i = explorer.nearest(q)
             if i < 0:
@@ -296,7 +315,7 @@ def plan_smr(
             if delta < 1e-9:
                 break
         p_start = float(Vp[0])
-        info = f"{N} states, {n_tree} explored"
+        info = f"{N} states, {n_tree} explored in {spent[0]} expansions"
         # ---- the most likely executable path, by dynamic programming over the tree
         # W[i]: the largest probability, over runs of nominal arcs from state i along the
         # exploration's edges, of staying on the nominal successor at every step (outcomes
@@ -326,16 +345,21 @@ def plan_smr(
     while True:
         explore(until)
         p_start, W, choice, X, child, aim_seg, nominal_hit, controls, ctrl_k, AIM, info = roadmap()
-        if W[0] > 0.0 or explorer.full or explorer.nearest(target) < 0:
+        if W[0] > 0.0 or explorer.full or explorer.nearest(target) < 0 or out_of_budget():
             break
         until = explorer.n + n_reach
 
     if W[0] <= 0.0:
+        reason, why = "no_path", ""
+        if spent[1]:
+            reason, why = "time_limit", f"; the wall-clock guard of {time_limit:g} s ended it"
+        elif spent[0] >= max_expansions and not explorer.full:
+            reason, why = "budget", f" within the budget of {max_expansions} expansions"
         return failed_plan(
             problem,
             "smr",
-            "no_path",
-            f"the roadmap ({info}) has no executable path to the target "
+            reason,
+            f"the roadmap ({info}) has no executable path to the target{why} "
             f"(policy success probability {p_start:.3f})",
             time.perf_counter() - t0,
             success_probability=p_start,

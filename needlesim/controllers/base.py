@@ -1,0 +1,113 @@
+"""What a controller is: the interface the drivers call, and defaults for the rest.
+
+Over the N runs of a batch (arrays of N rows), at each control step k the drivers call,
+in this order: ``begin``, ``events``, ``kappa_value``, ``bevel_sign``, (``initial`` at
+k = 0), ``command``; then over the step ``pieces`` and, per piece, ``advance`` (and
+``flip`` after a piece that ends a bevel flip). :class:`Controller` is the interface a
+new controller implements (checked structurally, ``isinstance(c, Controller)``);
+:class:`ControllerBase` gives the parts that most controllers leave as they are.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+#: One piece of a control step: (length m, u rad/m or None, the bevel spins over it, a
+#: bevel flip ends with it). None: the law on the estimate predicted to the piece's start.
+Piece = tuple[float, "np.ndarray | None", bool, bool]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The spin command from the estimate, for the N runs of a batch."""
+
+    #: The compiled kernel's code for this controller, or None (the per-step driver).
+    kernel_code: int | None
+
+    @classmethod
+    def from_batch(cls, batch) -> Controller:
+        """The controller of a batch (:class:`needlesim.loop.batch.Batch`)."""
+        ...
+
+    def begin(self, k: int, l: float, measurement, estimator) -> None:
+        """The start of step k at insertion l (m): e.g. a replan."""
+
+    def events(self) -> list[tuple[int, str]]:
+        """Events of this step that stop a run: [(run index, text)], each once."""
+        ...
+
+    def bevel_sign(self) -> np.ndarray:
+        """(N,) +1 to regulate gamma about 0, -1 about pi (the signed curvature's sign)."""
+        ...
+
+    def kappa_value(self, kappa_hat: np.ndarray | None) -> np.ndarray:
+        """(N,) the curvature th (1/m) the law uses this step, given the estimator's own
+        estimate (None if it has none)."""
+        ...
+
+    def initial(self, t: np.ndarray, th_s: np.ndarray) -> None:
+        """Step 0, with the first estimate t (N, 5: x, sin b, cos b, sin g, cos g)."""
+
+    def command(self, t: np.ndarray, th_s: np.ndarray) -> np.ndarray:
+        """(N,) the spin input u, rad/m."""
+        ...
+
+    def pieces(self, l: float, h: float, u: np.ndarray) -> list[Piece]:
+        """How the step [l, l + h] is applied: one piece (h, u, False, False) unless the
+        bevel spins over part of it."""
+        ...
+
+    def advance(self, t, th_s, u, h: float, active: np.ndarray, spin: bool = False) -> None:
+        """The controller's own states over a piece of length h (m)."""
+
+    def flip(self, mask: np.ndarray) -> None:
+        """A bevel flip just completed on the runs of ``mask``."""
+
+    def record(self) -> np.ndarray:
+        """(N, 3) its internal states for the trajectory (zeta_1..3; NaN if none)."""
+        ...
+
+    def report(self) -> dict[str, Any]:
+        """What it adds to a run's result (e.g. the plans)."""
+        ...
+
+
+class ControllerBase:
+    """Defaults for a controller whose only law is :meth:`command`: no states, no
+    events, the bevel held by ``controller.direction``, u held over each step."""
+
+    kernel_code: int | None = None
+
+    def __init__(self, n: int, direction=-1):
+        self.n = n
+        self.sign = -np.broadcast_to(np.asarray(direction, float), (n,)).copy()
+
+    def begin(self, k, l, m, est) -> None:
+        pass
+
+    def events(self) -> list[tuple[int, str]]:
+        return []
+
+    def bevel_sign(self) -> np.ndarray:
+        """+1: regulate gamma about 0 (direction -1); -1: about pi (direction +1)."""
+        return self.sign
+
+    def initial(self, t, th_s) -> None:
+        pass
+
+    def pieces(self, l: float, h: float, u: np.ndarray) -> list[Piece]:
+        return [(h, u, False, False)]
+
+    def flip(self, mask) -> None:
+        pass
+
+    def advance(self, t, th_s, u, h, active, spin=False) -> None:
+        pass
+
+    def record(self) -> np.ndarray:
+        return np.full((self.n, 3), np.nan)
+
+    def report(self) -> dict[str, Any]:
+        return {}
