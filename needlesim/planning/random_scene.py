@@ -31,9 +31,9 @@ def random_problem(
 
     Deterministic for a seed, on any machine (the check's budget is counted). Obstacles:
     discs of radius 6-15 mm (60 %) or bars 6-40 mm long and 6-16 mm thick, horizontal
-    or vertical, centred in the middle 60 % of the depth. Start: 5 mm deep, heading 0 (along +z), y in the middle 60 %; target: 10-25
-    mm above the bottom. Coordinates are rounded to 0.1 mm. Raises ValueError if no
-    draw in max_tries is feasible.
+    or vertical, centred in the middle 60 % of the depth. Start: 5 mm deep, heading 0
+    (along +z), y in the middle 60 %; target: 10-25 mm above the bottom. Coordinates are
+    rounded to 0.1 mm. Raises ValueError if no draw in max_tries is feasible.
     """
     from needlesim.planning.rrt import plan_rrt
 
