@@ -70,3 +70,19 @@ def no_process_left_behind():
             continue
     psutil.wait_procs(left, timeout=5.0)
     pytest.fail("the tests left processes running (now killed): " + "; ".join(names), pytrace=False)
+
+
+@pytest.fixture(autouse=True)
+def sigint_handler_restored():
+    """A test must leave the SIGINT handler as it found it: a test that left SIGINT
+    ignored made every later child process ignore a Ctrl-C too (they inherit SIG_IGN),
+    and a later Ctrl-C test then saw its sweep run to the end."""
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    yield
+    after = signal.getsignal(signal.SIGINT)
+    if after is not before:
+        signal.signal(signal.SIGINT, before)
+        pytest.fail(f"the test changed the SIGINT handler ({before!r} -> {after!r})",
+                    pytrace=False)  # fmt: skip

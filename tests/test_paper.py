@@ -57,7 +57,20 @@ def test_table_shows_summary_numbers(paper_out):
         s = json.loads((paper_out / key / "summary.json").read_text())
         assert f"{s['final_abs']['x'] * 1e3:.3f}" in table
         assert s["stopped_reason"] in table
-    assert table.count("AGREES") + table.count("DISAGREES") >= 3
+    # Each of the three claims carries one verdict, and claims 1 and 2 carry the one the
+    # summaries imply: the baseline "should not be acceptable" agrees iff it never
+    # settles; the adaptive controller "brings all states near 0" agrees iff it settles.
+    # (A word match: "DISAGREES" contains "AGREES".)
+    import re
+
+    lines = {n: ln for ln in table.splitlines() for n in "123" if ln.startswith(f"{n}. ")}
+    assert set(lines) == {"1", "2", "3"}, table
+    verdict = {n: re.findall(r"\b(AGREES|DISAGREES)\b", ln) for n, ln in lines.items()}
+    assert all(len(v) == 1 for v in verdict.values()), verdict
+    base, adapt = (json.loads((paper_out / k / "summary.json").read_text())
+                   for k in ("baseline", "adaptive"))  # fmt: skip
+    assert verdict["1"] == ["AGREES" if base["settle_length"] is None else "DISAGREES"]
+    assert verdict["2"] == ["DISAGREES" if adapt["settle_length"] is None else "AGREES"]
 
 
 def test_figures_exist_and_not_blank(paper_out):

@@ -71,7 +71,7 @@ def test_every_numeric_field_has_a_finite_range_with_a_reason():
 _DIMENSIONLESS = {
     ".seed", "controller.direction", "controller.adaptation_gain", "controller.q",
     "observer.a", "observer.ekf_kappa_rel_std", "measurement.rtol", "measurement.atol",
-    "imaging.save_frames", "uncertainty.kappa_error",
+    "imaging.save_frames", "uncertainty.kappa_error", "planning.max_expansions",
 }  # fmt: skip
 
 
@@ -165,11 +165,22 @@ def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
     assert ok.returncode == 0, ok.stderr
     full = read_trajectory(out / "trajectory.csv")
     outcomes = set()
-    for _ in range(6):
+    # Four kills at random moments, and two at the worst one: while the trajectory's
+    # temporary file is being written (polled every 2 ms; the 100,000-row CSV takes
+    # ~1 s to write here).
+    for trial in range(6):
         p = subprocess.Popen([sys.executable, "-m", "needlesim", "run", "paper_adaptive",
                               "--no-recording", "--out", str(out), *sets], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-        time.sleep(rng.uniform(0.5, 5.0))
+        if trial < 4:
+            time.sleep(rng.uniform(0.5, 5.0))
+        else:
+            tmp = out / f".trajectory.csv.tmp{p.pid}"  # this process's (_io.atomic_open)
+            deadline = time.monotonic() + 60
+            while not tmp.exists() and time.monotonic() < deadline:
+                time.sleep(0.002)
+            assert tmp.exists(), "never saw the trajectory being written"
+            outcomes.add("killed while writing")
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=60)
         summary = out / "summary.json"
@@ -183,7 +194,7 @@ def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
                 cols = read_trajectory(out / "trajectory.csv")
                 assert len(cols["l"]) == len(full["l"])
             outcomes.add("incomplete")
-    assert outcomes  # every trial was checked
+    assert "killed while writing" in outcomes and "incomplete" in outcomes, outcomes
     # A killed writer's temporary file (hidden, never read) is removed by the next one.
     ok = _cli("run", "paper_adaptive", "--no-recording", "--out", str(out))
     assert ok.returncode == 0 and not list(out.glob(".*.tmp*")) and not (out / LOCK_NAME).exists()
@@ -277,9 +288,12 @@ def test_ctrl_c_of_a_sweep_with_workers_is_one_line_and_leaves_no_worker(tmp_pat
     args = ["sweep", "paper_adaptive", "--runs", "100000", "--workers", "2",
             "--vary", "needle.kappa=uniform(4, 8)", "--out", str(out),
             *([] if plots else ["--no-plots"])]  # fmt: skip
+    # (SIGINT at its default in the child, whatever this process has: an ignored SIGINT
+    # is inherited, and Python then installs no KeyboardInterrupt handler)
     p = subprocess.Popen([sys.executable, "-m", "needlesim", *args], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)  # fmt: skip
+                         start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     parent = psutil.Process(p.pid)
     try:
         deadline = time.monotonic() + 120

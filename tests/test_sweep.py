@@ -339,9 +339,9 @@ def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     kept = sorted(chunks.glob("chunk_*.csv"))
-    if proc.returncode == 0:  # the sweep finished before the signal landed
-        pytest.skip("sweep finished before SIGINT")
-    assert proc.returncode == 130 and "resume" in err
+    # (198 chunks of ~0.1 s each were still to come when the signal was sent 20 ms after
+    # the second landed: a sweep that ends first is a failure, not a skip)
+    assert proc.returncode == 130 and "resume" in err, (proc.returncode, err)
     assert 2 <= len(kept) < 200 and not list(chunks.glob("*.tmp*"))
     assert cli.main(args) == 0
     ref = tmp_path / "ref"
@@ -363,23 +363,20 @@ def test_dask_local_cluster_equals_local(tmp_path):
 
 
 def _children(pid: int) -> list[int]:
+    """The sweep's workers (forked by the command line, spawned by a library call), not
+    the resource tracker that spawned workers come with."""
+    import psutil
+
     out = []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                stat = (p / "stat").read_text()
-                ppid = int(stat.rsplit(")", 1)[1].split()[1])
-                cmd = (p / "cmdline").read_bytes()
-            except (OSError, IndexError, ValueError):
-                continue
-            # the workers: forked by the command line, spawned by a library call; not
-            # the resource tracker that spawned workers come with
-            if ppid == pid and b"resource_tracker" not in cmd:
-                out.append(int(p.name))
+    for c in psutil.Process(pid).children():
+        try:
+            if "resource_tracker" not in " ".join(c.cmdline()):
+                out.append(c.pid)
+        except psutil.Error:  # gone meanwhile
+            continue
     return out
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
     # SIGKILL one worker process of `--workers 2` after some chunks landed.
     args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",
@@ -396,9 +393,8 @@ def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
     assert workers, "no worker process found"
     os.kill(workers[0], signal.SIGKILL)
     _, err = proc.communicate(timeout=90)
-    if proc.returncode == 0:
-        pytest.skip("sweep finished before the worker was killed")
-    assert proc.returncode == 2 and "worker failed" in err and "resume" in err
+    # (78 chunks were still to come: a sweep that ends first is a failure, not a skip)
+    assert proc.returncode == 2 and "worker failed" in err and "resume" in err, err
     # The CLI ends with one line that names the error (no traceback), and no chunk
     # was left half-written.
     last = err.strip().splitlines()[-1]
