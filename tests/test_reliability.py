@@ -275,6 +275,10 @@ def test_sweep_workers_die_with_their_parent(tmp_path):
     assert not alive, [proc.cmdline() for proc in alive]
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("plots", [True, False])
 def test_ctrl_c_of_a_sweep_with_workers_is_one_line_and_leaves_no_worker(tmp_path, plots):
     """A terminal's Ctrl-C reaches the whole process group: the sweep's own process
@@ -292,8 +296,7 @@ def test_ctrl_c_of_a_sweep_with_workers_is_one_line_and_leaves_no_worker(tmp_pat
     # is inherited, and Python then installs no KeyboardInterrupt handler)
     p = subprocess.Popen([sys.executable, "-m", "needlesim", *args], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+                         start_new_session=True, preexec_fn=_default_sigint)  # fmt: skip
     parent = psutil.Process(p.pid)
     try:
         deadline = time.monotonic() + 120
