@@ -44,7 +44,7 @@ class Field:
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
-    choices: tuple[str, ...] | None = None
+    choices: tuple[str, ...] | _Registered | None = None
     allow_none: bool = False
     why: str = ""  # the reason for the range, shown with it
 
@@ -77,6 +77,35 @@ class Field:
         }[self.kind]
         why = f" (bound: {self.why})" if self.why else ""
         return what + (" (each)" if self.kind.startswith("list") and rng else "") + rng + why
+
+
+class _Registered:
+    """A field's choices read from a part registry when asked (a part registered at run
+    time is a valid choice from then on): the names of ``needlesim.<package>.REGISTRY``."""
+
+    def __init__(self, package: str):
+        self.package = package
+
+    def _names(self) -> tuple[str, ...]:
+        import importlib
+
+        return tuple(importlib.import_module(f"needlesim.{self.package}").REGISTRY)
+
+    def __iter__(self):
+        return iter(self._names())
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __bool__(self) -> bool:
+        return True
+
+    def __repr__(self) -> str:
+        return f"needlesim.{self.package}.REGISTRY {self._names()}"
+
+
+def _registered(package: str) -> _Registered:
+    return _Registered(package)
 
 
 def _f(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, why=""):
@@ -176,7 +205,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
     },
     "controller": {
-        "type": _c("adaptive", "Plane-stabilising controller.", "kallem_cowan", "adaptive", "none"),
+        "type": Field(
+            "str",
+            "adaptive",
+            "Plane-stabilising controller: a name in needlesim.controllers.REGISTRY "
+            "('kallem_cowan', 'adaptive', 'none', and any registered since).",
+            choices=_registered("controllers"),
+        ),
         "direction": Field(
             "int",
             -1,
@@ -274,15 +309,15 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
     },
     "observer": {
-        "type": _c(
+        "type": Field(
+            "str",
             "high_gain",
-            "State observer; 'none' needs measurement.type = 'state'; 'ekf' (extended "
-            "Kalman filter on the 6-DOF model with kappa as a state, needlesim/ekf.py) "
-            "needs measurement.type = 'position' and the sampled mode, and then gives "
-            "the controller its kappa estimate (kappa_nominal is the filter's initial kappa).",
-            "high_gain",
-            "none",
-            "ekf",
+            "State observer, a name in needlesim.estimators.REGISTRY; 'none' needs "
+            "measurement.type = 'state'; 'ekf' (extended Kalman filter on the 6-DOF model "
+            "with kappa as a state, needlesim/estimators/ekf.py) needs measurement.type = "
+            "'position' and the sampled mode, and then gives the controller its kappa "
+            "estimate (kappa_nominal is the filter's initial kappa).",
+            choices=_registered("estimators"),
         ),
         "a": _l3(
             [3.0, 3.0, 1.0],
@@ -855,8 +890,15 @@ def _check_range(v, field: Field, bad):
         bad()
 
 
+def part_classes(s):
+    """The registered (estimator, controller) classes a scenario names."""
+    from . import controllers, estimators
+
+    return estimators.REGISTRY[s["observer"]["type"]], controllers.REGISTRY[s["controller"]["type"]]
+
+
 def _cross_checks(s: Scenario, file: str):
-    c, o, m = s["controller"], s["observer"], s["measurement"]
+    c, m = s["controller"], s["measurement"]
     if c["direction"] == 0:
         raise ScenarioError("got 0; allowed: -1 or +1", file=file, field="controller.direction")
     if c["kappa_min"] >= c["kappa_max"]:
@@ -865,54 +907,10 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field="controller.kappa_min",
         )
-    if c["type"] == "adaptive" and not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
-        raise ScenarioError(
-            f"the initial estimate {c['kappa_nominal']:g} lies outside "
-            f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
-            file=file,
-            field="controller.kappa_nominal",
-        )
-    if m["type"] == "state" and o["type"] != "none":
-        raise ScenarioError(
-            "measurement.type 'state' measures the whole state; allowed: observer.type = 'none'",
-            file=file,
-            field="observer.type",
-        )
-    if m["type"] != "state" and o["type"] == "none":
-        raise ScenarioError(
-            f"measurement.type {m['type']!r} needs an observer; allowed: 'high_gain', 'ekf'",
-            file=file,
-            field="observer.type",
-        )
-    # ---- EKF observer cross-checks ----
-    if o["type"] == "ekf":
-        if m["type"] != "position":
-            raise ScenarioError(
-                f"observer 'ekf' needs the tip position, got measurement.type {m['type']!r}; "
-                "allowed: 'position'",
-                file=file,
-                field="measurement.type",
-            )
-        if m["mode"] != "sampled":
-            raise ScenarioError(
-                "observer 'ekf' runs at the measurement rate; allowed: 'sampled'",
-                file=file,
-                field="measurement.mode",
-            )
-        if c["type"] == "adaptive":
-            raise ScenarioError(
-                "observer 'ekf' estimates kappa itself; allowed: 'kallem_cowan', 'none'",
-                file=file,
-                field="controller.type",
-            )
-        if not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
-            raise ScenarioError(
-                f"the EKF's initial kappa {c['kappa_nominal']:g} lies outside "
-                f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
-                file=file,
-                field="controller.kappa_nominal",
-            )
-    # ---- end EKF ----
+    # What each part requires of the others lives with the part (its class's check).
+    est, ctrl = part_classes(s)
+    ctrl.check(s, file)
+    est.check(s, file)
     if m["mode"] == "continuous" and m["noise"] > 0.0:
         raise ScenarioError(
             "noise needs the sampled mode; allowed: 0 in 'continuous' mode",
@@ -951,14 +949,6 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field="measurement.mode",
         )
-    a1, a2, a3 = o["a"]
-    if o["type"] == "high_gain" and not a1 * a2 > a3:
-        raise ScenarioError(
-            f"s^3 + {a1:g} s^2 + {a2:g} s + {a3:g} is not Hurwitz; allowed: "
-            "a1, a2, a3 > 0 with a1 a2 > a3",
-            file=file,
-            field="observer.a",
-        )
     length = s["insertion"]["length"]
     if m["mode"] == "continuous":
         dl, where = m["step"], "measurement.step"
@@ -984,7 +974,7 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field="measurement.mode",
         )
-    if im["latency"] > 0 and (m["type"] == "state" or o["type"] == "ekf"):
+    if im["latency"] > 0 and not est.latency_ok:
         raise ScenarioError(
             "latency delays a position measurement; allowed: 0 with measurement.type "
             "'state' or observer.type 'ekf' (the EKF fuses each frame as current)",

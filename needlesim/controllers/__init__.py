@@ -25,11 +25,16 @@ Every controller implements, over the N runs of a batch:
     what it adds to the run's result (the plans).
 
 ``kernel_code`` is the compiled kernel's code for it (None: the per-step driver runs it).
+The interface is :class:`needlesim.controllers.base.Controller`; a class's ``check``
+says what it requires of the scenario. A new controller is one module with a class
+(subclass :class:`~needlesim.controllers.base.ControllerBase` for the defaults) and one
+line in :data:`REGISTRY`, or :func:`register` at run time.
 """
 
 from __future__ import annotations
 
 from .adaptive import AdaptiveController
+from .base import Controller, ControllerBase
 from .kallem_cowan import KallemCowan, NoControl
 
 #: controller.type -> controller class; each has ``from_batch(batch)``.
@@ -40,18 +45,31 @@ REGISTRY = {
 }
 
 
+def register(name: str, cls: type, *, replace: bool = False) -> None:
+    """Make ``cls`` (a :class:`~needlesim.controllers.base.Controller`) the controller of
+    ``controller.type = name``; one-line errors for a bad name or class."""
+    from .._parts import register as _register
+
+    _register(REGISTRY, "controllers", Controller, name, cls, replace)
+
+
 def build(batch, env=None):
     """The controller a batch's scenarios name (controller.type); for a planar scenario
     (one with a [planar] table, run alone) that controller follows the plan."""
-    base = REGISTRY[batch.controller].from_batch(batch)
-    s = batch.scenarios[0]
-    if not s["planar"]:
-        return base
-    from ..planning import problem_for
+    if not batch.scenarios[0]["planar"]:
+        return REGISTRY[batch.controller].from_batch(batch)
     from .plan_following import PlanFollowing
 
-    scene = env.scene if (env is not None and s["scene"]["model"]) else None
-    return PlanFollowing(base, problem_for(s, scene), s["planning"], s["seed"])
+    return PlanFollowing.from_batch(batch, env)
 
 
-__all__ = ["REGISTRY", "build", "AdaptiveController", "KallemCowan", "NoControl"]
+__all__ = [
+    "REGISTRY",
+    "build",
+    "register",
+    "Controller",
+    "ControllerBase",
+    "AdaptiveController",
+    "KallemCowan",
+    "NoControl",
+]

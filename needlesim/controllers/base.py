@@ -31,6 +31,11 @@ class Controller(Protocol):
         """The controller of a batch (:class:`needlesim.loop.batch.Batch`)."""
         ...
 
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
+        does not give this part what it needs."""
+
     def begin(self, k: int, l: float, measurement, estimator) -> None:
         """The start of step k at insertion l (m): e.g. a replan."""
 
@@ -76,9 +81,17 @@ class Controller(Protocol):
 
 class ControllerBase:
     """Defaults for a controller whose only law is :meth:`command`: no states, no
-    events, the bevel held by ``controller.direction``, u held over each step."""
+    events, the bevel held by ``controller.direction``, u held over each step; and
+    what it requires of the scenario (:meth:`check`: nothing)."""
 
     kernel_code: int | None = None
+    #: Whether it estimates the curvature itself (an estimator that does is then refused).
+    estimates_kappa: bool = False
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
+        does not give this controller what it needs."""
 
     def __init__(self, n: int, direction=-1):
         self.n = n

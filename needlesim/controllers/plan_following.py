@@ -79,9 +79,27 @@ def plan_within(problem: PlanarProblem, planner: str, seed: int, max_expansions:
 
 
 class PlanFollowing:
-    """The plan-following controller of one run (planar scenarios run alone)."""
+    """The plan-following controller of one run (planar scenarios run alone): the
+    scenario's controller (``base``) holds the plane about the plan's bevel."""
 
     kernel_code = None
+    estimates_kappa = False
+
+    @classmethod
+    def from_batch(cls, batch, env=None) -> PlanFollowing:
+        """The plan follower of a planar batch (one run), over the controller its
+        scenario names; ``env``: the scene environment (for a scene.model's obstacles)."""
+        from ..planning import problem_for
+        from . import REGISTRY
+
+        s = batch.scenarios[0]
+        base = REGISTRY[batch.controller].from_batch(batch)
+        scene = env.scene if (env is not None and s["scene"]["model"]) else None
+        return cls(base, problem_for(s, scene), s["planning"], s["seed"])
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        """Nothing beyond what the [planar] table and the base controller check."""
 
     def __init__(self, base, problem: PlanarProblem, cfg, seed: int):
         self.base = base

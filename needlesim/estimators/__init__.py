@@ -19,12 +19,18 @@ order at each control step k (arrays over the N runs of a batch):
 ``record()`` gives the internal states for the trajectory (w_hat, NaN elsewhere),
 ``kappa_std()`` the estimator's own curvature standard deviation (NaN if none), and
 ``kernel_code`` the compiled kernel's code for it (None: the per-step driver runs it).
+The interface is :class:`needlesim.estimators.base.Estimator`; a class's ``check``
+says what it requires of the scenario (the measurement it needs, ...).
+
 A new estimator (a UKF, a particle filter) is one new module with a class like these
-and one line in :data:`REGISTRY`.
+(subclass :class:`~needlesim.estimators.base.EstimatorBase` for the defaults) and
+one line in :data:`REGISTRY`, or :func:`register` at run time: ``observer.type`` then
+accepts its name and the per-step driver runs it.
 """
 
 from __future__ import annotations
 
+from .base import Estimator, EstimatorBase
 from .ekf import EKFEstimator
 from .high_gain import HighGainEstimator
 from .none import FullStateEstimator
@@ -37,9 +43,26 @@ REGISTRY = {
 }
 
 
+def register(name: str, cls: type, *, replace: bool = False) -> None:
+    """Make ``cls`` (an :class:`~needlesim.estimators.base.Estimator`) the estimator of
+    ``observer.type = name``; one-line errors for a bad name or class."""
+    from .._parts import register as _register
+
+    _register(REGISTRY, "estimators", Estimator, name, cls, replace)
+
+
 def build(batch):
     """The estimator a batch's scenarios name (observer.type)."""
     return REGISTRY[batch.observer].from_batch(batch)
 
 
-__all__ = ["REGISTRY", "build", "EKFEstimator", "HighGainEstimator", "FullStateEstimator"]
+__all__ = [
+    "REGISTRY",
+    "build",
+    "register",
+    "Estimator",
+    "EstimatorBase",
+    "EKFEstimator",
+    "HighGainEstimator",
+    "FullStateEstimator",
+]

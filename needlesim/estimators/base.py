@@ -13,6 +13,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..errors import ScenarioError
+
 
 @runtime_checkable
 class Estimator(Protocol):
@@ -25,6 +27,11 @@ class Estimator(Protocol):
     def from_batch(cls, batch) -> Estimator:
         """The estimator of a batch (:class:`needlesim.loop.batch.Batch`)."""
         ...
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
+        does not give this part what it needs."""
 
     def initial(self, m) -> None:
         """Step 0, from the first measurement (:class:`needlesim.sensors.Measurement`)."""
@@ -59,10 +66,41 @@ class Estimator(Protocol):
 
 
 class EstimatorBase:
-    """Defaults: no curvature estimate, no pose, nothing recorded."""
+    """Defaults: no curvature estimate, no pose, nothing recorded; and what the
+    estimator requires of the scenario (:meth:`check`)."""
 
     kernel_code: int | None = None
     n: int
+    #: The measurement.type values it consumes, and how to say what they are.
+    measurements: tuple[str, ...] = ("x", "position")
+    needs: str = "a measured x or tip position"
+    #: Whether it has its own curvature estimate (a controller that adapts kappa then
+    #: has nothing to do).
+    estimates_kappa: bool = False
+    #: Whether it takes a delayed measurement (imaging.latency > 0).
+    latency_ok: bool = True
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
+        does not give this estimator what it needs (called by the validation of every
+        scenario, file, override and sweep run)."""
+        m = s["measurement"]["type"]
+        if m in cls.measurements:
+            return
+        if m == "state":
+            raise ScenarioError(
+                "measurement.type 'state' measures the whole state; allowed: observer.type "
+                f"= {_names(lambda c: 'state' in c.measurements)}",
+                file=file,
+                field="observer.type",
+            )
+        raise ScenarioError(
+            f"observer {s['observer']['type']!r} needs {cls.needs}, got measurement.type "
+            f"{m!r}; allowed: {', '.join(repr(v) for v in cls.measurements)}",
+            file=file,
+            field="measurement.type",
+        )
 
     def kappa_hat(self) -> np.ndarray | None:
         return None
@@ -75,3 +113,10 @@ class EstimatorBase:
 
     def kappa_std(self) -> np.ndarray:
         return np.full(self.n, np.nan)
+
+
+def _names(keep) -> str:
+    """The registered estimators' names for which keep(class) holds, quoted."""
+    from . import REGISTRY
+
+    return ", ".join(repr(k) for k, c in REGISTRY.items() if keep(c))

@@ -53,6 +53,7 @@ import numpy as np
 
 from .. import kinematics as kin
 from ..kinematics import wrap
+from ..errors import ScenarioError
 from .base import EstimatorBase
 
 #: Largest roll (rad) of one covariance sub-step while the bevel spins.
@@ -224,6 +225,37 @@ class EKFEstimator(EstimatorBase):
     """
 
     kernel_code = None  # numpy code: the per-step driver runs it
+    measurements = ("position",)
+    needs = "the tip position"
+    estimates_kappa = True
+    latency_ok = False  # it fuses each frame as current
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        super().check(s, file)
+        c = s["controller"]
+        if s["measurement"]["mode"] != "sampled":
+            raise ScenarioError(
+                "observer 'ekf' runs at the measurement rate; allowed: 'sampled'",
+                file=file,
+                field="measurement.mode",
+            )
+        from ..controllers import REGISTRY
+
+        if REGISTRY[c["type"]].estimates_kappa:
+            others = ", ".join(repr(k) for k, v in REGISTRY.items() if not v.estimates_kappa)
+            raise ScenarioError(
+                f"observer 'ekf' estimates kappa itself; allowed: {others}",
+                file=file,
+                field="controller.type",
+            )
+        if not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
+            raise ScenarioError(
+                f"the EKF's initial kappa {c['kappa_nominal']:g} lies outside "
+                f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
+                file=file,
+                field="controller.kappa_nominal",
+            )
 
     def __init__(self, ekf: EKF, prior_angles: np.ndarray, kappa0: np.ndarray):
         self.ekf = ekf

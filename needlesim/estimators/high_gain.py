@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import core
 from .._jit import jit as njit
+from ..errors import ScenarioError
 from ..control import HighGainObserver, discretise_unique, inverse_map, regulation_frame
 from ..loop.kernel import EST_HGO
 from .base import EstimatorBase
@@ -29,6 +30,18 @@ def _zoh_all(w, y, t, th, u, Ad, by, bphi, active):
 
 class HighGainEstimator(EstimatorBase):
     kernel_code = EST_HGO
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        super().check(s, file)
+        a1, a2, a3 = s["observer"]["a"]
+        if not a1 * a2 > a3:
+            raise ScenarioError(
+                f"s^3 + {a1:g} s^2 + {a2:g} s + {a3:g} is not Hurwitz; allowed: "
+                "a1, a2, a3 > 0 with a1 a2 > a3",
+                file=file,
+                field="observer.a",
+            )
 
     def __init__(self, params, dl: float, last_h: float | None, a, eps):
         self.p = params

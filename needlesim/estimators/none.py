@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..control import trig
+from ..errors import ScenarioError
 from ..loop.kernel import EST_NONE
 from .base import EstimatorBase
 
@@ -13,6 +14,22 @@ class FullStateEstimator(EstimatorBase):
     """The estimate is the measured x (with its noise) and the true angles."""
 
     kernel_code = EST_NONE
+    measurements = ("state",)
+    needs = "the whole state"
+    latency_ok = False  # latency delays a position measurement
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        m = s["measurement"]["type"]
+        if m != "state":
+            from .base import _names
+
+            raise ScenarioError(
+                f"measurement.type {m!r} needs an observer; allowed: "
+                f"{_names(lambda c: m in c.measurements)}",
+                file=file,
+                field="observer.type",
+            )
 
     def __init__(self, n: int):
         self.n = n

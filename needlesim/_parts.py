@@ -1,0 +1,54 @@
+"""Registering a part (an estimator, a controller) by name, checked against its Protocol.
+
+Each part package keeps its own ``REGISTRY`` (name -> class); the scenario schema reads
+its choices from there when it validates (:mod:`needlesim.scenario`), so a part that is
+registered at run time is a valid ``observer.type`` / ``controller.type`` from then on,
+in this process (a spawned sweep worker imports the package afresh: register the part
+in a module the worker imports too, or run the sweep with ``workers=1``).
+"""
+
+from __future__ import annotations
+
+import re
+
+from .errors import NeedlesimError
+
+_NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
+
+
+def members(protocol) -> list[str]:
+    """The public members a Protocol declares (methods, class attributes)."""
+    names = set(getattr(protocol, "__annotations__", {}))
+    names |= {n for n in vars(protocol) if not n.startswith("_")}
+    return sorted(names)
+
+
+def register(registry: dict, kind: str, protocol, name, cls, replace: bool = False) -> None:
+    """Add ``cls`` to ``registry`` under ``name``; one-line errors for a bad name, a class
+    that lacks a member of the Protocol, or a name taken (unless ``replace``)."""
+    where = f"needlesim.{kind}.register()"
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise NeedlesimError(
+            f"got {name!r}; allowed: a lower-case name of letters, digits and _ (at most 64)",
+            file=where,
+            field="name",
+        )
+    if not isinstance(cls, type):
+        raise NeedlesimError(f"got {cls!r}; allowed: a class", file=where, field="cls")
+    missing = [m for m in members(protocol) if not hasattr(cls, m)]
+    if missing:
+        raise NeedlesimError(
+            f"{cls.__name__} lacks {', '.join(missing)}; allowed: a class with every member "
+            f"of needlesim.{kind}.base.{protocol.__name__} (subclass the package's base class "
+            "for the defaults)",
+            file=where,
+            field="cls",
+        )
+    if name in registry and registry[name] is not cls and not replace:
+        raise NeedlesimError(
+            f"{name!r} is taken by {registry[name].__name__}; allowed: another name, or "
+            "replace=True",
+            file=where,
+            field="name",
+        )
+    registry[name] = cls

@@ -1,0 +1,156 @@
+"""Parts: every registered estimator and controller satisfies its Protocol, and a part
+defined only here (one class each, registered at run time) runs in the loop without
+editing a needlesim module."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import needlesim
+from needlesim import controllers, estimators
+from needlesim.control import law, regulation_frame, trig
+from needlesim.controllers.base import Controller, ControllerBase
+from needlesim.estimators.base import Estimator, EstimatorBase
+from needlesim.loop.batch import Batch
+from needlesim.simulation import engines_for
+
+#: A scenario that each registered part can run in (its requirements met).
+SETTING = {
+    "none": {"measurement.type": "state", "observer.type": "none"},
+    "high_gain": {"measurement.type": "x", "observer.type": "high_gain"},
+    "ekf": {
+        "measurement.type": "position",
+        "measurement.mode": "sampled",
+        "observer.type": "ekf",
+        "controller.type": "kallem_cowan",
+    },  # fmt: skip
+}
+
+
+def _scenario(**over):
+    return needlesim.load("paper_adaptive", {"insertion.length": 0.05, **over})
+
+
+@pytest.mark.parametrize("name", sorted(estimators.REGISTRY))
+def test_every_registered_estimator_satisfies_the_protocol(name):
+    cls = estimators.REGISTRY[name]
+    b = Batch.from_scenarios([_scenario(**SETTING[name])])
+    est = cls.from_batch(b)
+    assert isinstance(est, Estimator), name
+    assert cls.kernel_code is None or isinstance(cls.kernel_code, int)
+
+
+@pytest.mark.parametrize("name", sorted(controllers.REGISTRY))
+def test_every_registered_controller_satisfies_the_protocol(name):
+    over = {"controller.type": name}
+    b = Batch.from_scenarios([_scenario(**over)])
+    ctrl = controllers.REGISTRY[name].from_batch(b)
+    assert isinstance(ctrl, Controller), name
+    assert ctrl.bevel_sign().shape == (1,) and ctrl.events() == []
+
+
+def test_the_plan_follower_satisfies_the_controller_protocol():
+    b = Batch.from_scenarios([needlesim.load("planar/open_central")])
+    assert isinstance(controllers.build(b), Controller)
+
+
+class _StateCopy(EstimatorBase):
+    """The full-state 'estimator', written here: the measured x and the true angles."""
+
+    measurements = ("state",)
+    needs = "the whole state"
+
+    def __init__(self, n):
+        self.n = n
+        self._t = np.full((n, 5), np.nan)
+
+    @classmethod
+    def from_batch(cls, batch):
+        return cls(batch.n)
+
+    def initial(self, m):
+        self.update(m, np.ones(self.n, bool))
+
+    def update(self, m, active):
+        self._t = trig(np.column_stack([m.position[:, 0], m.angles[:, 1:]]))
+
+    def estimate(self, th_s):
+        return self._t
+
+    def predict(self, u, h, active, spin=False):
+        pass
+
+
+class _LawCopy(ControllerBase):
+    """The Kallem-Cowan law at the nominal curvature, written here."""
+
+    def __init__(self, batch):
+        super().__init__(batch.n, batch.col("controller.direction"))
+        self.p, self.kn = batch.params, batch.kappa_nominal.copy()
+
+    @classmethod
+    def from_batch(cls, batch):
+        return cls(batch)
+
+    def kappa_value(self, kappa_hat):
+        return self.kn if kappa_hat is None else kappa_hat
+
+    def command(self, t, th_s):
+        p = self.p
+        return law(regulation_frame(t, th_s), th_s, p.gains, p.c_min, p.u_max)
+
+
+@pytest.fixture
+def registered():
+    estimators.register("test_state_copy", _StateCopy)
+    controllers.register("test_law_copy", _LawCopy)
+    try:
+        yield
+    finally:
+        del estimators.REGISTRY["test_state_copy"], controllers.REGISTRY["test_law_copy"]
+
+
+def test_a_part_defined_in_a_test_runs_and_equals_the_built_in_one(registered):
+    # The copies compute what 'none' and 'kallem_cowan' compute: the per-step driver
+    # gives the built-ins' bits (an independent definition, the same numbers).
+    base = {"measurement.type": "state", "measurement.mode": "sampled",
+            "measurement.noise": 1e-4, "initial.x": 0.003,
+            "initial.gamma": 0.4}  # fmt: skip
+    mine = _scenario(**base, **{"observer.type": "test_state_copy",
+                                "controller.type": "test_law_copy"})  # fmt: skip
+    ref = _scenario(**base, **{"observer.type": "none", "controller.type": "kallem_cowan"})
+    assert engines_for(mine) == ["steps"]  # no compiled form
+    a = needlesim.simulate(mine)
+    b = needlesim.simulate(ref, engine="steps")
+    for k in b.columns:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert a.summary.nan_free and a.summary.to_dict() == b.summary.to_dict()
+    # its requirement is checked as the built-ins' are: one line naming the field
+    with pytest.raises(needlesim.ScenarioError,
+                       match="observer.type: measurement.type 'state' measures the whole "
+                       "state; allowed: observer.type = 'none', 'test_state_copy'"):  # fmt: skip
+        _scenario(**{"observer.type": "high_gain", "measurement.type": "state"})
+    with pytest.raises(needlesim.ScenarioError, match="observer 'test_state_copy' needs the "
+                       "whole state, got measurement.type 'x'"):  # fmt: skip
+        _scenario(**{"observer.type": "test_state_copy"})
+
+
+def test_unregistered_names_and_bad_classes_are_one_line_errors(registered):
+    with pytest.raises(needlesim.ScenarioError, match=r"controller.type: got 'pid'; "
+                       r"allowed: one of .*'test_law_copy'"):  # fmt: skip
+        _scenario(**{"controller.type": "pid"})
+
+    class Half:
+        kernel_code = None
+
+        def command(self, t, th_s):
+            return 0.0
+
+    with pytest.raises(needlesim.NeedlesimError, match=r"Half lacks advance, begin, "):
+        controllers.register("half", Half)
+    with pytest.raises(needlesim.NeedlesimError, match=r"name: got 'Bad Name'"):
+        estimators.register("Bad Name", _StateCopy)
+    with pytest.raises(needlesim.NeedlesimError, match=r"'ekf' is taken by EKFEstimator"):
+        estimators.register("ekf", _StateCopy)
+    assert "half" not in controllers.REGISTRY
