@@ -52,8 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import kinematics as kin
-from ..kinematics import wrap
 from ..errors import ScenarioError
+from ..kinematics import wrap
 from .base import EstimatorBase
 
 #: Largest roll (rad) of one covariance sub-step while the bevel spins.

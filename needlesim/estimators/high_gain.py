@@ -14,8 +14,8 @@ import numpy as np
 
 from .. import core
 from .._jit import jit as njit
-from ..errors import ScenarioError
 from ..control import HighGainObserver, discretise_unique, inverse_map, regulation_frame
+from ..errors import ScenarioError
 from ..loop.kernel import EST_HGO
 from .base import EstimatorBase
 
