@@ -35,8 +35,7 @@ from pathlib import Path
 from _common import best_of, machine, sampled_scenarios
 from numba import njit
 
-from needlesim import controllers, estimators
-from needlesim.loop import aot
+from needlesim import _compiled, controllers, estimators
 from needlesim.loop import kernel as kk
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
@@ -105,16 +104,16 @@ def kernel_ns(scens, repeat: int, threads: int = 1, build: str = "default"
     b = Batch.from_scenarios(scens)
     est = estimators.REGISTRY[b.observer].kernel_code
     ctrl = controllers.REGISTRY[b.controller].kernel_code
-    saved, saved_dir, pick = kk.run_segment, aot.BUILD_DIR, aot.serial_segment
+    saved, saved_dir, pick = kk.run_segment, _compiled.BUILD_DIR, kk.serial_segment
 
     def spy(args):  # record which build the driver was handed
         fn = pick(args)
         CHOSEN[build] = "ahead-of-time build" if fn is not kk.run_segment else "JIT build"
         return fn
 
-    aot.serial_segment = spy
+    kk.serial_segment = spy
     if build != "default":
-        aot.BUILD_DIR = Path(tempfile.gettempdir()) / "needlesim-no-aot-build"
+        _compiled.BUILD_DIR = Path(tempfile.gettempdir()) / "needlesim-no-aot-build"
     if build == "parallel-1":
         import numba
 
@@ -124,7 +123,7 @@ def kernel_ns(scens, repeat: int, threads: int = 1, build: str = "default"
         t, _ = best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, threads,
                                           StopFlag(False)), repeat)  # fmt: skip
     finally:
-        kk.run_segment, aot.BUILD_DIR, aot.serial_segment = saved, saved_dir, pick
+        kk.run_segment, _compiled.BUILD_DIR, kk.serial_segment = saved, saved_dir, pick
     return t, b
 
 

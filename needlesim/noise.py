@@ -36,8 +36,8 @@ import math
 
 import numpy as np
 
+from . import _compiled
 from ._jit import jit as njit
-from .loop import aot
 
 _M0 = np.uint64(0xD2511F53)
 _M1 = np.uint64(0xCD9E8D57)
@@ -133,7 +133,7 @@ def standard_normal_compiled(seeds, d0: int, d1: int, coordinate: int = 0) -> np
     k0, k1 = keys_from_seeds(seeds)
     out = np.empty((k0.size, d1 - d0))
     args = (k0, k1, d0, coordinate, out)
-    aot.compiled("normal_block", _normal_block, args)(*args)
+    _compiled.compiled("normal_block", _normal_block, args)(*args)
     return out
 
 

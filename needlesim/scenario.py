@@ -87,9 +87,9 @@ class _Registered:
         self.package = package
 
     def _names(self) -> tuple[str, ...]:
-        import importlib
+        from . import registry
 
-        return tuple(importlib.import_module(f"needlesim.{self.package}").REGISTRY)
+        return tuple(getattr(registry, self.package.upper()))
 
     def __iter__(self):
         return iter(self._names())
@@ -892,9 +892,9 @@ def _check_range(v, field: Field, bad):
 
 def part_classes(s):
     """The registered (estimator, controller) classes a scenario names."""
-    from . import controllers, estimators
+    from .registry import CONTROLLERS, ESTIMATORS
 
-    return estimators.REGISTRY[s["observer"]["type"]], controllers.REGISTRY[s["controller"]["type"]]
+    return ESTIMATORS[s["observer"]["type"]], CONTROLLERS[s["controller"]["type"]]
 
 
 def _cross_checks(s: Scenario, file: str):

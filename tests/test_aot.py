@@ -1,4 +1,5 @@
-"""The ahead-of-time kernel (needlesim.loop.aot): numba's JIT build's bits, used only
+"""The ahead-of-time kernel (built by needlesim.loop.aot, loaded by needlesim._compiled):
+numba's JIT build's bits, used only
 when it is current and the arguments fit, and a run on it loads no numba, MuJoCo or
 Rerun."""
 
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 import needlesim
+from needlesim import _compiled
 from needlesim.loop import aot, kernel
 
 
@@ -28,17 +30,17 @@ def build_dir(tmp_path_factory):
 def _segment_args():
     """The arguments the driver passes run_segment on a short paper run."""
     got = []
-    pick = aot.serial_segment
+    pick = kernel.serial_segment
 
     def spy(args):
         got.append(args)
         return pick(args)
 
-    aot.serial_segment = spy
+    kernel.serial_segment = spy
     try:
         needlesim.simulate(needlesim.load("paper_adaptive").replace(insertion={"length": 0.01}))
     finally:
-        aot.serial_segment = pick
+        kernel.serial_segment = pick
     return got[0]
 
 
@@ -60,15 +62,15 @@ def _run(cases, monkeypatch, directory):
     """simulate each case with the kernel build found in ``directory``; also returns
     the functions the driver was handed."""
     used = []
-    pick = aot.serial_segment
+    pick = kernel.serial_segment
 
     def spy(args):
         fn = pick(args)
         used.append(fn)
         return fn
 
-    monkeypatch.setattr(aot, "BUILD_DIR", directory)
-    monkeypatch.setattr(aot, "serial_segment", spy)
+    monkeypatch.setattr(_compiled, "BUILD_DIR", directory)
+    monkeypatch.setattr(kernel, "serial_segment", spy)
     out = {name: needlesim.simulate(ss) for name, ss in cases.items()}
     monkeypatch.undo()
     return out, used
@@ -78,7 +80,7 @@ def test_the_ahead_of_time_build_gives_the_jit_builds_bits(build_dir, tmp_path, 
     cases = _cases()
     ahead, used_a = _run(cases, monkeypatch, build_dir)
     jit, used_j = _run(cases, monkeypatch, tmp_path)  # an empty folder: no build there
-    mod, _ = aot.load(build_dir)
+    mod, _ = _compiled.load(build_dir)
     assert used_a and all(fn is mod.run_segment for fn in used_a)
     assert used_j and all(fn is kernel.run_segment for fn in used_j)
     for name in cases:
@@ -92,24 +94,24 @@ def test_the_noise_block_is_the_same_ahead_of_time(build_dir, monkeypatch):
     from needlesim import noise
 
     used = []
-    pick = aot.compiled
+    pick = _compiled.compiled
 
     def spy(name, jitted, args):
         used.append(pick(name, jitted, args))
         return used[-1]
 
     seeds = np.array([0, 7, 2**40 + 3])
-    monkeypatch.setattr(aot, "BUILD_DIR", build_dir)
-    monkeypatch.setattr(aot, "compiled", spy)
+    monkeypatch.setattr(_compiled, "BUILD_DIR", build_dir)
+    monkeypatch.setattr(_compiled, "compiled", spy)
     a = noise.standard_normal_compiled(seeds, 5, 300, 2)
-    assert used == [aot.load(build_dir)[0].normal_block]  # the extension's, not the JIT's
+    assert used == [_compiled.load(build_dir)[0].normal_block]  # the extension's, not the JIT's
     # the numpy form of the same Philox stream: an independent computation
     assert np.array_equal(a, noise.standard_normal(seeds, np.arange(5, 300), 2))
 
 
 def _copy_build(build_dir, dest, **meta_changes):
     shutil.copytree(build_dir, dest)
-    meta = dest / (aot.MODULE + ".json")
+    meta = dest / (_compiled.MODULE + ".json")
     d = json.loads(meta.read_text())
     d.update(meta_changes)
     meta.write_text(json.dumps(d))
@@ -119,8 +121,8 @@ def _copy_build(build_dir, dest, **meta_changes):
 def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tmp_path,
                                                                    monkeypatch):  # fmt: skip
     args = _segment_args()
-    monkeypatch.setattr(aot, "BUILD_DIR", build_dir)
-    assert aot.serial_segment(args) is aot.load(build_dir)[0].run_segment  # the control
+    monkeypatch.setattr(_compiled, "BUILD_DIR", build_dir)
+    assert kernel.serial_segment(args) is _compiled.load(build_dir)[0].run_segment  # the control
     cases = {
         "stale": _copy_build(build_dir, tmp_path / "a", source_hash="0" * 64),  # an edit
         "built for a CPU": _copy_build(
@@ -128,25 +130,25 @@ def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tm
         ),  # fmt: skip
         "unreadable record": _copy_build(build_dir, tmp_path / "c"),
     }
-    (tmp_path / "c" / (aot.MODULE + ".json")).write_text('{"source_hash": "ab')  # truncated
+    (tmp_path / "c" / (_compiled.MODULE + ".json")).write_text('{"source_hash": "ab')  # truncated
     for why, d in cases.items():
-        mod, reason = aot.load(d)
+        mod, reason = _compiled.load(d)
         assert mod is None and reason.startswith(why), (why, reason)
-        monkeypatch.setattr(aot, "BUILD_DIR", d)
-        assert aot.serial_segment(args) is kernel.run_segment, why
+        monkeypatch.setattr(_compiled, "BUILD_DIR", d)
+        assert kernel.serial_segment(args) is kernel.run_segment, why
 
     spec = ["a", "<f8", 2]
     ok = np.zeros((3, 4))
-    assert aot.matches(ok, spec)
-    assert not aot.matches(np.asfortranarray(ok), spec)  # layout
-    assert not aot.matches(ok[:, ::2], spec)  # a strided view
-    assert not aot.matches(ok.astype(np.float32), spec)  # dtype
-    assert not aot.matches(ok.astype(">f8"), spec)  # byte order
+    assert _compiled.matches(ok, spec)
+    assert not _compiled.matches(np.asfortranarray(ok), spec)  # layout
+    assert not _compiled.matches(ok[:, ::2], spec)  # a strided view
+    assert not _compiled.matches(ok.astype(np.float32), spec)  # dtype
+    assert not _compiled.matches(ok.astype(">f8"), spec)  # byte order
     ro = ok.copy()
     ro.flags.writeable = False
-    assert not aot.matches(ro, spec)
-    assert aot.matches(True, ["b"]) and not aot.matches(True, ["i"])
-    assert aot.matches(3, ["i"]) and aot.matches(np.int64(3), ["i"])
+    assert not _compiled.matches(ro, spec)
+    assert _compiled.matches(True, ["b"]) and not _compiled.matches(True, ["i"])
+    assert _compiled.matches(3, ["i"]) and _compiled.matches(np.int64(3), ["i"])
 
 
 def test_the_build_compiles_the_source_not_numbas_cache(tmp_path):
@@ -154,14 +156,14 @@ def test_the_build_compiles_the_source_not_numbas_cache(tmp_path):
     before an edit of core.py still holds the old core. The build must not use it."""
     pkg = tmp_path / "pkg"
     skip = shutil.ignore_patterns("__pycache__", "_kernel_aot*")
-    shutil.copytree(aot.HERE.parent, pkg / "needlesim", ignore=skip)
-    repo = aot.HERE.parent.parent  # the bundled scenarios and models, as the wheel has them
+    shutil.copytree(_compiled.HERE.parent, pkg / "needlesim", ignore=skip)
+    repo = _compiled.HERE.parent.parent  # the bundled scenarios and models, as the wheel has them
     for data in ("scenarios", "models"):
         shutil.copytree(repo / data, pkg / "needlesim" / data, ignore=skip)
     env = dict(os.environ, PYTHONPATH=str(pkg))
     run = (
         "import sys, numpy as np, needlesim\n"
-        "from needlesim.loop import aot\n"
+        "from needlesim import _compiled as aot\n"
         "assert needlesim.__file__.startswith(sys.argv[2]), needlesim.__file__\n"
         "if sys.argv[1] == 'jit': aot.BUILD_DIR = aot.HERE / 'none'\n"
         "s = needlesim.load('paper_adaptive').replace(insertion={'length': 0.05})\n"
@@ -190,7 +192,7 @@ def test_the_build_compiles_the_source_not_numbas_cache(tmp_path):
 
 
 def test_a_run_loads_neither_numba_nor_mujoco_nor_rerun(tmp_path):
-    mod, why = aot.load(aot.HERE)
+    mod, why = _compiled.load(_compiled.HERE)
     assert mod is not None, f"the package's kernel build: {why}; setup.sh makes it"
     code = (
         "import sys\n"

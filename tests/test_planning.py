@@ -29,7 +29,7 @@ from needlesim.planning import geometry as geo
 from needlesim.planning.plan import make_plan
 from needlesim.planning.random_scene import random_problem, to_toml
 from needlesim.planning.rrt import connect_arc
-from needlesim.planning.scene_builder import mjcf_from_problem, section_geom
+from needlesim.planning.scene_builder import mjcf_from_problem, problem_from_scene, section_geom
 from needlesim.scene import Scene
 
 PLANAR_DIR = Path(__file__).resolve().parent.parent / "scenarios" / "planar"
@@ -401,7 +401,7 @@ def test_mjcf_round_trip_through_mujoco(problems):
     # Both imaging cameras, as the bundled models have them.
     assert {"imaging_yz", "imaging_xz"} <= set(scene.camera_names)
     # Obstacles recovered from MuJoCo's own geometry (1e-9 m: far below any planning scale).
-    q = PlanarProblem.from_scene(model, data, p.start, margin=p.margin)
+    q = problem_from_scene(model, data, p.start, margin=p.margin)
     assert len(q.obstacles) == len(p.obstacles)
     for a, b in zip(p.obstacles, q.obstacles, strict=True):
         assert type(a) is type(b) and a.name == b.name
@@ -423,7 +423,7 @@ def test_from_scene_on_the_bundled_obstacle_scene():
     from needlesim.scene import MODELS_DIR
 
     scene = Scene.from_file(MODELS_DIR / "scene_obstacles.xml")
-    q = PlanarProblem.from_scene(scene.model, scene.data, (0.0, 0.005, 0.0))
+    q = problem_from_scene(scene.model, scene.data, (0.0, 0.005, 0.0))
     # Every obstacle there is at least 2 cm off the plane: no cross-section at all.
     assert q.obstacles == ()
     assert q.kappa == 4.0 and q.tolerance == 0.003

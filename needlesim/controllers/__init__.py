@@ -33,16 +33,14 @@ line in :data:`REGISTRY`, or :func:`register` at run time.
 
 from __future__ import annotations
 
+from ..registry import CONTROLLERS
 from .adaptive import AdaptiveController
 from .base import Controller, ControllerBase
 from .kallem_cowan import KallemCowan, NoControl
 
-#: controller.type -> controller class; each has ``from_batch(batch)``.
-REGISTRY = {
-    "none": NoControl,
-    "kallem_cowan": KallemCowan,
-    "adaptive": AdaptiveController,
-}
+#: controller.type -> controller class; each has ``from_batch(batch)`` (the registry of
+#: :mod:`needlesim.registry`, at the bottom of the import graph).
+REGISTRY = CONTROLLERS
 
 
 def register(name: str, cls: type, *, replace: bool = False) -> None:

@@ -90,10 +90,10 @@ class PlanFollowing:
         """The plan follower of a planar batch (one run), over the controller its
         scenario names; ``env``: the scene environment (for a scene.model's obstacles)."""
         from ..planning import problem_for
-        from . import REGISTRY
+        from ..registry import CONTROLLERS
 
         s = batch.scenarios[0]
-        base = REGISTRY[batch.controller].from_batch(batch)
+        base = CONTROLLERS[batch.controller].from_batch(batch)
         scene = env.scene if (env is not None and s["scene"]["model"]) else None
         return cls(base, problem_for(s, scene), s["planning"], s["seed"])
 

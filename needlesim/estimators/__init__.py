@@ -30,17 +30,15 @@ accepts its name and the per-step driver runs it.
 
 from __future__ import annotations
 
+from ..registry import ESTIMATORS
 from .base import Estimator, EstimatorBase
 from .ekf import EKFEstimator
 from .high_gain import HighGainEstimator
 from .none import FullStateEstimator
 
-#: observer.type -> estimator class; each has ``from_batch(batch)``.
-REGISTRY = {
-    "none": FullStateEstimator,
-    "high_gain": HighGainEstimator,
-    "ekf": EKFEstimator,
-}
+#: observer.type -> estimator class; each has ``from_batch(batch)`` (the registry of
+#: :mod:`needlesim.registry`, at the bottom of the import graph).
+REGISTRY = ESTIMATORS
 
 
 def register(name: str, cls: type, *, replace: bool = False) -> None:

@@ -117,6 +117,6 @@ class EstimatorBase:
 
 def _names(keep) -> str:
     """The registered estimators' names for which keep(class) holds, quoted."""
-    from . import REGISTRY
+    from ..registry import ESTIMATORS
 
-    return ", ".join(repr(k) for k, c in REGISTRY.items() if keep(c))
+    return ", ".join(repr(k) for k, c in ESTIMATORS.items() if keep(c))

@@ -240,10 +240,10 @@ class EKFEstimator(EstimatorBase):
                 file=file,
                 field="measurement.mode",
             )
-        from ..controllers import REGISTRY
+        from ..registry import CONTROLLERS
 
-        if REGISTRY[c["type"]].estimates_kappa:
-            others = ", ".join(repr(k) for k, v in REGISTRY.items() if not v.estimates_kappa)
+        if CONTROLLERS[c["type"]].estimates_kappa:
+            others = ", ".join(repr(k) for k, v in CONTROLLERS.items() if not v.estimates_kappa)
             raise ScenarioError(
                 f"observer 'ekf' estimates kappa itself; allowed: {others}",
                 file=file,

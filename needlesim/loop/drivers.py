@@ -36,7 +36,6 @@ from ..control import angle, angles
 from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
 from ..sensors import Sensor
-from . import aot
 from . import kernel as kk
 from .batch import Batch, Stats
 from .columns import COLUMNS, INDEX
@@ -181,7 +180,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
                     block, k0 + 1, b.params, S, M, active, stop_index, non_finite, slot,
                     rec)  # fmt: skip
             if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
-                segment = aot.serial_segment(args)
+                segment = kk.serial_segment(args)
             segment(*args)
             _finish_rows(rec, record, stop_index, k0, k1)
             finished = k1
@@ -284,7 +283,7 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
         args = (k, k + 1, last, lengths, True, kk.INT_RK4, est_code, ctrl_code, use_last,
                 True, y, k + 1, b.params, S, M, act, stop_index, non_finite, slot, rec)  # fmt: skip
         if segment is None:  # the ahead-of-time build if it fits, else the JIT
-            segment = aot.serial_segment(args)
+            segment = kk.serial_segment(args)
         segment(*args)
 
     def convert(end):  # rows converted .. end-1 finished (_finish_rows)

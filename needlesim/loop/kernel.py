@@ -21,7 +21,7 @@ import types
 
 import numpy as np
 
-from .. import core
+from .. import _compiled, core
 from .._jit import jit as njit
 from .._jit import prange
 from .columns import INDEX
@@ -695,12 +695,12 @@ def closed_loop_rates(scenario, state) -> np.ndarray:
     """d/dl of a scenario's continuous closed loop at ``state`` = (x, y, z, alpha, beta,
     gamma, w_hat (3), th, zeta (3)): the kernel's own equations, for analysis (e.g. a
     numerical Jacobian). The true kappa is needle.kappa."""
-    from .. import controllers, estimators
+    from ..registry import CONTROLLERS, ESTIMATORS
     from .batch import Batch
 
     b = Batch.from_scenarios([scenario])
-    est = estimators.REGISTRY[b.observer].kernel_code
-    ctrl = controllers.REGISTRY[b.controller].kernel_code
+    est = ESTIMATORS[b.observer].kernel_code
+    ctrl = CONTROLLERS[b.controller].kernel_code
     out = np.empty((1, NX))
     c = _consts(b.params, 0)
     _closed_loop_rates(np.asarray(state, float), b.params.kappa[0], est, ctrl, c, out, 0)
@@ -743,3 +743,10 @@ run_segment = _jit(_twin(_segment, "run_segment"))
 run_segment_parallel = njit(cache=True, error_model="numpy", parallel=True)(
     _twin(_segment, "run_segment_parallel")
 )
+
+
+def serial_segment(args):
+    """The serial run_segment for these arguments: the ahead-of-time build where it is
+    current and compiled for their types, else numba's JIT build
+    (:func:`needlesim._compiled.compiled`)."""
+    return _compiled.compiled("run_segment", run_segment, args)

@@ -97,7 +97,9 @@ def problem_for(scenario, scene=None) -> PlanarProblem:
     base = PlanarProblem.from_table(table, kappa, scenario.path)
     if scene is None:
         return base
-    cut = PlanarProblem.from_scene(
+    from .scene_builder import problem_from_scene
+
+    cut = problem_from_scene(
         scene.model, scene.data, base.start, base.target, base.tolerance, base.margin,
         kappa, (base.workspace_min, base.workspace_max),
     )  # fmt: skip

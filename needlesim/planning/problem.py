@@ -4,7 +4,7 @@ Plane coordinates are (y, z) in the insertion plane x = 0 (CONVENTIONS.md); the
 start heading is the angle from +z toward +y (rad). A problem comes from a
 scenario's ``[planar]`` table (:meth:`PlanarProblem.from_table`) or from the
 cross-sections of a MuJoCo scene's obstacles with the plane x = 0
-(:meth:`PlanarProblem.from_scene`).
+(:func:`needlesim.planning.scene_builder.problem_from_scene`).
 
 In the 3D needle state of ``needlesim.kinematics`` (R = Rx(alpha) Ry(beta) Rz(gamma),
 needle axis = R e3) a needle in the plane has beta = 0 and tip axis
@@ -198,35 +198,6 @@ class PlanarProblem:
         of one, a tolerance <= 0 or a margin < 0.
         """
         return _TableParser(file).parse(table, kappa)
-
-    # ------------------------------------------------------------ from a MuJoCo scene
-    @classmethod
-    def from_scene(
-        cls,
-        model,
-        data,
-        start,
-        target=None,
-        tolerance: float | None = None,
-        margin: float = 0.002,
-        kappa: float | None = None,
-        workspace=None,
-    ) -> PlanarProblem:
-        """The cross-sections of a MuJoCo scene's obstacles with the plane x = 0.
-
-        model, data: a compiled scene after mj_forward (geom_xpos / geom_xmat are read).
-        Obstacles are the geoms named ``obstacle_<name>`` (as needlesim.scene reads them),
-        sectioned from MuJoCo's own geom_type, geom_xpos, geom_xmat and geom_size
-        (:func:`needlesim.planning.scene_builder.section_geom` documents every case).
-        start: (y, z, heading). target, tolerance: default to the scene's ``target`` site
-        (its y, z and site user[0]). kappa: defaults to the curvature of the tissue layer
-        holding the start (geom user[0] of the ``tissue_*`` geoms). workspace:
-        ((ymin, zmin), (ymax, zmax)); defaults to the bounding box of the tissue layers'
-        cross-sections. Raises ModelError for what the scene cannot supply.
-        """
-        from needlesim.planning.scene_builder import scene_sections
-
-        return scene_sections(model, data, start, target, tolerance, margin, kappa, workspace)
 
 
 # ---------------------------------------------------------------------- parsing

@@ -212,8 +212,21 @@ def _section_of(model, data, g, name):
     )
 
 
-def scene_sections(model, data, start, target, tolerance, margin, kappa, workspace):
-    """Implementation of :meth:`PlanarProblem.from_scene` (see there)."""
+def problem_from_scene(model, data, start, target=None, tolerance: float | None = None,
+                       margin: float = 0.002, kappa: float | None = None,
+                       workspace=None) -> PlanarProblem:  # fmt: skip
+    """The cross-sections of a MuJoCo scene's obstacles with the plane x = 0.
+
+    model, data: a compiled scene after mj_forward (geom_xpos / geom_xmat are read).
+    Obstacles are the geoms named ``obstacle_<name>`` (as needlesim.scene reads them),
+    sectioned from MuJoCo's own geom_type, geom_xpos, geom_xmat and geom_size
+    (:func:`needlesim.planning.scene_builder.section_geom` documents every case).
+    start: (y, z, heading). target, tolerance: default to the scene's ``target`` site
+    (its y, z and site user[0]). kappa: defaults to the curvature of the tissue layer
+    holding the start (geom user[0] of the ``tissue_*`` geoms). workspace:
+    ((ymin, zmin), (ymax, zmax)); defaults to the bounding box of the tissue layers'
+    cross-sections. Raises ModelError for what the scene cannot supply.
+    """
     obstacles = []
     for g, name in _named_geoms(model, OBSTACLE_PREFIX):
         s = _section_of(model, data, g, name)
