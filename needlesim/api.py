@@ -37,19 +37,7 @@ def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
     controller={"poles": [-20, -20, -20]})`` or ``load(..., {"controller.poles": [...]})``.
     Mistakes are one-line :class:`needlesim.ScenarioError`s naming the file and field.
     """
-    path = scn.resolve(name_or_path)
-    if not path.is_file() and not path.is_dir():
-        import difflib
-
-        names = [scn.bundled_name(p) for p in scn.bundled()]
-        near = difflib.get_close_matches(str(name_or_path), names, n=3, cutoff=0.6)
-        hint = f"did you mean {' or '.join(near)}? " if near else ""
-        raise ScenarioError(
-            f"no such scenario file or bundled name; {hint}allowed: a .toml path or a "
-            f"bundled name (needlesim list): {', '.join(names)}",
-            file=str(name_or_path),
-        )
-    return scn.load(path, {**(overrides or {}), **sections})
+    return scn.load_named(name_or_path, {**(overrides or {}), **sections})
 
 
 def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None, *,

@@ -1173,3 +1173,38 @@ def resolve(name_or_path: str | Path) -> Path:
         if cand.is_file():
             return cand
     return p
+
+
+def load_named(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """:func:`load` of a bundled name or a path (a near miss gets a "did you mean")."""
+    if not isinstance(name_or_path, str | Path):
+        raise ScenarioError(
+            f"got {name_or_path!r}; allowed: a bundled name (needlesim list) or a .toml path",
+            file="needlesim.load()",
+            field="name_or_path",
+        )
+    try:
+        if "\x00" in str(name_or_path):
+            raise ValueError("embedded null byte")
+        path = resolve(name_or_path)
+        found = path.is_file() or path.is_dir()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        shown = str(name_or_path)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        raise ScenarioError(
+            f"cannot be a file ({type(exc).__name__}: {getattr(exc, 'strerror', None) or exc});"
+            " allowed: a bundled name (needlesim list) or a .toml path",
+            file=repr(shown),
+        ) from None
+    if not found:
+        import difflib
+
+        names = [bundled_name(p) for p in bundled()]
+        near = difflib.get_close_matches(str(name_or_path), names, n=3, cutoff=0.6)
+        hint = f"did you mean {' or '.join(near)}? " if near else ""
+        raise ScenarioError(
+            f"no such scenario file or bundled name; {hint}allowed: a .toml path or a "
+            f"bundled name (needlesim list): {', '.join(names)}",
+            file=str(name_or_path),
+        )
+    return load(path, dict(overrides or {}))

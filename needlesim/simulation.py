@@ -86,7 +86,7 @@ def _kernel_parts(b: Batch) -> bool:
 
 
 def simulate(
-    scenarios: Scenario | Sequence[Scenario],
+    scenarios: Scenario | str | Sequence[Scenario | str],
     *,
     record: bool | Sequence[int] = True,
     on_rows: RowsCallback | None = None,
@@ -100,8 +100,8 @@ def simulate(
 
     Parameters
     ----------
-    scenarios : a :class:`Scenario` (returns one :class:`Result`) or a list of them
-        (returns a list, in order).
+    scenarios : a :class:`Scenario`, a bundled name or a .toml path (returns one
+        :class:`Result`), or a list or tuple of them (returns a list, in order).
     record : keep every trajectory (True), none (False: only summaries, what a large
         sweep wants) or those of the listed indices.
     on_rows : called as ``on_rows(start, stop, columns)`` with the first run's new rows,
@@ -116,23 +116,26 @@ def simulate(
         scenarios of one batch, e.g. a scene the caller has already logged to a
         recording, or a custom one; built from the scenarios by default.
     """
-    if interrupt not in ("raise", "stop"):
-        raise ValueError(f"interrupt must be 'raise' or 'stop', not {interrupt!r}")
-    if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
-    single = isinstance(scenarios, Scenario)
-    scens = [scenarios] if single else list(scenarios)
-    if not scens:
-        return []
+    single, scens = _scenarios_of(scenarios)
+    _check_choice("interrupt", interrupt, ("raise", "stop"))
+    _check_choice("engine", engine, ENGINES)
+    _check_int("threads", threads, 1, 1024, "1 to 1024 (numba's threads; at most ~cores)")
+    _check_int("chunk", chunk, 1, 10**9, "1 to 1e9 rows")
+    if environment is not None and not all(
+        hasattr(environment, m) for m in ("query", "stopped", "summary", "close")
+    ):
+        _api_error("environment", environment, "None or an environment (query, stopped, "
+                   "summary, close: needlesim.loop.environment)")  # fmt: skip
     batches = group(scens)
     if environment is not None and len(batches) != 1:
-        raise ValueError("environment= needs scenarios of one batch (one structure)")
+        _api_error("environment", environment, "an environment for scenarios of one batch "
+                   "(one structure)")  # fmt: skip
     if record is True:
         keep = set(range(len(scens)))
     elif record is False:
         keep = set()
     else:
-        keep = {int(i) for i in record}
+        keep = _record_indices(record, len(scens))
     out: list[Result | None] = [None] * len(scens)
     with StopFlag(interrupt == "stop") as stop:
         for members in batches:
@@ -154,6 +157,61 @@ def simulate(
             if r is None:
                 out[i] = _not_run(scens[i])
     return out[0] if single else out
+
+
+def _api_error(field: str, got, allowed: str):
+    shown = repr(got)
+    shown = shown if len(shown) <= 80 else shown[:77] + "..."
+    raise NeedlesimError(f"got {shown}; allowed: {allowed}", file="needlesim.simulate()",
+                         field=field)  # fmt: skip
+
+
+def _check_choice(field: str, value, allowed: tuple) -> None:
+    if not isinstance(value, str) or value not in allowed:
+        _api_error(field, value, "one of " + ", ".join(repr(a) for a in allowed))
+
+
+def _check_int(field: str, value, lo: int, hi: int, allowed: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo <= value <= hi:
+        _api_error(field, value, allowed)
+
+
+def _scenarios_of(scenarios) -> tuple[bool, list[Scenario]]:
+    """(one scenario given, the list): a Scenario, a bundled name or a path (loaded as
+    :func:`needlesim.load` does), or a list or tuple of them."""
+    from pathlib import Path
+
+    def one(s, where: str) -> Scenario:
+        if isinstance(s, Scenario):
+            return s
+        if isinstance(s, str | Path):
+            from .scenario import load_named
+
+            return load_named(s)
+        _api_error(where, s, "a Scenario (needlesim.load), a bundled name or a .toml path, "
+                   "or a list of them")  # fmt: skip
+        raise AssertionError  # (unreachable: _api_error raises)
+
+    if isinstance(scenarios, Scenario | str | Path):
+        return True, [one(scenarios, "scenarios")]
+    if not isinstance(scenarios, list | tuple):
+        _api_error("scenarios", scenarios, "a Scenario, a bundled name or a .toml path, or "
+                   "a list or tuple of them")  # fmt: skip
+    if not scenarios:
+        _api_error("scenarios", scenarios, "at least one scenario")
+    return False, [one(s, f"scenarios[{i}]") for i, s in enumerate(scenarios)]
+
+
+def _record_indices(record, n: int) -> set[int]:
+    allowed = f"True, False or a list of run indices in [0, {n - 1}]"
+    if not isinstance(record, list | tuple | range | np.ndarray):
+        _api_error("record", record, allowed)
+    out = set()
+    for i in record:
+        if isinstance(i, bool) or not isinstance(i, int | np.integer) or not 0 <= i < n:
+            _api_error("record", record, allowed)
+        out.add(int(i))
+    return out
 
 
 #: RK4's error per step on a mode e^(p l) is about (h p)^5 / 120; beyond h |p| = 0.2

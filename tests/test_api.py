@@ -102,3 +102,54 @@ def test_plan_of_a_planar_scenario_and_the_error_for_another():
     for bad in (-1, "3", 1.5, 2**64, True):  # the seed is checked as the scenario's seed
         with pytest.raises(needlesim.ScenarioError, match=r"needlesim.plan\(\): seed: got "):
             needlesim.plan(s, "rrt", seed=bad)
+
+
+def test_simulate_takes_names_and_refuses_what_is_not_a_scenario():
+    # A bundled name is loaded as needlesim.load loads it: the same bits.
+    s = needlesim.load("paper_adaptive", insertion={"length": 0.1})
+    by_name = needlesim.simulate("paper_baseline")
+    ref = needlesim.simulate(needlesim.load("paper_baseline"))
+    np.testing.assert_array_equal(by_name["x"], ref["x"])
+    two = needlesim.simulate(("paper_baseline", s))
+    assert isinstance(two, list) and len(two) == 2
+    np.testing.assert_array_equal(two[0]["x"], ref["x"])
+    # what is not a scenario: one line naming the argument and what is allowed
+    cases = [
+        ({}, r"scenarios: got \{\}; allowed: a Scenario"),
+        ([], r"scenarios: got \[\]; allowed: at least one scenario"),
+        ([s, None], r"scenarios\[1\]: got None; allowed: a Scenario"),
+        (np.array([s]), r"scenarios: got array"),
+        (s.to_dict(), r"scenarios: got \{'name'"),
+    ]
+    for bad, msg in cases:
+        with pytest.raises(needlesim.NeedlesimError, match="needlesim.simulate\\(\\): " + msg):
+            needlesim.simulate(bad)
+    kwargs = [
+        ({"environment": 5}, r"environment: got 5; allowed: None or an environment"),
+        (
+            {"record": [99]},
+            r"record: got \[99\]; allowed: True, False or a list of run "
+            r"indices in \[0, 0\]",
+        ),
+        ({"record": [-1]}, r"record: got \[-1\]"),
+        ({"record": [0.5]}, r"record: got \[0.5\]"),
+        ({"record": 3}, r"record: got 3"),
+        ({"threads": 0}, r"threads: got 0; allowed: 1 to 1024"),
+        ({"threads": 10**6}, r"threads: got 1000000"),
+        ({"threads": True}, r"threads: got True"),
+        ({"engine": "fast"}, r"engine: got 'fast'; allowed: one of 'auto', 'kernel', 'steps'"),
+        ({"interrupt": None}, r"interrupt: got None"),
+    ]
+    for kw, msg in kwargs:
+        with pytest.raises(needlesim.NeedlesimError, match="needlesim.simulate\\(\\): " + msg):
+            needlesim.simulate(s, **kw)
+
+
+def test_load_refuses_what_cannot_name_a_scenario():
+    for bad in (None, 123, 1.5):
+        with pytest.raises(needlesim.ScenarioError,
+                           match=r"needlesim.load\(\): name_or_path: got "):  # fmt: skip
+            needlesim.load(bad)
+    for bad in ("a" * 5000, "bad\x00name"):
+        with pytest.raises(needlesim.ScenarioError, match=r"cannot be a file"):
+            needlesim.load(bad)
