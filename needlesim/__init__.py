@@ -11,6 +11,7 @@ The Python API::
     r = needlesim.simulate(s)              # a Result
     r.summary.settle_length, r["x"], r.units["x"]
     r.save("out/run")                      # trajectory.csv, summary.json
+    needlesim.run("paper_adaptive", "out/run")  # what `needlesim run` writes, run.rrd too
     table = needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=100)
 """
 
@@ -20,7 +21,7 @@ import os as _os
 # must be set before mujoco is first imported, so a scene runs with no variable set.
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
-from .api import list_scenarios, load, plan, sweep  # noqa: E402
+from .api import compare, list_scenarios, load, paper, plan, run, sweep  # noqa: E402
 from .errors import (  # noqa: E402
     AccuracyWarning,
     NeedlesimError,
@@ -67,9 +68,12 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "Summary",
+    "compare",
     "list_scenarios",
     "load",
+    "paper",
     "plan",
+    "run",
     "simulate",
     "sweep",
     "__version__",

@@ -1,4 +1,9 @@
-"""The public entry points beside :func:`needlesim.simulate`: load, list, sweep."""
+"""The public entry points beside :func:`needlesim.simulate`: one per command.
+
+``load``, ``list_scenarios``, ``run`` (what ``needlesim run`` writes), ``sweep``,
+``plan``, ``compare`` and ``paper``: the command line is a thin layer over these (it
+parses flags, prints and sets the exit status; these return data and write files).
+"""
 
 from __future__ import annotations
 
@@ -113,3 +118,55 @@ def planar_problem(s: scn.Scenario):
         return problem_for(s, env.scene)
     finally:
         env.close()
+
+
+def _headless_sinks(recording: bool, save: str | Path | None = None):
+    """Rerun's flags for a library call: a file only (OUT/run.rrd, or ``save``), no
+    viewer; None records nothing."""
+    if not recording:
+        return None
+    import argparse
+
+    return argparse.Namespace(headless=True, connect=False, serve=False, url=None,
+                              save=None if save is None else str(save), stdout=False,
+                              bind="127.0.0.1", web_port=9090)  # fmt: skip
+
+
+def run(scenario, out: str | Path, *, recording: bool = True, trajectory_format: str = "csv",
+        engine: str = "auto", sinks=None, progress=None, warn=None):  # fmt: skip
+    """Simulate a scenario (a Scenario, bundled name or path) and write what ``needlesim
+    run`` writes into ``out``: trajectory.csv (or .npz), summary.json (last), the kept
+    frames, a planar run's plans.json, timings.json and plane.png, and with
+    ``recording`` the Rerun file run.rrd (no viewer). Returns the
+    :class:`needlesim.Result`. The rows computed before anything stops the run are
+    written (its summary says why it stopped).
+
+    Advanced: ``sinks``, Rerun's script flags (an argparse Namespace of
+    :func:`needlesim.sink_args.add_sink_args`: a live viewer, --serve, --save) instead
+    of ``recording``; ``progress(rows_done, rows_total)`` and ``warn(message)``
+    callbacks (the command line's progress bar and viewer warnings)."""
+    from .runner import run as _run
+
+    s = scenario if isinstance(scenario, scn.Scenario) else scn.load_named(scenario)
+    return _run(s, out, sinks=sinks if sinks is not None else _headless_sinks(recording),
+                engine=engine, trajectory_format=trajectory_format, progress=progress,
+                warn=warn)  # fmt: skip
+
+
+def paper(out: str | Path, *, sweep: bool = False, recording: bool = True) -> dict:
+    """The paper's case (``needlesim paper``): both controllers run into out/baseline and
+    out/adaptive, Figs. 2-4 as PNG, paper_table.md and analysis.md (with ``sweep``, the
+    gain / eps sweep too). Returns {"results": {case: Result}, "paths": {name: Path}}."""
+    from . import paper_case as _paper
+
+    return _paper.run_case(Path(out), _headless_sinks(recording), do_sweep=sweep)
+
+
+def compare(scenarios, planners=("rrt", "smr"), runs: int = 20, out: str | Path = "out/compare",
+            *, workers: int = 1) -> dict:  # fmt: skip
+    """Each planner ``runs`` times per planar scenario, executed in 3D under the scenario's
+    uncertainty (``needlesim compare``); writes runs.csv, table.md, table.csv, plots/
+    and recordings/ into ``out`` and returns {"rows", "table", "paths"}."""
+    from .planning import compare as _compare
+
+    return _compare.run(list(scenarios), list(planners), runs, Path(out), workers)

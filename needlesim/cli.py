@@ -38,8 +38,6 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else _default_out(args.scenario)
     sinks = None if args.no_recording else args
     scen = _load(args.scenario, args.set)
-    from . import runner
-
     _render_note(scen)
     bar: list[_Progress] = []
 
@@ -49,8 +47,8 @@ def cmd_run(args) -> int:
         bar[0].update(done - bar[0].n)
 
     try:
-        result = runner.run(scen, out, sinks=sinks, warn=_warn, progress=progress,
-                            trajectory_format=args.trajectory_format)  # fmt: skip
+        result = api.run(scen, out, recording=sinks is not None, sinks=sinks, warn=_warn,
+                         progress=progress, trajectory_format=args.trajectory_format)  # fmt: skip
     except KeyboardInterrupt:
         for b in bar:  # (before the line below; closing twice is a no-op)
             b.close()
@@ -164,17 +162,13 @@ def cmd_list(args) -> int:
     return 0
 
 
-# ---- paper (needlesim.paper) ------------------------------------------------
+# ---- paper (needlesim.paper_case) ------------------------------------------------
 def cmd_paper(args) -> int:
-    from . import paper
-    from .runner import run
+    from . import paper_case as paper
 
-    out = make_folder(Path(args.out))
-    runs, summaries = {}, {}
-    for key, name in paper.CASES.items():
-        result = run(api.load(name), out / key, sinks=args, warn=_warn)
-        runs[key], summaries[key] = result, result.summary.to_dict()
-    paths = paper.write_outputs(out, runs, summaries, do_sweep=args.sweep)
+    out = Path(args.out)
+    res = paper.run_case(out, sinks=args, warn=_warn, do_sweep=args.sweep)
+    summaries, paths = res["summaries"], res["paths"]
     for key, s in summaries.items():
         x_mm = None if s["final_abs"]["x"] is None else s["final_abs"]["x"] * 1e3
         print(
@@ -476,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_list = sub.add_parser("list", help="list the bundled scenarios")
     p_list.set_defaults(func=cmd_list)
 
-    # ---- paper (needlesim.paper) --------------------------------------------
+    # ---- paper (needlesim.paper_case) --------------------------------------------
     p_paper = sub.add_parser("paper", help="the paper's case: figures, table, analysis")
     p_paper.add_argument("--out", default="out/paper", help="results folder")
     p_paper.add_argument("--sweep", action="store_true", help="also write sweep.md (~1 min)")

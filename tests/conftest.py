@@ -1,4 +1,5 @@
 import os
+import signal
 import time
 import uuid
 
@@ -13,6 +14,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # (the screenshot test brings its own X server through xvfb-run).
 for _var in ("DISPLAY", "WAYLAND_DISPLAY"):
     os.environ.pop(_var, None)
+
+# A test run started in the background of a non-interactive shell (`pytest &`) has
+# SIGINT ignored, and every process it starts inherits that: the Ctrl-C tests' children
+# would then run through their SIGINT. The tests are about needlesim's handling, so
+# this process takes Python's default handler back (its children then start with it).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # Every process a test starts inherits this variable, so the check at the end of the
 # session finds it even after it was orphaned: an orphan's parent becomes init, and a
@@ -77,8 +85,6 @@ def sigint_handler_restored():
     """A test must leave the SIGINT handler as it found it: a test that left SIGINT
     ignored made every later child process ignore a Ctrl-C too (they inherit SIG_IGN),
     and a later Ctrl-C test then saw its sweep run to the end."""
-    import signal
-
     before = signal.getsignal(signal.SIGINT)
     yield
     after = signal.getsignal(signal.SIGINT)

@@ -76,6 +76,7 @@ def _run(cases, monkeypatch, directory):
     return out, used
 
 
+@pytest.mark.slow
 def test_the_ahead_of_time_build_gives_the_jit_builds_bits(build_dir, tmp_path, monkeypatch):
     cases = _cases()
     ahead, used_a = _run(cases, monkeypatch, build_dir)
@@ -90,6 +91,7 @@ def test_the_ahead_of_time_build_gives_the_jit_builds_bits(build_dir, tmp_path, 
             assert ra.summary.to_dict() == rj.summary.to_dict(), name
 
 
+@pytest.mark.slow
 def test_the_noise_block_is_the_same_ahead_of_time(build_dir, monkeypatch):
     from needlesim import noise
 
@@ -118,6 +120,7 @@ def _copy_build(build_dir, dest, **meta_changes):
     return dest
 
 
+@pytest.mark.slow
 def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tmp_path,
                                                                    monkeypatch):  # fmt: skip
     args = _segment_args()
@@ -151,6 +154,7 @@ def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tm
     assert _compiled.matches(3, ["i"]) and _compiled.matches(np.int64(3), ["i"])
 
 
+@pytest.mark.slow
 def test_the_build_compiles_the_source_not_numbas_cache(tmp_path):
     """numba's cache is checked against a function's own file only: a kernel cached
     before an edit of core.py still holds the old core. The build must not use it."""

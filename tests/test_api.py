@@ -153,3 +153,19 @@ def test_load_refuses_what_cannot_name_a_scenario():
     for bad in ("a" * 5000, "bad\x00name"):
         with pytest.raises(needlesim.ScenarioError, match=r"cannot be a file"):
             needlesim.load(bad)
+
+
+def test_run_writes_what_the_command_writes(tmp_path):
+    # needlesim.run is what `needlesim run` calls: the same files, the same bytes.
+    from needlesim import cli
+
+    r = needlesim.run("paper_baseline", tmp_path / "api")
+    assert cli.main(["run", "paper_baseline", "--headless", "--out", str(tmp_path / "cli")]) == 0
+    for f in ("trajectory.csv", "summary.json"):
+        assert (tmp_path / "api" / f).read_bytes() == (tmp_path / "cli" / f).read_bytes(), f
+    assert (tmp_path / "api" / "run.rrd").stat().st_size > 10_000
+    written = json.loads((tmp_path / "api" / "summary.json").read_text())
+    assert written["scenario"] == r.scenario.to_dict()
+    assert {k: v for k, v in written.items() if k != "scenario"} == r.summary.to_dict()
+    needlesim.run("paper_baseline", tmp_path / "plain", recording=False)
+    assert not (tmp_path / "plain" / "run.rrd").exists()

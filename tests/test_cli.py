@@ -283,6 +283,7 @@ def test_a_scenario_naming_a_broken_or_missing_model_gives_one_line(tmp_path):
         assert "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_the_rows_computed_so_far(tmp_path):
     import os
     import re

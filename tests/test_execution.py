@@ -196,6 +196,7 @@ def test_a_plan_executed_without_replanning_reaches_the_target(name, planner):
     assert r.summary.min_clearance > 0
 
 
+@pytest.mark.slow
 def test_replanning_under_the_scenario_uncertainty_reaches_the_target(tmp_path):
     # compare draws the scenario's uncertainty (20 % curvature error, 2 mm / 0.1 rad
     # off-plane start, 0.1 rad roll, 0.4 mm noise): 6 runs, all reach the target (the

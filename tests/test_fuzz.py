@@ -7,9 +7,12 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 FUZZ = Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
 
 
+@pytest.mark.slow
 def test_the_fuzz_subset_finds_no_traceback_hang_crash_or_non_finite_completed(capsys):
     spec = importlib.util.spec_from_file_location("needlesim_fuzz", FUZZ)
     fuzz = importlib.util.module_from_spec(spec)

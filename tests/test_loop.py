@@ -305,6 +305,7 @@ def test_settle_and_saturated_lengths_match_an_independent_count():
     assert not needlesim.simulate(s2).summary.settled
 
 
+@pytest.mark.slow
 def test_kernel_threads_give_the_same_numbers():
     import numba
 

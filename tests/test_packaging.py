@@ -14,6 +14,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+#: Building and installing the wheel takes ~30 s here: the whole module is slow.
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     """The wheel, built without network access and installed into a folder of its own

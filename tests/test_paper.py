@@ -9,8 +9,9 @@ import zlib
 import numpy as np
 import pytest
 
-from needlesim import cli, paper
+from needlesim import cli
 from needlesim import control as ctl
+from needlesim import paper_case as paper
 from needlesim.loop.batch import Batch
 from needlesim.loop.kernel import closed_loop_rates
 from needlesim.loop.result import read_trajectory

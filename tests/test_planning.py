@@ -103,6 +103,7 @@ def test_plans_are_valid_and_reach_the_target(problems, scene, planner):
         assert (r.success_probability is not None) == (planner == "smr")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("planner", ALL_PLANNERS)
 def test_same_seed_same_plan(problems, planner):
     p = problems["cluttered"]

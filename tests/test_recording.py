@@ -612,6 +612,7 @@ def run_script(name: str, *argv: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_viewer_scripts_save(tmp_path):
     base = helix_columns(n=60)
     adaptive = dict(base, kappa_hat=base["kappa_hat"] * 0.5)
@@ -654,6 +655,7 @@ def test_viewer_scripts_save(tmp_path):
 # --------------------------------------------------------------------------- the real viewer
 
 
+@pytest.mark.slow
 def test_viewer_renders_the_recording(tmp_path):
     if shutil.which("xvfb-run") is None and os.environ.get("CI", "").lower() != "true":
         pytest.skip(f"xvfb-run is not installed (run {SCREENSHOT} once)")

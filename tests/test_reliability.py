@@ -152,6 +152,7 @@ def test_a_second_writer_is_refused_and_a_stale_lock_taken_over(tmp_path):
         assert (tmp_path / LOCK_NAME).read_text() == str(os.getpid())
 
 
+@pytest.mark.slow
 def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
     # SIGKILL at random moments of a run whose writing takes a while (100,000 rows):
     # whatever is on disk is a valid file of whole rows, and summary.json, written
@@ -200,6 +201,7 @@ def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
     assert ok.returncode == 0 and not list(out.glob(".*.tmp*")) and not (out / LOCK_NAME).exists()
 
 
+@pytest.mark.slow
 def test_a_ctrl_c_around_the_end_of_a_run_never_kills_it_silently(tmp_path):
     # SIGINT at moments around summary.json's appearance (with the recording on, whose
     # closing comes after): the process either finishes (0, its result line) or says it
@@ -279,6 +281,7 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plots", [True, False])
 def test_ctrl_c_of_a_sweep_with_workers_is_one_line_and_leaves_no_worker(tmp_path, plots):
     """A terminal's Ctrl-C reaches the whole process group: the sweep's own process

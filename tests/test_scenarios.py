@@ -38,6 +38,7 @@ def test_every_bundled_scenario_is_listed_and_valid():
         assert needlesim.load(name).name  # every scenario is named
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_short_run_on_each_engine_is_finite_and_reruns_bitwise(name):
     s = _short(name)
@@ -97,6 +98,7 @@ def _assert_rows_equal(table, spec, values):
                 assert got == want[k], (i, k, got, want[k])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_sweep_row_equals_the_single_run(name, tmp_path):
     # Two runs with a varied initial x: each row of runs.csv is exactly needlesim.simulate
@@ -113,6 +115,7 @@ def test_sweep_row_equals_the_single_run(name, tmp_path):
         assert not np.isnan(table["min_clearance"]).any()
 
 
+@pytest.mark.slow
 def test_a_latency_varied_sweep_groups_runs_and_each_row_equals_its_run(tmp_path):
     # imaging.latency changes a batch's structure (latency in control steps): the runs
     # are grouped into batches by structure, and each row still equals its single run.

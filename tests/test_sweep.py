@@ -204,6 +204,7 @@ def test_chunking_and_workers_do_not_change_results(tmp_path):
     assert _table_text(tmp_path / "one") == _table_text(tmp_path / "seven")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start_method, drawn_here", [("fork", False), ("spawn", True)])
 def test_forked_workers_draw_the_plots_and_they_equal_those_drawn_here(
     tmp_path, start_method, drawn_here
@@ -236,6 +237,7 @@ def test_forked_workers_draw_the_plots_and_they_equal_those_drawn_here(
     assert _table_text(tmp_path / "one") == _table_text(tmp_path / "two")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start_method", ["fork", "spawn"])
 def test_a_callers_matplotlib_style_is_kept_with_workers(tmp_path, start_method):
     """A caller's matplotlib style (a changed rcParams) is in the plots whatever the
@@ -261,6 +263,7 @@ def test_a_callers_matplotlib_style_is_kept_with_workers(tmp_path, start_method)
         assert f.read_bytes() != (tmp_path / "default/plots" / f.name).read_bytes(), f.name
 
 
+@pytest.mark.slow
 def test_plots_fall_back_to_this_process_when_the_pool_broke(tmp_path):
     """The worker that was to draw the plots is gone (SIGKILL): they are drawn here, the
     same bytes as without a pool."""
@@ -322,6 +325,7 @@ def test_interrupt_and_resume(tmp_path):
         sweep.run_sweep(_spec(runs=41), out)
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_chunks_and_resumes(tmp_path):
     # A real SIGINT to a CLI process that is mid-sweep: 200 chunks of 5 continuous runs
     # of 0.4 m (~20 ms of kernel time each, seconds in all), so that it is still
@@ -377,6 +381,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 def test_killed_worker_keeps_finished_chunks_and_resumes(tmp_path):
     # SIGKILL one worker process of `--workers 2` after some chunks landed.
     args = ["sweep", "paper_adaptive", "--set", "measurement.mode=sampled",

@@ -25,8 +25,8 @@ import numpy as np
 
 from .. import montecarlo as mc
 from .._io import atomic_open, write_atomic
-from ..api import load
 from ..errors import ScenarioError
+from ..scenario import load_named as load
 
 #: The columns of table.csv, in order.
 TABLE_COLUMNS = (

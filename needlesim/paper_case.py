@@ -25,8 +25,8 @@ import numpy as np
 
 from . import control as ctl
 from ._io import write_atomic
-from .api import load
 from .loop.kernel import closed_loop_rates
+from .scenario import load_named as load
 from .simulation import simulate
 
 CASES = {"baseline": "paper_baseline", "adaptive": "paper_adaptive"}
@@ -373,6 +373,24 @@ def paper_table(summaries: dict, adaptive_cols: dict, kappa: float, kn: float) -
     lines += ["", "## The paper's claims against this simulation", ""]
     lines += [c + "\n" for c in claims(summaries, adaptive_cols, kappa, kn)]
     return "\n".join(lines)
+
+
+def run_case(out: Path, sinks=None, warn=None, do_sweep: bool = False) -> dict:
+    """Both controllers of the paper's case into out/<case> (as ``needlesim run``
+    writes them; ``sinks``: Rerun flags, None records nothing), then the figures and
+    tables (:func:`write_outputs`). Returns {"results": {case: Result}, "summaries":
+    {case: summary dict}, "paths": {what: Path}}."""
+    from ._io import make_folder
+    from .runner import run
+    from .scenario import load_named
+
+    out = make_folder(Path(out))
+    runs, summaries = {}, {}
+    for key, name in CASES.items():
+        result = run(load_named(name), out / key, sinks=sinks, warn=warn)
+        runs[key], summaries[key] = result, result.summary.to_dict()
+    paths = write_outputs(out, runs, summaries, do_sweep=do_sweep)
+    return {"results": runs, "summaries": summaries, "paths": paths}
 
 
 def write_outputs(out: Path, runs: dict, summaries: dict, do_sweep: bool = False) -> dict:
