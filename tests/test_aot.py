@@ -19,10 +19,16 @@ from needlesim import _compiled
 from needlesim.loop import aot, kernel
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def build_dir(tmp_path_factory):
-    """A fresh build from the current source (what setup.sh makes), in a tmp folder."""
+    """A build of the current source (what setup.sh makes), in a tmp folder: a copy of
+    the package's build when that is current (setup.sh has just made it: the kernel is
+    built once per session, ~25 s), else a fresh one."""
     d = tmp_path_factory.mktemp("aot")
+    if _compiled.load(_compiled.HERE)[0] is not None:
+        for f in _compiled.HERE.glob(_compiled.MODULE + "*"):
+            shutil.copy2(f, d / f.name)
+        return d
     aot.build(d, cache_dir=tmp_path_factory.mktemp("numba-cache"))
     return d
 
