@@ -86,6 +86,40 @@ def malformed_inputs(rng: random.Random, tmp: Path) -> list[list[str]]:
     return out
 
 
+#: Python values no caller means, for the API's arguments.
+BAD_OBJECTS = [None, 5, -1, 0.5, 10**400, float("nan"), "", "paper_adaptve", "\x00", "a" * 5000,
+               [], {}, [None], (1, 2), True, object(), np.array([1.0]), b"bytes"]  # fmt: skip
+
+
+def api_calls(rng: random.Random) -> list[tuple[str, object]]:
+    """(label, call) pairs: the Python API given one bad argument each; each must raise
+    a one-line :class:`needlesim.NeedlesimError` naming it (or run, if the value was
+    valid after all)."""
+    from needlesim import controllers, estimators, sensors
+
+    s = needlesim.load("paper_adaptive", {"insertion.length": 0.01})
+    planar = needlesim.load("planar/open_central")
+    out = []
+    for bad in BAD_OBJECTS:
+        out += [
+            (f"load({bad!r:.40})", lambda b=bad: needlesim.load(b)),
+            (f"simulate({bad!r:.40})", lambda b=bad: needlesim.simulate(b)),
+            (f"simulate(s, record={bad!r:.40})", lambda b=bad: needlesim.simulate(s, record=b)),
+            (f"simulate(s, threads={bad!r:.40})", lambda b=bad: needlesim.simulate(s, threads=b)),
+            (f"simulate(s, engine={bad!r:.40})", lambda b=bad: needlesim.simulate(s, engine=b)),
+            (f"simulate(s, environment={bad!r:.40})",
+             lambda b=bad: needlesim.simulate(s, environment=b)),
+            (f"plan(planar, seed={bad!r:.40})", lambda b=bad: needlesim.plan(planar, "rrt", b)),
+            (f"plan(planar, {bad!r:.40})", lambda b=bad: needlesim.plan(planar, b)),
+            (f"estimators.register({bad!r:.40}, ...)",
+             lambda b=bad: estimators.register(b, type("X", (), {}))),
+            (f"controllers.register('x', {bad!r:.40})",
+             lambda b=bad: controllers.register("fuzz_x", b)),
+            (f"sensors.register('x', {bad!r:.40})", lambda b=bad: sensors.register("fuzz_x", b)),
+        ]  # fmt: skip
+    return out
+
+
 def _draw(f: scenario.Field, rng: random.Random):
     """A value inside the field's declared range (log-uniform over wide ranges)."""
     if f.choices:
@@ -181,8 +215,8 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=120.0, help="s per input: a hang")
     args = ap.parse_args(argv)
     rng = random.Random(args.seed)
-    counts = dict(inputs=0, one_line=0, ran=0, tracebacks=0, hangs=0, bad_exit=0,
-                  valid=0, crashes=0, non_finite_completed=0)  # fmt: skip
+    counts = dict(inputs=0, one_line=0, ran=0, api_inputs=0, tracebacks=0, hangs=0,
+                  bad_exit=0, valid=0, crashes=0, non_finite_completed=0)  # fmt: skip
     problems: list[str] = []
     old = signal.signal(signal.SIGALRM, _alarm)
     t0 = time.perf_counter()
@@ -210,13 +244,28 @@ def main(argv=None) -> int:
                 if not ok:
                     continue
                 lines = [ln for ln in err.getvalue().splitlines() if "error" in ln]
+                said = err.getvalue()
                 if rc == 2 and len(lines) == 1:
                     counts["one_line"] += 1
-                elif rc == 0:
+                elif rc == 0 or (rc == 1 and ("no first plan" in said or "stalled" in said)):
                     counts["ran"] += 1  # the value was valid after all (e.g. 0 for a flag)
                 else:
                     counts["bad_exit"] += 1
                     problems.append(f"exit {rc} with {lines}: {a}")
+            for what, fn in api_calls(rng):
+                counts["api_inputs"] += 1
+
+                def api_call(fn=fn):
+                    try:
+                        fn()
+                    except needlesim.NeedlesimError as exc:
+                        return str(exc)
+                    return None
+
+                ok, msg = _guarded(api_call, args.timeout, what, "tracebacks", counts, problems)
+                if ok and msg is not None and ("\n" in msg or "allowed" not in msg):
+                    counts["bad_exit"] += 1
+                    problems.append(f"not one line with what is allowed: {msg!r}: {what}")
             for s in valid_scenarios(args.valid, rng):
                 counts["valid"] += 1
                 what = f"{s.name} {s.to_dict()}"

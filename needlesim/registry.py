@@ -49,6 +49,12 @@ ESTIMATORS = Registry("estimators", {
     "high_gain": "needlesim.estimators.high_gain:HighGainEstimator",
     "ekf": "needlesim.estimators.ekf:EKFEstimator",
 })  # fmt: skip
+#: imaging.mode -> the sensor that measures the tip.
+SENSORS = Registry("sensors", {
+    "none": "needlesim.sensors.tip:NoisyTip",
+    "analytic": "needlesim.sensors.stereo:StereoImaging",
+    "render": "needlesim.sensors.stereo:StereoImaging",
+})  # fmt: skip
 CONTROLLERS = Registry("controllers", {
     "none": "needlesim.controllers.kallem_cowan:NoControl",
     "kallem_cowan": "needlesim.controllers.kallem_cowan:KallemCowan",

@@ -467,15 +467,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
     },
     "imaging": {
-        "mode": _c(
+        "mode": Field(
+            "str",
             "none",
-            "How the tip is measured in a scene: 'none' (true position plus "
-            "measurement.noise), 'analytic' (projected into both imaging cameras, "
-            "pixel noise, triangulated) or 'render' (rendered, segmented, "
+            "The sensor, a name in needlesim.sensors.REGISTRY: 'none' (true position plus "
+            "measurement.noise), 'analytic' (projected into both imaging cameras of a "
+            "scene, pixel noise, triangulated) or 'render' (rendered, segmented, "
             "triangulated).",
-            "none",
-            "analytic",
-            "render",
+            choices=_registered("sensors"),
         ),
         "pixel_noise": _f(
             0.0,
@@ -937,12 +936,9 @@ def _cross_checks(s: Scenario, file: str):
             file=file,
             field="imaging.mode",
         )
-    if im["mode"] != "none" and m["noise"] > 0:
-        raise ScenarioError(
-            "with imaging the noise is imaging.pixel_noise; allowed: 0",
-            file=file,
-            field="measurement.noise",
-        )
+    from .registry import SENSORS
+
+    SENSORS[im["mode"]].check(s, file)
     if (im["mode"] != "none" or im["latency"] > 0) and m["mode"] != "sampled":
         raise ScenarioError(
             "imaging and latency need the sampled mode; allowed: 'sampled'",

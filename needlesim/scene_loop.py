@@ -41,7 +41,8 @@ class SceneEnvironment:
                  imaging_measures: bool = False, frame_steps=frozenset()):  # fmt: skip
         self.scene = scene
         self._imager = imager
-        self.imager = self._measure if (imaging_measures and imager is not None) else None
+        #: the cameras that measure the tip (the stereo sensor's), None without imaging
+        self.imaging = imager if imaging_measures else None
         self.frame_steps = set(frame_steps)
         self.frames: list[tuple[int, str, np.ndarray, np.ndarray]] = []
         self._path: list[np.ndarray] = []
@@ -97,9 +98,6 @@ class SceneEnvironment:
         its last pose too: the evenly spread frame steps would leave a stale last one."""
         if self.frame_steps and stopping[0] and self._path:
             self._keep_frame(k, self._path[-1])
-
-    def _measure(self, p_delayed: np.ndarray, active) -> np.ndarray:
-        return self._imager.measure(p_delayed[0])[0][None, :]
 
     def summary(self) -> dict[str, np.ndarray]:
         return {

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 import needlesim
-from needlesim import controllers, estimators
+from needlesim import controllers, estimators, sensors
 from needlesim.control import law, regulation_frame, trig
 from needlesim.controllers.base import Controller, ControllerBase
 from needlesim.estimators.base import Estimator, EstimatorBase
 from needlesim.loop.batch import Batch
+from needlesim.sensors.base import DelayedTip, Sensor
 from needlesim.simulation import engines_for
 
 #: A scenario that each registered part can run in (its requirements met).
@@ -154,3 +155,46 @@ def test_unregistered_names_and_bad_classes_are_one_line_errors(registered):
     with pytest.raises(needlesim.NeedlesimError, match=r"'ekf' is taken by EKFEstimator"):
         estimators.register("ekf", _StateCopy)
     assert "half" not in controllers.REGISTRY
+
+
+@pytest.mark.parametrize("name", sorted(sensors.REGISTRY))
+def test_every_registered_sensor_satisfies_the_protocol(name):
+    from needlesim.scene_loop import environment_for
+
+    s = needlesim.load("obstacles_ekf", {"imaging.mode": name, "measurement.noise": 0.0})
+    b = Batch.from_scenarios([s])
+    env = environment_for(s, b.steps)
+    try:
+        sensor = sensors.REGISTRY[name].from_batch(b, env)
+        assert isinstance(sensor, Sensor), name
+        m = sensor.measure(0, b.q0[:, :3].copy(), b.q0[:, 3:].copy(), np.ones(1, bool))
+        assert m.position.shape == (1, 3) and np.isfinite(m.position).all()
+    finally:
+        env.close()
+
+
+class _Exact(DelayedTip):
+    """A sensor defined here: the true (delayed) tip, no noise."""
+
+    @classmethod
+    def from_batch(cls, batch, env=None):
+        return cls(batch)
+
+    def observe(self, k, seen, active):
+        return seen.copy()
+
+
+def test_a_sensor_defined_in_a_test_runs_and_equals_the_noise_free_tip():
+    sensors.register("test_exact", _Exact)
+    try:
+        over = {"measurement.noise": 0.0, "insertion.length": 0.03}
+        mine = needlesim.simulate(
+            needlesim.load("obstacles_ekf", {**over, "imaging.mode": "test_exact"})
+        )
+        ref = needlesim.simulate(needlesim.load("obstacles_ekf", {**over, "imaging.mode": "none"}))
+    finally:
+        del sensors.REGISTRY["test_exact"]
+    for k in ref.columns:
+        np.testing.assert_array_equal(mine[k], ref[k], err_msg=k)
+    with pytest.raises(needlesim.ScenarioError, match=r"imaging.mode: got 'test_exact'"):
+        needlesim.load("obstacles_ekf", {"imaging.mode": "test_exact"})

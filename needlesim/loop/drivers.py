@@ -30,12 +30,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import core
+from .. import core, sensors
 from .._jit import jit as njit
 from ..control import angle, angles
 from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
-from ..sensors import Sensor
 from . import kernel as kk
 from .batch import Batch, Stats
 from .columns import COLUMNS, INDEX
@@ -268,7 +267,7 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
     rec = np.empty((kk.REC_ROWS, record.size, K + 1))  # (the rows after a stop: NaN below)
     extra = {k: np.full((record.size, K + 1), np.nan) for k in env.extra_columns}
     S, M = b.initial_state(), b.initial_stats()
-    sensor = Sensor(b, env.imager)
+    sensor = sensors.build(b, env)
     active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
     reasons = ["completed"] * n
     events: list[list] = [[] for _ in range(n)]
@@ -368,7 +367,7 @@ def run_steps(b: Batch, env, est, ctrl, record, on_rows: RowsCallback | None, ch
     extra = {k: np.full((record.size, K + 1), np.nan) for k in env.extra_columns}
     S, M = b.initial_state(), b.initial_stats()
     quat, pos = S.quat, S.pos
-    sensor = Sensor(b, env.imager)
+    sensor = sensors.build(b, env)
     active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
     reasons = ["completed"] * n
     events: list[list] = [[] for _ in range(n)]

@@ -2,7 +2,8 @@
 
 ``query(k, quat, pos, active) -> Query``: the true curvature at each tip, the extra
 trajectory columns and the events that stop a run, from one pass of geometry. An
-environment may also image the tip (``imager``), keep imaging ``frames`` and the
+environment may also hold cameras (``imaging``, which the stereo sensor measures
+with: :mod:`needlesim.sensors`), keep imaging ``frames`` and the
 inserted ``path``, and add summary fields (``target_error``, ``min_clearance``).
 ``stopped(k, stopping)`` is told the runs (a boolean mask) that stop at step k, after
 that step's query (the imaging environment keeps a frame there).
@@ -28,7 +29,7 @@ class Homogeneous:
 
     compiled = True
     extra_columns: tuple[str, ...] = ()
-    imager = None
+    imaging = None  # no cameras (a scene's environment has them)
 
     def __init__(self, kappa: np.ndarray):
         self.kappa = np.asarray(kappa, float)
