@@ -10,16 +10,33 @@ in a module the worker imports too, or run the sweep with ``workers=1``).
 from __future__ import annotations
 
 import re
+from typing import Generic, Protocol, runtime_checkable
 
 from .errors import NeedlesimError
 
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 
 
+@runtime_checkable
+class Part(Protocol):
+    """What every part has: what it requires of the scenario."""
+
+    @classmethod
+    def check(cls, s, file: str) -> None:
+        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
+        does not give this part what it needs (called by the validation of every
+        scenario, file, override and sweep run)."""
+
+
 def members(protocol) -> list[str]:
-    """The public members a Protocol declares (methods, class attributes)."""
-    names = set(getattr(protocol, "__annotations__", {}))
-    names |= {n for n in vars(protocol) if not n.startswith("_")}
+    """The public members a Protocol declares (methods, class attributes), its bases'
+    included."""
+    names: set[str] = set()
+    for c in protocol.__mro__:
+        if c in (object, Protocol, Generic):
+            continue
+        names |= set(getattr(c, "__annotations__", {}))
+        names |= {n for n in vars(c) if not n.startswith("_")}
     return sorted(names)
 
 

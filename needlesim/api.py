@@ -114,6 +114,7 @@ def planar_problem(s: scn.Scenario):
     from .scene_loop import environment_for
 
     env = environment_for(s, 1)
+    assert env is not None  # (a scene.model names a scene)
     try:
         return problem_for(s, env.scene)
     finally:

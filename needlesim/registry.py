@@ -12,23 +12,26 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Iterator, MutableMapping
+from typing import Any
 
 
-class Registry(MutableMapping):
-    """name -> part class; a built-in entry is resolved from "module:Class" on first use."""
+class Registry(MutableMapping[str, Any]):
+    """name -> part class; a built-in entry is resolved from "module:Class" on first use.
+    (Its values are typed Any: each registry's classes satisfy its kind's Protocol,
+    which the ``register`` functions check.)"""
 
     def __init__(self, kind: str, builtins: dict[str, str]):
         self.kind = kind
         self._entries: dict[str, object] = dict(builtins)
 
-    def __getitem__(self, name: str) -> type:
+    def __getitem__(self, name: str) -> Any:
         v = self._entries[name]
         if isinstance(v, str):
             module, attr = v.split(":")
             v = self._entries[name] = getattr(importlib.import_module(module), attr)
-        return v  # type: ignore[return-value]
+        return v
 
-    def __setitem__(self, name: str, cls: type) -> None:
+    def __setitem__(self, name: str, cls: Any) -> None:
         self._entries[name] = cls
 
     def __delitem__(self, name: str) -> None:

@@ -12,6 +12,8 @@ counter-based stream keyed by its own seed.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
+from typing import overload
 
 import numpy as np
 
@@ -85,8 +87,36 @@ def _kernel_parts(b: Batch) -> bool:
     )
 
 
+@overload
+def simulate(  # type: ignore[overload-overlap]  # (a str is a Sequence too)
+    scenarios: Scenario | str | Path,
+    *,
+    record: bool | Sequence[int] = True,
+    on_rows: RowsCallback | None = None,
+    chunk: int = 256,
+    engine: str = "auto",
+    threads: int = 1,
+    interrupt: str = "raise",
+    environment=None,
+) -> Result: ...
+
+
+@overload
 def simulate(
-    scenarios: Scenario | str | Sequence[Scenario | str],
+    scenarios: Sequence[Scenario | str | Path],
+    *,
+    record: bool | Sequence[int] = True,
+    on_rows: RowsCallback | None = None,
+    chunk: int = 256,
+    engine: str = "auto",
+    threads: int = 1,
+    interrupt: str = "raise",
+    environment=None,
+) -> list[Result]: ...
+
+
+def simulate(
+    scenarios: Scenario | str | Path | Sequence[Scenario | str | Path],
     *,
     record: bool | Sequence[int] = True,
     on_rows: RowsCallback | None = None,
@@ -152,11 +182,8 @@ def simulate(
                 out[i] = res[j]
             if stop.raised:  # later batches are not started
                 break
-    if stop.raised:
-        for i, r in enumerate(out):
-            if r is None:
-                out[i] = _not_run(scens[i])
-    return out[0] if single else out
+    done = [r if r is not None else _not_run(scens[i]) for i, r in enumerate(out)]
+    return done[0] if single else done
 
 
 def _api_error(field: str, got, allowed: str):
@@ -179,7 +206,6 @@ def _check_int(field: str, value, lo: int, hi: int, allowed: str) -> None:
 def _scenarios_of(scenarios) -> tuple[bool, list[Scenario]]:
     """(one scenario given, the list): a Scenario, a bundled name or a path (loaded as
     :func:`needlesim.load` does), or a list or tuple of them."""
-    from pathlib import Path
 
     def one(s, where: str) -> Scenario:
         if isinstance(s, Scenario):

@@ -5,7 +5,11 @@ bottom up."""
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 PKG = Path(__file__).resolve().parent.parent / "needlesim"
 
@@ -102,3 +106,26 @@ def test_the_compiled_code_loader_is_at_the_bottom():
     # It imports no needlesim module but the JIT placeholder (loaded on first use).
     assert import_graph()["needlesim._compiled"] <= {"needlesim._jit"}
     assert import_graph()["needlesim.registry"] == set()
+
+
+#: The public API's modules: what a user imports and calls, and the part interfaces.
+PUBLIC = ["__init__.py", "api.py", "simulation.py", "loop/result.py", "registry.py", "_parts.py",
+          "errors.py", "estimators/base.py", "controllers/base.py", "sensors/base.py"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_the_type_checker_is_clean_on_the_public_api(tmp_path):
+    # mypy (a dev dependency) on the public modules, following their imports silently;
+    # its cache in tmp_path (no file outside it). It must be able to fail: a planted
+    # type error in a copy of a public module is found.
+    pytest.importorskip("mypy")
+    args = [sys.executable, "-m", "mypy", "--follow-imports=silent", "--ignore-missing-imports",
+            "--cache-dir", str(tmp_path / "cache"), "--no-error-summary"]  # fmt: skip
+    files = [str(PKG / f) for f in PUBLIC]
+    p = subprocess.run([*args, *files], capture_output=True, text=True, timeout=600)
+    errors = [ln for ln in p.stdout.splitlines() if ": error:" in ln]
+    assert p.returncode == 0 and not errors, p.stdout[-3000:]
+    bad = tmp_path / "planted.py"
+    bad.write_text("from needlesim.api import load\n\nx: int = load('paper_adaptive')\n")
+    p = subprocess.run([*args, str(bad)], capture_output=True, text=True, timeout=600)
+    assert p.returncode != 0 and "Incompatible types in assignment" in p.stdout, p.stdout

@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..control import AdaptiveParams, W_trig, adaptive_step, regulation_frame
-from ..errors import ScenarioError
 from ..loop.kernel import CTRL_ADAPTIVE
+from .base import check_initial_kappa
 from .kallem_cowan import KallemCowan
 
 
@@ -30,14 +30,7 @@ class AdaptiveController(KallemCowan):
 
     @classmethod
     def check(cls, s, file: str) -> None:
-        c = s["controller"]
-        if not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
-            raise ScenarioError(
-                f"the initial estimate {c['kappa_nominal']:g} lies outside "
-                f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
-                file=file,
-                field="controller.kappa_nominal",
-            )
+        check_initial_kappa(s, file, "the initial estimate")
 
     def __init__(self, params, kappa_nominal, direction=-1):
         super().__init__(params, kappa_nominal, direction)

@@ -14,13 +14,15 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._parts import Part
+
 #: One piece of a control step: (length m, u rad/m or None, the bevel spins over it, a
 #: bevel flip ends with it). None: the law on the estimate predicted to the piece's start.
 Piece = tuple[float, "np.ndarray | None", bool, bool]
 
 
 @runtime_checkable
-class Controller(Protocol):
+class Controller(Part, Protocol):
     """The spin command from the estimate, for the N runs of a batch."""
 
     #: The compiled kernel's code for this controller, or None (the per-step driver).
@@ -30,11 +32,6 @@ class Controller(Protocol):
     def from_batch(cls, batch) -> Controller:
         """The controller of a batch (:class:`needlesim.loop.batch.Batch`)."""
         ...
-
-    @classmethod
-    def check(cls, s, file: str) -> None:
-        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
-        does not give this part what it needs."""
 
     def begin(self, k: int, l: float, measurement, estimator) -> None:
         """The start of step k at insertion l (m): e.g. a replan."""
@@ -124,3 +121,18 @@ class ControllerBase:
 
     def report(self) -> dict[str, Any]:
         return {}
+
+
+def check_initial_kappa(s, file: str, what: str) -> None:
+    """controller.kappa_nominal, the initial curvature estimate (``what`` names whose),
+    must lie in the projection bounds [kappa_min, kappa_max]."""
+    c = s["controller"]
+    if not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
+        from ..errors import ScenarioError
+
+        raise ScenarioError(
+            f"{what} {c['kappa_nominal']:g} lies outside "
+            f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
+            file=file,
+            field="controller.kappa_nominal",
+        )

@@ -13,11 +13,12 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from .._parts import Part
 from ..errors import ScenarioError
 
 
 @runtime_checkable
-class Estimator(Protocol):
+class Estimator(Part, Protocol):
     """The belief about the tip state (and, for some, the curvature)."""
 
     #: The compiled kernel's code for this estimator, or None (the per-step driver).
@@ -27,11 +28,6 @@ class Estimator(Protocol):
     def from_batch(cls, batch) -> Estimator:
         """The estimator of a batch (:class:`needlesim.loop.batch.Batch`)."""
         ...
-
-    @classmethod
-    def check(cls, s, file: str) -> None:
-        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
-        does not give this part what it needs."""
 
     def initial(self, m) -> None:
         """Step 0, from the first measurement (:class:`needlesim.sensors.Measurement`)."""

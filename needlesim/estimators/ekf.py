@@ -249,13 +249,9 @@ class EKFEstimator(EstimatorBase):
                 file=file,
                 field="controller.type",
             )
-        if not c["kappa_min"] <= c["kappa_nominal"] <= c["kappa_max"]:
-            raise ScenarioError(
-                f"the EKF's initial kappa {c['kappa_nominal']:g} lies outside "
-                f"[kappa_min, kappa_max] = [{c['kappa_min']:g}, {c['kappa_max']:g}]",
-                file=file,
-                field="controller.kappa_nominal",
-            )
+        from ..controllers.base import check_initial_kappa
+
+        check_initial_kappa(s, file, "the EKF's initial kappa")
 
     def __init__(self, ekf: EKF, prior_angles: np.ndarray, kappa0: np.ndarray):
         self.ekf = ekf

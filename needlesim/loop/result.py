@@ -6,12 +6,16 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._io import atomic_open, write_atomic
 from ..errors import NeedlesimError
 from .columns import DOCS, INTEGER_COLUMNS, UNITS
+
+if TYPE_CHECKING:
+    from ..scenario import Scenario
 
 STATE_KEYS = ("x", "beta", "gamma")
 SETTLE_RULE = (
@@ -106,7 +110,7 @@ class Result:
     detected pixel).
     """
 
-    scenario: object
+    scenario: Scenario
     summary: Summary
     columns: dict[str, np.ndarray] | None = None
     frames: list = field(default_factory=list)
@@ -202,7 +206,7 @@ def write_trajectory(path: Path, columns: dict[str, np.ndarray]) -> None:
             for n, v in columns.items()
         }
         with atomic_open(path, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez(fh, **arrays)  # type: ignore[arg-type]  # (numpy's stub: a bool allow_pickle)
         return
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], float) for n in names])

@@ -14,6 +14,8 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._parts import Part
+
 
 class Measurement(NamedTuple):
     """position : (N, 3) measured tip position, m. angles : (N, 3) the true (alpha,
@@ -25,18 +27,13 @@ class Measurement(NamedTuple):
 
 
 @runtime_checkable
-class Sensor(Protocol):
+class Sensor(Part, Protocol):
     """What is measured of the N runs of a batch, and when."""
 
     @classmethod
     def from_batch(cls, batch, env) -> Sensor:
         """The sensor of a batch, in its environment (which holds a scene's cameras)."""
         ...
-
-    @classmethod
-    def check(cls, s, file: str) -> None:
-        """Raise a one-line :class:`needlesim.ScenarioError` where the scenario ``s``
-        does not give this sensor what it needs."""
 
     def measure(self, k: int, pos: np.ndarray, angles: np.ndarray, active) -> Measurement:
         """Step k's measurement of the runs of ``active``."""
