@@ -4,7 +4,7 @@ Run: .venv/bin/python benchmarks/planners.py [--seeds 20] [--random 20]
 
 For each planner ("rrt", "smr", and "ompl" if the ompl package is installed) and each
 scene in scenarios/planar/, plans from seeds 0..N-1 with the planner's defaults (a
-0.5 s time budget for rrt and ompl) and reports the median and 90th percentile of
+budget of 25,000 expansions, counted, the same for every planner) and reports the median and 90th percentile of
 the planning time and the success rate: a plan counts as a success if it is found
 and ``validate_plan`` finds nothing wrong with it (collision-free with the margin,
 curvature-feasible, heading-continuous, inside the workspace, ending within the

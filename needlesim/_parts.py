@@ -14,7 +14,7 @@ from typing import Generic, Protocol, runtime_checkable
 
 from .errors import NeedlesimError
 
-_NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
+_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
 
 
 @runtime_checkable
@@ -44,7 +44,7 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
     """Add ``cls`` to ``registry`` under ``name``; one-line errors for a bad name, a class
     that lacks a member of the Protocol, or a name taken (unless ``replace``)."""
     where = f"needlesim.{kind}.register()"
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise NeedlesimError(
             f"got {name!r}; allowed: a lower-case name of letters, digits and _ (at most 64)",
             file=where,
@@ -61,6 +61,29 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
             file=where,
             field="cls",
         )
+    if not isinstance(replace, bool):
+        raise NeedlesimError(f"got {replace!r}; allowed: True or False", file=where,
+                             field="replace")  # fmt: skip
+    code = getattr(cls, "kernel_code", None)
+    if code is not None:
+        known = _kernel_codes(kind)
+        if isinstance(code, bool) or code not in known:
+            raise NeedlesimError(
+                f"{cls.__name__}.kernel_code is {code!r}; allowed: None (the per-step "
+                f"driver runs the class's methods) or a code the kernel has: {sorted(known)}",
+                file=where,
+                field="cls",
+            )
+        if "kernel_code" not in vars(cls):
+            owner = next(c for c in cls.__mro__ if "kernel_code" in vars(c))
+            raise NeedlesimError(
+                f"{cls.__name__} inherits kernel_code {code!r} from {owner.__name__}, so the "
+                f"compiled kernel would run {owner.__name__}'s equations, not its "
+                "methods; allowed: kernel_code = None in the class (the per-step driver "
+                "runs its methods), or declared there if its equations are the parent's",
+                file=where,
+                field="cls",
+            )
     if name in registry and registry[name] is not cls and not replace:
         raise NeedlesimError(
             f"{name!r} is taken by {registry[name].__name__}; allowed: another name, or "
@@ -69,3 +92,14 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
             field="name",
         )
     registry[name] = cls
+
+
+def _kernel_codes(kind: str) -> set[int]:
+    """The parts the compiled kernel has, by code (none for a kind it does not run)."""
+    from .loop import kernel
+
+    if kind == "estimators":
+        return {kernel.EST_NONE, kernel.EST_HGO}
+    if kind == "controllers":
+        return {kernel.CTRL_NONE, kernel.CTRL_KC, kernel.CTRL_ADAPTIVE}
+    return set()

@@ -148,6 +148,10 @@ def run(scenario, out: str | Path, *, recording: bool = True, trajectory_format:
     callbacks (the command line's progress bar and viewer warnings)."""
     from .runner import run as _run
 
+    _check_out("needlesim.run()", out)
+    if engine not in ("auto", "kernel", "steps"):
+        raise ScenarioError(f"got {engine!r}; allowed: 'auto', 'kernel', 'steps'",
+                            file="needlesim.run()", field="engine")  # fmt: skip
     s = scenario if isinstance(scenario, scn.Scenario) else scn.load_named(scenario)
     return _run(s, out, sinks=sinks if sinks is not None else _headless_sinks(recording),
                 engine=engine, trajectory_format=trajectory_format, progress=progress,
@@ -157,9 +161,11 @@ def run(scenario, out: str | Path, *, recording: bool = True, trajectory_format:
 def paper(out: str | Path, *, sweep: bool = False, recording: bool = True) -> dict:
     """The paper's case (``needlesim paper``): both controllers run into out/baseline and
     out/adaptive, Figs. 2-4 as PNG, paper_table.md and analysis.md (with ``sweep``, the
-    gain / eps sweep too). Returns {"results": {case: Result}, "paths": {name: Path}}."""
+    gain / eps sweep too). Returns {"results": {case: Result}, "summaries": {case:
+    summary.json's dict}, "paths": {name: Path}}."""
     from . import paper_case as _paper
 
+    _check_out("needlesim.paper()", out)
     return _paper.run_case(Path(out), _headless_sinks(recording), do_sweep=sweep)
 
 
@@ -170,4 +176,27 @@ def compare(scenarios, planners=("rrt", "smr"), runs: int = 20, out: str | Path 
     and recordings/ into ``out`` and returns {"rows", "table", "paths"}."""
     from .planning import compare as _compare
 
-    return _compare.run(list(scenarios), list(planners), runs, Path(out), workers)
+    where = "needlesim.compare()"
+    _check_out(where, out)
+    one = isinstance(scenarios, str | Path | scn.Scenario)
+    if not one and not isinstance(scenarios, list | tuple):
+        raise ScenarioError(f"got {scenarios!r:.80}; allowed: a planar scenario (a Scenario, "
+                            "a bundled name or a path) or a list of them", file=where,
+                            field="scenarios")  # fmt: skip
+    names = [planners] if isinstance(planners, str) else planners
+    if not isinstance(names, list | tuple) or not all(isinstance(p, str) for p in names):
+        raise ScenarioError(f"got {planners!r:.80}; allowed: a planner name or a list of "
+                            "them: 'rrt', 'smr', 'ompl'", file=where, field="planners")  # fmt: skip
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ScenarioError(f"got {runs!r:.80}; allowed: an integer >= 1", file=where,
+                            field="runs")  # fmt: skip
+    scens = [scenarios] if one else list(scenarios)
+    return _compare.run(scens, list(names), runs, Path(out), workers)
+
+
+def _check_out(where: str, out) -> None:
+    """An output folder argument: a str or a path."""
+    import os
+
+    if not isinstance(out, str | os.PathLike) or not str(out):
+        raise ScenarioError(f"got {out!r:.80}; allowed: a folder path", file=where, field="out")

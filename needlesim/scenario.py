@@ -889,11 +889,29 @@ def _check_range(v, field: Field, bad):
         bad()
 
 
-def part_classes(s):
-    """The registered (estimator, controller) classes a scenario names."""
-    from .registry import CONTROLLERS, ESTIMATORS
+def part_classes(s, file: str = "<scenario>"):
+    """The registered (estimator, controller, sensor) classes a scenario names; a name
+    registered in another process only (a spawned sweep worker imports needlesim afresh)
+    is a one-line error that says so."""
+    from .registry import CONTROLLERS, ESTIMATORS, SENSORS
 
-    return ESTIMATORS[s["observer"]["type"]], CONTROLLERS[s["controller"]["type"]]
+    out = []
+    for reg, field in ((ESTIMATORS, "observer.type"), (CONTROLLERS, "controller.type"),
+                       (SENSORS, "imaging.mode")):  # fmt: skip
+        section, key = split_field(field)
+        name = s[section][key]
+        if name not in reg:
+            raise ScenarioError(
+                f"{name!r} is not registered in this process; allowed: "
+                f"{', '.join(repr(n) for n in reg)} (a part registered at run time is known "
+                "to the process that registered it: a spawned sweep worker imports "
+                "needlesim afresh, so register it in a module the worker imports too, or "
+                "run the sweep with workers=1)",
+                file=file,
+                field=field,
+            )
+        out.append(reg[name])
+    return tuple(out)
 
 
 def _cross_checks(s: Scenario, file: str):
@@ -907,7 +925,7 @@ def _cross_checks(s: Scenario, file: str):
             field="controller.kappa_min",
         )
     # What each part requires of the others lives with the part (its class's check).
-    est, ctrl = part_classes(s)
+    est, ctrl, sensor = part_classes(s, file)
     ctrl.check(s, file)
     est.check(s, file)
     if m["mode"] == "continuous" and m["noise"] > 0.0:
@@ -929,17 +947,16 @@ def _cross_checks(s: Scenario, file: str):
                     field=f"initial.{key}",
                 )
     scene = s["scene"]["model"] or s["planar"]  # a planar scenario builds its scene
-    if (im["mode"] != "none" or im["save_frames"] > 0) and not scene:
+    cameras = sensor.cameras  # the sensor measures through the scene's imaging cameras
+    if (cameras or im["save_frames"] > 0) and not scene:
         raise ScenarioError(
             "imaging needs cameras; allowed: set scene.model or a [planar] table, or "
-            "imaging.mode = 'none' and imaging.save_frames = 0",
+            "an imaging.mode without cameras ('none') and imaging.save_frames = 0",
             file=file,
             field="imaging.mode",
         )
-    from .registry import SENSORS
-
-    SENSORS[im["mode"]].check(s, file)
-    if (im["mode"] != "none" or im["latency"] > 0) and m["mode"] != "sampled":
+    sensor.check(s, file)
+    if (cameras or im["latency"] > 0) and m["mode"] != "sampled":
         raise ScenarioError(
             "imaging and latency need the sampled mode; allowed: 'sampled'",
             file=file,
@@ -1173,6 +1190,10 @@ def resolve(name_or_path: str | Path) -> Path:
 
 def load_named(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """:func:`load` of a bundled name or a path (a near miss gets a "did you mean")."""
+    import os
+
+    if isinstance(name_or_path, os.PathLike) and not isinstance(name_or_path, Path):
+        name_or_path = os.fspath(name_or_path)  # (a PurePath, py.path, ...: its text)
     if not isinstance(name_or_path, str | Path):
         raise ScenarioError(
             f"got {name_or_path!r}; allowed: a bundled name (needlesim list) or a .toml path",

@@ -133,8 +133,11 @@ def environment_for(scenario, steps: int) -> SceneEnvironment | None:
     except ModelError as exc:  # say which scenario field named the model
         raise ModelError(str(exc), file=scenario.path, field="scene.model") from None
     im = scenario["imaging"]
+    from .registry import SENSORS
+
+    cameras = SENSORS[im["mode"]].cameras  # the sensor measures through the cameras
     imager = None
-    if im["mode"] != "none" or im["save_frames"] > 0:
+    if cameras or im["save_frames"] > 0:
         # The pixel noise has its own stream, derived from the scenario seed.
         imager = Imager(
             scene,
@@ -146,4 +149,4 @@ def environment_for(scenario, steps: int) -> SceneEnvironment | None:
         )
     k = im["save_frames"]
     frame_steps = set(np.linspace(0, steps, k).round().astype(int).tolist()) if k else set()
-    return SceneEnvironment(scene, imager, im["mode"] != "none", frame_steps)
+    return SceneEnvironment(scene, imager, cameras, frame_steps)

@@ -11,6 +11,7 @@ counter-based stream keyed by its own seed.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import overload
@@ -35,6 +36,9 @@ from .loop.result import Event, Result, Summary
 from .scenario import Scenario
 
 ENGINES = ("auto", "kernel", "steps")
+#: What the drivers use of an environment (needlesim.loop.environment.Homogeneous has it).
+#: (Subclass Homogeneous for the defaults; ``imaging`` and ``path`` are optional.)
+ENVIRONMENT = ("compiled", "extra_columns", "query", "stopped", "summary", "close", "frames")
 
 
 def _environment_for(scenario, steps: int):
@@ -151,11 +155,11 @@ def simulate(
     _check_choice("engine", engine, ENGINES)
     _check_int("threads", threads, 1, 1024, "1 to 1024 (numba's threads; at most ~cores)")
     _check_int("chunk", chunk, 1, 10**9, "1 to 1e9 rows")
-    if environment is not None and not all(
-        hasattr(environment, m) for m in ("query", "stopped", "summary", "close")
-    ):
-        _api_error("environment", environment, "None or an environment (query, stopped, "
-                   "summary, close: needlesim.loop.environment)")  # fmt: skip
+    if environment is not None and not all(hasattr(environment, m) for m in ENVIRONMENT):
+        _api_error("environment", environment, "None or an environment with "
+                   f"{', '.join(ENVIRONMENT)} (needlesim.loop.environment)")  # fmt: skip
+    if on_rows is not None and not callable(on_rows):
+        _api_error("on_rows", on_rows, "None or a function on_rows(start, stop, columns)")
     batches = group(scens)
     if environment is not None and len(batches) != 1:
         _api_error("environment", environment, "an environment for scenarios of one batch "
@@ -210,7 +214,7 @@ def _scenarios_of(scenarios) -> tuple[bool, list[Scenario]]:
     def one(s, where: str) -> Scenario:
         if isinstance(s, Scenario):
             return s
-        if isinstance(s, str | Path):
+        if isinstance(s, str | os.PathLike):
             from .scenario import load_named
 
             return load_named(s)
@@ -218,7 +222,7 @@ def _scenarios_of(scenarios) -> tuple[bool, list[Scenario]]:
                    "or a list of them")  # fmt: skip
         raise AssertionError  # (unreachable: _api_error raises)
 
-    if isinstance(scenarios, Scenario | str | Path):
+    if isinstance(scenarios, Scenario | str | os.PathLike):
         return True, [one(scenarios, "scenarios")]
     if not isinstance(scenarios, list | tuple):
         _api_error("scenarios", scenarios, "a Scenario, a bundled name or a .toml path, or "

@@ -169,3 +169,35 @@ def test_run_writes_what_the_command_writes(tmp_path):
     assert {k: v for k, v in written.items() if k != "scenario"} == r.summary.to_dict()
     needlesim.run("paper_baseline", tmp_path / "plain", recording=False)
     assert not (tmp_path / "plain" / "run.rrd").exists()
+
+
+def test_path_like_names_and_the_commands_arguments(tmp_path):
+    import pathlib
+
+    p = pathlib.PurePath(needlesim.load("paper_baseline").path)
+    assert needlesim.load(p).name == needlesim.load("paper_baseline").name
+    for call, msg in [
+        (lambda: needlesim.run("paper_baseline", None), r"needlesim.run\(\): out: got None"),
+        (lambda: needlesim.run("paper_baseline", tmp_path / "x", engine="gpu"),
+         r"needlesim.run\(\): engine: got 'gpu'"),
+        (lambda: needlesim.paper(None), r"needlesim.paper\(\): out: got None"),
+        (lambda: needlesim.compare(5), r"needlesim.compare\(\): scenarios: got 5"),
+        (lambda: needlesim.compare(["planar/open_central"], planners=5),
+         r"needlesim.compare\(\): planners: got 5"),
+        (lambda: needlesim.compare(["planar/open_central"], runs=0),
+         r"needlesim.compare\(\): runs: got 0"),
+        (lambda: needlesim.simulate("paper_baseline", on_rows=5), r"on_rows: got 5"),
+        (lambda: needlesim.simulate("paper_baseline", environment=type("E", (), {
+            "query": 1, "stopped": 1, "summary": 1, "close": 1})()),
+         r"environment: got .*allowed: None or an environment with compiled"),
+    ]:  # fmt: skip
+        with pytest.raises(needlesim.NeedlesimError, match=msg):
+            call()
+    assert not (tmp_path / "x").exists()  # a bad engine is refused before the folder is made
+    from needlesim.planning import plan, problem_for
+
+    prob = problem_for(needlesim.load("planar/open_central"))
+    for kw, msg in (({"max_expansions": 2.5}, "max_expansions: got 2.5"),
+                    ({"time_limit": "x"}, "time_limit: got 'x'")):  # fmt: skip
+        with pytest.raises(needlesim.NeedlesimError, match=msg):
+            plan(prob, "rrt", 0, **kw)

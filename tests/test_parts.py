@@ -198,3 +198,74 @@ def test_a_sensor_defined_in_a_test_runs_and_equals_the_noise_free_tip():
         np.testing.assert_array_equal(mine[k], ref[k], err_msg=k)
     with pytest.raises(needlesim.ScenarioError, match=r"imaging.mode: got 'test_exact'"):
         needlesim.load("obstacles_ekf", {"imaging.mode": "test_exact"})
+
+
+def test_register_refuses_what_the_loop_would_run_wrongly():
+    # A subclass of a built-in inherits its kernel code: the compiled kernel would run
+    # the parent's law, not the override. Refused, with what to do.
+    class Zero(controllers.KallemCowan):
+        def command(self, t, th_s):
+            return 0.0 * th_s
+
+    with pytest.raises(needlesim.NeedlesimError, match=r"Zero inherits kernel_code 1 from "
+                       r"KallemCowan.*allowed: kernel_code = None"):  # fmt: skip
+        controllers.register("zero", Zero)
+
+    class ZeroSteps(Zero):
+        kernel_code = None  # the per-step driver runs its command
+
+    controllers.register("zero_steps", ZeroSteps)
+    try:
+        r = needlesim.simulate(_scenario(**{"controller.type": "zero_steps",
+                                            "measurement.mode": "sampled"}))  # fmt: skip
+        assert np.all(r["u"] == 0.0)  # its own law ran
+    finally:
+        del controllers.REGISTRY["zero_steps"]
+
+    class Odd(_LawCopy):
+        kernel_code = 99
+
+    with pytest.raises(needlesim.NeedlesimError, match=r"kernel_code is 99; allowed: None"):
+        controllers.register("odd", Odd)
+
+    class Bare:  # the Protocol's methods, but not its attributes (measurements, ...)
+        kernel_code = None
+        for _m in ("from_batch", "check", "initial", "update", "estimate", "kappa_hat",
+                   "predict", "pose", "record", "kappa_std"):  # fmt: skip
+            locals()[_m] = classmethod(lambda cls, *a: None)
+
+    with pytest.raises(needlesim.NeedlesimError, match=r"Bare lacks estimates_kappa, "
+                       r"latency_ok, measurements"):  # fmt: skip
+        estimators.register("bare", Bare)
+    for bad, msg in (("a\n", r"name: got 'a\\n'"), ("ok", r"replace: got 'no'")):
+        with pytest.raises(needlesim.NeedlesimError, match=msg):
+            estimators.register(bad, _StateCopy, replace="no")
+
+
+def test_a_part_known_only_to_another_process_is_a_one_line_error(registered):
+    # A sweep worker validates each run's changes against a base that names a part
+    # registered in the parent only: one line, saying why, not a KeyError.
+    from needlesim import scenario as scn
+
+    base = _scenario(**{"measurement.type": "state", "observer.type": "test_state_copy"})
+    del estimators.REGISTRY["test_state_copy"]
+    try:
+        with pytest.raises(needlesim.ScenarioError, match=r"observer.type: 'test_state_copy' "
+                           r"is not registered in this process"):  # fmt: skip
+            scn.validate_changes(base, [("seed", 3)])
+    finally:
+        estimators.register("test_state_copy", _StateCopy)
+
+
+def test_a_registered_sensor_without_cameras_needs_no_scene():
+    sensors.register("test_exact", _Exact)
+    try:
+        s = needlesim.load("paper_adaptive", {"imaging.mode": "test_exact",
+                                              "measurement.mode": "sampled",
+                                              "insertion.length": 0.05})  # fmt: skip
+        ref = needlesim.load("paper_adaptive", {"measurement.mode": "sampled",
+                                                "insertion.length": 0.05})  # fmt: skip
+        a, b = needlesim.simulate(s, engine="steps"), needlesim.simulate(ref, engine="steps")
+    finally:
+        del sensors.REGISTRY["test_exact"]
+    np.testing.assert_array_equal(a["x"], b["x"])  # no noise in either: the same tip

@@ -181,7 +181,6 @@ def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
             while not tmp.exists() and time.monotonic() < deadline:
                 time.sleep(0.002)
             assert tmp.exists(), "never saw the trajectory being written"
-            outcomes.add("killed while writing")
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=60)
         summary = out / "summary.json"
@@ -195,6 +194,8 @@ def test_a_run_killed_at_random_moments_leaves_whole_files_or_none(tmp_path):
                 cols = read_trajectory(out / "trajectory.csv")
                 assert len(cols["l"]) == len(full["l"])
             outcomes.add("incomplete")
+        if trial >= 4:  # the kill landed mid-write, and what it left passed the checks
+            outcomes.add("killed while writing")
     assert "killed while writing" in outcomes and "incomplete" in outcomes, outcomes
     # A killed writer's temporary file (hidden, never read) is removed by the next one.
     ok = _cli("run", "paper_adaptive", "--no-recording", "--out", str(out))

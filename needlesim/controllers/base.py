@@ -27,6 +27,8 @@ class Controller(Part, Protocol):
 
     #: The compiled kernel's code for this controller, or None (the per-step driver).
     kernel_code: int | None
+    #: Whether it estimates the curvature itself (an estimator that does is refused).
+    estimates_kappa: bool
 
     @classmethod
     def from_batch(cls, batch) -> Controller:

@@ -23,6 +23,12 @@ class Estimator(Part, Protocol):
 
     #: The compiled kernel's code for this estimator, or None (the per-step driver).
     kernel_code: int | None
+    #: The measurement.type values it consumes.
+    measurements: tuple[str, ...]
+    #: Whether it estimates the curvature itself (a kappa-adapting controller then
+    #: has nothing to do); whether it takes a delayed measurement (imaging.latency > 0).
+    estimates_kappa: bool
+    latency_ok: bool
 
     @classmethod
     def from_batch(cls, batch) -> Estimator:

@@ -66,6 +66,13 @@ def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options)
             raise NeedlesimError(
                 f"got {k!r}; allowed: {', '.join(allowed)}", field=f"{planner} option"
             )
+    # the budget options every planner takes: a count and a positive time
+    n = options.get("max_expansions", 1)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise NeedlesimError(f"got {n!r}; allowed: an integer >= 1", field="max_expansions")
+    t = options.get("time_limit", 1.0)
+    if isinstance(t, bool) or not isinstance(t, int | float) or not t > 0:
+        raise NeedlesimError(f"got {t!r}; allowed: a number of seconds > 0", field="time_limit")
     t0 = time.perf_counter()
     bad = problem.infeasibility()
     if bad is not None:

@@ -359,9 +359,12 @@ def plan_rrt(
                    f"({it} iterations of {tree.A} controls)"),
         "time_limit": ("time_limit", f"the wall-clock guard of {time_limit:g} s ended the "
                        f"search after {it} iterations"),
-        "tree_full": ("no_path", f"the tree is full after {it} iterations"),
+        "tree_full": ("budget", f"the tree is full ({tree.capacity} nodes, its capacity for "
+                      f"this budget) after {it} iterations"),
         "dead": ("no_path", f"the tree cannot grow after {it} iterations: every node's "
-                 "expansions collide (the start is boxed in by obstacles or the workspace)"),
+                 "expansions collide"
+                 + (" (the start is boxed in by obstacles or the workspace)" if tree.n == 1
+                    else " (every reachable state was expanded without reaching the target)")),
     }[reason]  # fmt: skip
     return failed_plan(problem, "rrt", code, f"{why} ({tree.n} nodes)",
                        time.perf_counter() - t0)  # fmt: skip

@@ -30,6 +30,10 @@ class Measurement(NamedTuple):
 class Sensor(Part, Protocol):
     """What is measured of the N runs of a batch, and when."""
 
+    #: Whether it measures through the scene's imaging cameras (then the scenario needs
+    #: a scene and the sampled mode, and the environment builds the cameras).
+    cameras: bool
+
     @classmethod
     def from_batch(cls, batch, env) -> Sensor:
         """The sensor of a batch, in its environment (which holds a scene's cameras)."""
@@ -45,6 +49,8 @@ class DelayedTip:
     entry point before the first delayed frame, observed by :meth:`observe`; a frame in
     which the tip is not found (NaN) keeps the previous measurement. The whole state
     (the true angles too) with measurement.type = "state"."""
+
+    cameras = False
 
     def __init__(self, batch):
         self.latency = batch.latency_steps

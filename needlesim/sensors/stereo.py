@@ -11,6 +11,8 @@ from .base import DelayedTip
 
 
 class StereoImaging(DelayedTip):
+    cameras = True
+
     def __init__(self, batch, imager):
         super().__init__(batch)
         self.imager = imager
