@@ -5,8 +5,9 @@ Run: .venv/bin/python benchmarks/planners.py [--seeds 20] [--random 20]
 For each planner ("rrt", "smr", and "ompl" if the ompl package is installed) and each
 scene in scenarios/planar/, plans from seeds 0..N-1 with the planner's defaults (a
 budget of 25,000 expansions, counted, the same for every planner) and reports the
-median and 90th percentile of the planning time and the success rate: a plan counts as a success if it is found
-and ``validate_plan`` finds nothing wrong with it (collision-free with the margin,
+median and 90th percentile of the planning time and the success rate: a plan counts
+as a success if it is found and ``validate_plan`` finds nothing wrong with it
+(collision-free with the margin,
 curvature-feasible, heading-continuous, inside the workspace, ending within the
 tolerance). ``--random N`` adds a row per planner over N random scenes
 (random_scene.random_problem(seed), one plan each). Targets: median < 0.5 s,
