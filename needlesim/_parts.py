@@ -85,6 +85,12 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
                 field="cls",
             )
     if name in registry and registry[name] is not cls and not replace:
+        pass  # (refused below, before anything is added)
+    elif getattr(cls, "OPTIONS", None):
+        from .scenario import add_part_options
+
+        add_part_options(kind, cls)
+    if name in registry and registry[name] is not cls and not replace:
         raise NeedlesimError(
             f"{name!r} is taken by {registry[name].__name__}; allowed: another name, or "
             "replace=True",

@@ -12,113 +12,19 @@ import copy
 import json
 import math
 import numbers
-import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import ScenarioError
+from .fields import _UNIT_RE, Field, _c, _f, _l3, _Registered, _registered  # noqa: F401
 
 PI_2 = math.pi / 2
 # Control steps per run at most: 5e6 rows of ~20 float columns are ~0.8 GB.
 MAX_STEPS = 5_000_000
-
-
-#: A unit as the field descriptions give it: after a comma, before a stop, a colon or a
-#: parenthesis ("Insertion length, m.", "curvature ..., 1/m (radius ...", "latency, s:").
-_UNIT_RE = re.compile(r",\s*((?:1/m|rad/m|m/s|rad|Hz|px|m|s)(?: per sqrt\(m\))?)(?=[\s.:;(]|$)")
-
-
-@dataclass(frozen=True)
-class Field:
-    """One scenario field. ``kind`` is float, int, str, bool, or 'list3' / 'list' of floats."""
-
-    kind: str
-    default: Any
-    doc: str
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-    choices: tuple[str, ...] | _Registered | None = None
-    allow_none: bool = False
-    why: str = ""  # the reason for the range, shown with it
-
-    @property
-    def unit(self) -> str:
-        """The SI unit the description gives after a comma (", m.", ", 1/m (...", ", s:"),
-        or "" (a dimensionless or non-numeric field)."""
-        m = _UNIT_RE.search(self.doc)
-        return m.group(1) if m else ""
-
-    def allowed(self) -> str:
-        if self.choices:
-            return "one of " + ", ".join(repr(c) for c in self.choices)
-        rng = ""
-        if self.lo is not None or self.hi is not None:
-
-            def num(v):
-                return str(v) if isinstance(v, int) else f"{v:g}"
-
-            left = "(-inf" if self.lo is None else ("(" if self.lo_open else "[") + num(self.lo)
-            right = "inf)" if self.hi is None else num(self.hi) + (")" if self.hi_open else "]")
-            rng = f" in {left}, {right}"
-        what = {
-            "float": "a finite number",
-            "int": "an integer",
-            "str": "a string",
-            "bool": "true or false",
-            "list3": "a list of 3 numbers",
-            "list": "a list of numbers",
-        }[self.kind]
-        why = f" (bound: {self.why})" if self.why else ""
-        return what + (" (each)" if self.kind.startswith("list") and rng else "") + rng + why
-
-
-class _Registered:
-    """A field's choices read from a part registry when asked (a part registered at run
-    time is a valid choice from then on): the names of ``needlesim.<package>.REGISTRY``."""
-
-    def __init__(self, package: str):
-        self.package = package
-
-    def _names(self) -> tuple[str, ...]:
-        from . import registry
-
-        return tuple(getattr(registry, self.package.upper()))
-
-    def __iter__(self):
-        return iter(self._names())
-
-    def __contains__(self, name) -> bool:
-        return name in self._names()
-
-    def __bool__(self) -> bool:
-        return True
-
-    def __repr__(self) -> str:
-        return f"needlesim.{self.package}.REGISTRY {self._names()}"
-
-
-def _registered(package: str) -> _Registered:
-    return _Registered(package)
-
-
-def _f(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, why=""):
-    return Field("float", default, doc, lo, hi, lo_open, hi_open, allow_none=allow_none, why=why)
-
-
-def _c(default, doc, *choices):
-    return Field("str", default, doc, choices=choices)
-
-
-def _l3(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, why=""):
-    return Field("list3", default, doc, lo, hi, lo_open, hi_open, why=why)
-
 
 # Reasons shared by several bounds.
 _WHY_KAPPA = "100 1/m (a 1 cm radius): beyond what needles achieve in tissue (about 0.5-50 1/m)"
@@ -319,74 +225,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
             "estimate (kappa_nominal is the filter's initial kappa).",
             choices=_registered("estimators"),
         ),
-        "a": _l3(
-            [3.0, 3.0, 1.0],
-            "a1, a2, a3 with s^3 + a1 s^2 + a2 s + a3 Hurwitz.",
-            lo=0.0,
-            lo_open=True,
-            hi=1e3,
-            why="1e3: the polynomial's coefficients set its shape; eps sets the speed",
-        ),
-        "eps": _f(
-            0.005,
-            "High-gain parameter eps, m: error poles are roots(a) / eps.",
-            lo=1e-6,
-            lo_open=False,
-            hi=1.0,
-            why="1 um to 1 m: the observer's gains grow as 1 / eps^3, 1e18 at 1 um",
-        ),
-        # ---- EKF observer (observer.type = "ekf", needlesim/ekf.py) ----
-        "ekf_position_std": _f(
-            4e-4,
-            "EKF: std of the position measurement noise the filter assumes, m (each coordinate).",
-            lo=1e-7,
-            lo_open=False,
-            hi=0.1,
-            why="0.1 um to 10 cm: far below any imaging's accuracy (1e-300 made the "
-            "innovation covariance singular)",
-        ),
-        "ekf_kappa_walk": _f(
-            5.0,
-            "EKF: random-walk intensity of kappa, 1/m per sqrt(m) (lets the "
-            "estimate follow a layer change; 0 holds kappa constant).",
-            lo=0.0,
-            hi=1e3,
-            why="1e3 1/m per sqrt(m): beyond it kappa is not a state worth estimating",
-        ),
-        "ekf_angle_walk": _f(
-            0.05,
-            "EKF: random-walk intensity on alpha, beta, gamma, rad per sqrt(m) "
-            "(model error: tissue forces, torsion).",
-            lo=0.0,
-            hi=10.0,
-            why="10 rad per sqrt(m): beyond it the angles are noise",
-        ),
-        "ekf_angle_std": _f(
-            0.1,
-            "EKF: initial std of the angles about the scenario's initial pose "
-            "(the needle guide's entry direction), rad.",
-            lo=0.0,
-            lo_open=True,
-            hi=3.2,
-            why="pi: an angle's std beyond a half turn says nothing",
-        ),
-        "ekf_kappa_rel_std": _f(
-            0.5,
-            "EKF: initial std of kappa as a fraction of controller.kappa_nominal.",
-            lo=0.0,
-            lo_open=True,
-            hi=10.0,
-            why="10: a tenfold relative std says nothing",
-        ),
-        "ekf_prior_error": _l3(
-            [0.0, 0.0, 0.0],
-            "EKF: error of the prior mean of (alpha, beta, gamma) about the true initial "
-            "pose, rad (a misaligned needle guide); the prior std stays ekf_angle_std.",
-            lo=-1.0,
-            hi=1.0,
-            why="1 rad: beyond it the filter's linearisation is meaningless",
-        ),
-        # ---- end EKF ----
+        # the observers' own options: each estimator's OPTIONS (assembled below)
     },
     "measurement": {
         "type": _c(
@@ -655,6 +494,45 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
     },
 }
+
+
+#: The section each kind of part declares its options in.
+PART_SECTIONS = {"estimators": "observer", "controllers": "controller", "sensors": "imaging"}
+
+
+def add_part_options(kind: str, cls) -> None:
+    """Add a part's ``OPTIONS`` (name -> :class:`Field`) to its kind's section of the
+    schema; a name that another part declares differently is refused."""
+    from .errors import NeedlesimError
+
+    section = SCHEMA[PART_SECTIONS[kind]]
+    for key, field in getattr(cls, "OPTIONS", {}).items():
+        if not isinstance(field, Field):
+            raise NeedlesimError(f"{cls.__name__}.OPTIONS[{key!r}] is {field!r}; allowed: a "
+                                 "needlesim.fields.Field", file=f"needlesim.{kind}.register()",
+                                 field="cls")  # fmt: skip
+        if key in section and section[key] is not field:
+            raise NeedlesimError(
+                f"{cls.__name__}.OPTIONS[{key!r}]: {PART_SECTIONS[kind]}.{key} is declared "
+                "already; allowed: a field name of its own (e.g. prefixed by the part's)",
+                file=f"needlesim.{kind}.register()",
+                field="cls",
+            )
+        section[key] = field
+
+
+def _assemble() -> None:
+    """The parts' own options, in registry order (the observer's: none, the high-gain
+    observer's a and eps, the EKF's ekf_*), after each section's common fields."""
+    from . import registry
+
+    for kind in PART_SECTIONS:
+        reg = getattr(registry, kind.upper())
+        for name in reg:
+            add_part_options(kind, reg[name])
+
+
+_assemble()
 
 
 def _planar_table(table, scenario: dict, file: str) -> dict:

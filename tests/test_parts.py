@@ -269,3 +269,45 @@ def test_a_registered_sensor_without_cameras_needs_no_scene():
     finally:
         del sensors.REGISTRY["test_exact"]
     np.testing.assert_array_equal(a["x"], b["x"])  # no noise in either: the same tip
+
+
+def test_a_part_declares_its_own_options_and_the_schema_is_assembled_from_them():
+    from needlesim import scenario as scn
+    from needlesim.estimators.ekf import EKFEstimator
+    from needlesim.estimators.high_gain import HighGainEstimator
+    from needlesim.fields import float_field
+
+    # the observer section: its common field, then each registered estimator's options
+    assert list(scn.SCHEMA["observer"])[:3] == ["type", "a", "eps"]
+    assert scn.SCHEMA["observer"]["eps"] is HighGainEstimator.OPTIONS["eps"]
+    assert scn.SCHEMA["observer"]["ekf_kappa_walk"] is EKFEstimator.OPTIONS["ekf_kappa_walk"]
+
+    class Tuned(_StateCopy):
+        OPTIONS = {"test_gain": float_field(2.0, "A test part's gain, 1/m.", lo=0.0, hi=10.0,
+                                            why="a test's range")}  # fmt: skip
+
+        def __init__(self, n, gain):
+            super().__init__(n)
+            self.gain = gain
+
+        @classmethod
+        def from_batch(cls, batch):
+            return cls(batch.n, batch.col("observer.test_gain"))
+
+    estimators.register("test_tuned", Tuned)
+    try:
+        s = _scenario(**{"measurement.type": "state", "observer.type": "test_tuned",
+                         "observer.test_gain": 3.5})  # fmt: skip
+        assert s.observer.test_gain == 3.5
+        assert Tuned.from_batch(Batch.from_scenarios([s])).gain.tolist() == [3.5]
+        with pytest.raises(needlesim.ScenarioError, match=r"observer.test_gain: got 11"):
+            s.replace(observer={"test_gain": 11.0})
+
+        class Clash(_StateCopy):
+            OPTIONS = {"eps": float_field(1.0, "Another eps, m.")}
+
+        with pytest.raises(needlesim.NeedlesimError, match=r"observer.eps is declared already"):
+            estimators.register("test_clash", Clash)
+    finally:
+        del estimators.REGISTRY["test_tuned"]
+        del scn.SCHEMA["observer"]["test_gain"]

@@ -86,6 +86,9 @@ class ControllerBase:
     kernel_code: int | None = None
     #: Whether it estimates the curvature itself (an estimator that does is then refused).
     estimates_kappa: bool = False
+    #: The fields of the controller section it reads beyond the common ones (see
+    #: :mod:`needlesim.fields`).
+    OPTIONS: dict = {}
 
     @classmethod
     def check(cls, s, file: str) -> None:

@@ -81,6 +81,9 @@ class EstimatorBase:
     estimates_kappa: bool = False
     #: Whether it takes a delayed measurement (imaging.latency > 0).
     latency_ok: bool = True
+    #: The fields of the observer section it reads, beyond the common ones: name -> Field
+    #: (:mod:`needlesim.fields`); the scenario's schema is assembled from them.
+    OPTIONS: dict = {}
 
     @classmethod
     def check(cls, s, file: str) -> None:

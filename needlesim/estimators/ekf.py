@@ -53,6 +53,7 @@ import numpy as np
 
 from .. import kinematics as kin
 from ..errors import ScenarioError
+from ..fields import float_field, list3_field
 from ..kinematics import wrap
 from .base import EstimatorBase
 
@@ -229,6 +230,59 @@ class EKFEstimator(EstimatorBase):
     needs = "the tip position"
     estimates_kappa = True
     latency_ok = False  # it fuses each frame as current
+    #: observer.ekf_*: its section's fields (the schema is assembled from every part's).
+    OPTIONS = {
+        "ekf_position_std": float_field(
+            4e-4,
+            "EKF: std of the position measurement noise the filter assumes, m (each coordinate).",
+            lo=1e-7,
+            lo_open=False,
+            hi=0.1,
+            why="0.1 um to 10 cm: far below any imaging's accuracy (1e-300 made the "
+            "innovation covariance singular)",
+        ),
+        "ekf_kappa_walk": float_field(
+            5.0,
+            "EKF: random-walk intensity of kappa, 1/m per sqrt(m) (lets the "
+            "estimate follow a layer change; 0 holds kappa constant).",
+            lo=0.0,
+            hi=1e3,
+            why="1e3 1/m per sqrt(m): beyond it kappa is not a state worth estimating",
+        ),
+        "ekf_angle_walk": float_field(
+            0.05,
+            "EKF: random-walk intensity on alpha, beta, gamma, rad per sqrt(m) "
+            "(model error: tissue forces, torsion).",
+            lo=0.0,
+            hi=10.0,
+            why="10 rad per sqrt(m): beyond it the angles are noise",
+        ),
+        "ekf_angle_std": float_field(
+            0.1,
+            "EKF: initial std of the angles about the scenario's initial pose "
+            "(the needle guide's entry direction), rad.",
+            lo=0.0,
+            lo_open=True,
+            hi=3.2,
+            why="pi: an angle's std beyond a half turn says nothing",
+        ),
+        "ekf_kappa_rel_std": float_field(
+            0.5,
+            "EKF: initial std of kappa as a fraction of controller.kappa_nominal.",
+            lo=0.0,
+            lo_open=True,
+            hi=10.0,
+            why="10: a tenfold relative std says nothing",
+        ),
+        "ekf_prior_error": list3_field(
+            [0.0, 0.0, 0.0],
+            "EKF: error of the prior mean of (alpha, beta, gamma) about the true initial "
+            "pose, rad (a misaligned needle guide); the prior std stays ekf_angle_std.",
+            lo=-1.0,
+            hi=1.0,
+            why="1 rad: beyond it the filter's linearisation is meaningless",
+        ),
+    }
 
     @classmethod
     def check(cls, s, file: str) -> None:

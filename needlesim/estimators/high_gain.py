@@ -16,6 +16,7 @@ from .. import core
 from .._jit import jit as njit
 from ..control import HighGainObserver, discretise_unique, inverse_map, regulation_frame
 from ..errors import ScenarioError
+from ..fields import float_field, list3_field
 from ..loop.kernel import EST_HGO
 from .base import EstimatorBase
 
@@ -30,6 +31,26 @@ def _zoh_all(w, y, t, th, u, Ad, by, bphi, active):
 
 class HighGainEstimator(EstimatorBase):
     kernel_code = EST_HGO
+    #: observer.a, observer.eps: its section's fields it reads (the scenario's schema is
+    #: assembled from every registered part's OPTIONS).
+    OPTIONS = {
+        "a": list3_field(
+            [3.0, 3.0, 1.0],
+            "a1, a2, a3 with s^3 + a1 s^2 + a2 s + a3 Hurwitz.",
+            lo=0.0,
+            lo_open=True,
+            hi=1e3,
+            why="1e3: the polynomial's coefficients set its shape; eps sets the speed",
+        ),
+        "eps": float_field(
+            0.005,
+            "High-gain parameter eps, m: error poles are roots(a) / eps.",
+            lo=1e-6,
+            lo_open=False,
+            hi=1.0,
+            why="1 um to 1 m: the observer's gains grow as 1 / eps^3, 1e18 at 1 um",
+        ),
+    }
 
     @classmethod
     def check(cls, s, file: str) -> None:

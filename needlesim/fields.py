@@ -1,0 +1,107 @@
+"""A scenario field's declaration: type, default, unit, range and the reason for it.
+
+At the bottom of the import graph, so that a part's module can declare its own
+options (``OPTIONS``: the fields of its section it reads) beside its code, and the
+scenario schema (:mod:`needlesim.scenario`) is assembled from them.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+#: A unit as the field descriptions give it: after a comma, before a stop, a colon or a
+#: parenthesis ("Insertion length, m.", "curvature ..., 1/m (radius ...", "latency, s:").
+_UNIT_RE = re.compile(r",\s*((?:1/m|rad/m|m/s|rad|Hz|px|m|s)(?: per sqrt\(m\))?)(?=[\s.:;(]|$)")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One scenario field. ``kind`` is float, int, str, bool, or 'list3' / 'list' of floats."""
+
+    kind: str
+    default: Any
+    doc: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] | _Registered | None = None
+    allow_none: bool = False
+    why: str = ""  # the reason for the range, shown with it
+
+    @property
+    def unit(self) -> str:
+        """The SI unit the description gives after a comma (", m.", ", 1/m (...", ", s:"),
+        or "" (a dimensionless or non-numeric field)."""
+        m = _UNIT_RE.search(self.doc)
+        return m.group(1) if m else ""
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        rng = ""
+        if self.lo is not None or self.hi is not None:
+
+            def num(v):
+                return str(v) if isinstance(v, int) else f"{v:g}"
+
+            left = "(-inf" if self.lo is None else ("(" if self.lo_open else "[") + num(self.lo)
+            right = "inf)" if self.hi is None else num(self.hi) + (")" if self.hi_open else "]")
+            rng = f" in {left}, {right}"
+        what = {
+            "float": "a finite number",
+            "int": "an integer",
+            "str": "a string",
+            "bool": "true or false",
+            "list3": "a list of 3 numbers",
+            "list": "a list of numbers",
+        }[self.kind]
+        why = f" (bound: {self.why})" if self.why else ""
+        return what + (" (each)" if self.kind.startswith("list") and rng else "") + rng + why
+
+
+class _Registered:
+    """A field's choices read from a part registry when asked (a part registered at run
+    time is a valid choice from then on): the names of ``needlesim.<package>.REGISTRY``."""
+
+    def __init__(self, package: str):
+        self.package = package
+
+    def _names(self) -> tuple[str, ...]:
+        from . import registry
+
+        return tuple(getattr(registry, self.package.upper()))
+
+    def __iter__(self):
+        return iter(self._names())
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __bool__(self) -> bool:
+        return True
+
+    def __repr__(self) -> str:
+        return f"needlesim.{self.package}.REGISTRY {self._names()}"
+
+
+def _registered(package: str) -> _Registered:
+    return _Registered(package)
+
+
+def _f(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, allow_none=False, why=""):
+    return Field("float", default, doc, lo, hi, lo_open, hi_open, allow_none=allow_none, why=why)
+
+
+def _c(default, doc, *choices):
+    return Field("str", default, doc, choices=choices)
+
+
+def _l3(default, doc, lo=None, hi=None, lo_open=False, hi_open=False, why=""):
+    return Field("list3", default, doc, lo, hi, lo_open, hi_open, why=why)
+
+
+# Public names for a part's module (its OPTIONS).
+float_field, choice_field, list3_field = _f, _c, _l3
