@@ -12,6 +12,7 @@ import copy
 import json
 import math
 import numbers
+import os
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -1066,10 +1067,9 @@ def resolve(name_or_path: str | Path) -> Path:
     return p
 
 
-def load_named(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+def load_named(name_or_path: str | os.PathLike, overrides: Mapping[str, Any] | None = None
+               ) -> Scenario:  # fmt: skip
     """:func:`load` of a bundled name or a path (a near miss gets a "did you mean")."""
-    import os
-
     if isinstance(name_or_path, os.PathLike) and not isinstance(name_or_path, Path):
         name_or_path = os.fspath(name_or_path)  # (a PurePath, py.path, ...: its text)
     if not isinstance(name_or_path, str | Path):
