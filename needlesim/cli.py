@@ -49,6 +49,8 @@ def cmd_run(args) -> int:
     try:
         result = api.run(scen, out, recording=sinks is not None, sinks=sinks, warn=_warn,
                          progress=progress, trajectory_format=args.trajectory_format)  # fmt: skip
+        if getattr(args, "whole_process", False):  # the results are whole: a Ctrl-C now
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # would only cut the line below
     except KeyboardInterrupt:
         for b in bar:  # (before the line below; closing twice is a no-op)
             b.close()
@@ -519,16 +521,31 @@ def main(argv: list[str] | None = None) -> int:
     finder = _NoPandas() if argv is None else None
     if finder is not None:
         sys.meta_path.insert(0, finder)
+    rc = None
     try:
-        with warnings.catch_warnings():
-            warnings.showwarning = _show_warning
-            rc = _main(args)
-    finally:
-        if finder is not None:
+        try:
+            with warnings.catch_warnings():
+                warnings.showwarning = _show_warning
+                rc = _main(args)
+        finally:
+            if finder is not None:
+                sys.meta_path.remove(finder)
+        if argv is None and rc == 0:  # the command's work is done: a Ctrl-C now would only
+            # turn a finished run's exit status into death by SIGINT, in the interpreter's
+            # exit
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except KeyboardInterrupt:
+        # A Ctrl-C that lands after the command returned (leaving the warnings context,
+        # removing the finder: a few bytecodes, once seen in CI 5 ms after summary.json
+        # appeared) does not change a finished command's status; before that, _main
+        # has already turned it into its one line and 130.
+        if finder is not None and finder in sys.meta_path:
             sys.meta_path.remove(finder)
-    if argv is None and rc == 0:  # the command's work is done: a Ctrl-C now would only
-        # turn a finished run's exit status into death by SIGINT, in the interpreter's exit
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if rc is None:
+            print("needlesim: interrupted", file=sys.stderr)
+            rc = 130
+        if argv is None and rc == 0:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     if "rerun" in sys.modules and argv is None:
         from .recording.sinks import STUCK
 

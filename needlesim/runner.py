@@ -83,6 +83,11 @@ def _run(scenario, out: Path, sinks, warn, engine: str, interrupt: str, progress
             done_rec, done_env, rec, env = rec, env, None, None  # _finish closes them
             _finish(out, scenario, result, done_rec, done_env, on_rows, warn,
                     trajectory_format)  # fmt: skip
+            # The last references to the recording go here, so that Rerun's stream is
+            # torn down (its __del__) while a Ctrl-C is deferred, not later at a random
+            # moment where a KeyboardInterrupt inside __del__ is printed as ignored.
+            del done_rec, done_env
+            on_rows = stream = None
     finally:  # what was computed stays in the file, whatever stopped the run
         _close(rec, env, on_rows, warn)
     return result
