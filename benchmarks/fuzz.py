@@ -83,6 +83,13 @@ def malformed_inputs(rng: random.Random, tmp: Path) -> list[list[str]]:
     out.append(["sweep", "paper_adaptive", "--runs", "2", "--scheduler", "banana"])
     out.append(["sweep", "paper_adaptive", "--runs", "2", "--max-chunks", "-1"])
     out.append(["run", "paper_adaptve"])
+    for planners in ("", ",", "rrt,rrt", "astar", "rrt,,smr"):
+        out.append(["compare", "planar/open_central", "--planners", planners, "--runs", "1"])
+    for w in ("0", "-1", "1000000"):
+        out.append(["compare", "planar/open_central", "--workers", w, "--runs", "1"])
+        out.append(["sweep", "paper_adaptive", "--workers", w, "--runs", "2"])
+    for seed in ("-1", "18446744073709551616"):
+        out.append(["plan", "planar/open_central", "--seed", seed, "--no-recording"])
     return out
 
 

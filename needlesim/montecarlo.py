@@ -587,8 +587,7 @@ def run_sweep(
         with forked workers, one of them draws them (it imports matplotlib while the
         sweep starts), unless this process has matplotlib already.
     """
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ScenarioError(f"got {workers!r}; allowed: an integer >= 1", file="--workers")
+    check_workers(workers)
     import multiprocessing as mp
 
     if start_method not in mp.get_all_start_methods():
@@ -684,6 +683,24 @@ def _lost(out: Path, spec: SweepSpec, exc: BaseException, pool=None) -> Needlesi
         "rerun the same command to resume",
         file=str(out),
     )
+
+
+def max_workers() -> int:
+    """The most local worker processes a sweep starts: 4 per core (at least 8); more only
+    contend for the cores (a cluster is --scheduler's, not --workers')."""
+    return max(8, 4 * (os.cpu_count() or 1))
+
+
+def check_workers(workers) -> None:
+    """A one-line error for a worker count that is not an integer in [1, max_workers()]
+    (compare --workers 1000000 started processes without bound)."""
+    hi = max_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= hi:
+        raise ScenarioError(
+            f"got {workers!r}; allowed: an integer in [1, {hi}] (4 per core: more only "
+            "contend for the cores; a Dask cluster is the scheduler's)",
+            file="--workers",
+        )
 
 
 def _init_worker(parent: int) -> None:

@@ -424,3 +424,27 @@ def test_a_stalled_integration_exits_1_with_its_rows_and_what_to_change(tmp_path
     assert summary["stopped_reason"] == "integration_stalled"
     rows = (out / "trajectory.csv").read_text().splitlines()
     assert 10 < len(rows) - 1 < 301  # some rows, not the whole 0.3 m
+
+
+def test_compare_and_sweep_refuse_bad_planner_lists_and_worker_counts(tmp_path, capsys):
+    # --planners '' gave an IndexError, rrt,rrt counted each run twice, and --workers
+    # 1000000 started processes without bound: each is one line and exit 2, no run made.
+    from needlesim.montecarlo import max_workers
+
+    cases = [
+        (["compare", "planar/open_central", "--planners", ""], "--planners: got none"),
+        (["compare", "planar/open_central", "--planners", ","], "--planners: got none"),
+        (["compare", "planar/open_central", "--planners", "rrt,rrt"],
+         "--planners: got rrt, rrt; allowed: each planner once"),
+        (["compare", "planar/open_central", "planar/open_central", "--planners", "rrt"],
+         "scenario name 'planar_open_central' given twice"),
+        (["compare", "planar/open_central", "--workers", "1000000"],
+         f"--workers: got 1000000; allowed: an integer in [1, {max_workers()}]"),
+        (["sweep", "paper_adaptive", "--runs", "2", "--workers", "1000000",
+          "--vary", "needle.kappa=uniform(4, 8)"], "--workers: got 1000000"),
+    ]  # fmt: skip
+    for j, (args, msg) in enumerate(cases):
+        assert cli.main([*args, "--runs", "1", "--out", str(tmp_path / f"o{j}")]) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (args, err)
+        assert not list((tmp_path / f"o{j}").glob("**/runs.csv"))

@@ -76,9 +76,22 @@ def run(scenarios, planners: list[str], runs: int, out: Path, workers: int = 1,
             raise ScenarioError("has no [planar] table; allowed: planar scenarios",
                                 file=s.path, field="planar")  # fmt: skip
     allowed = ("rrt", "smr", "ompl")
+    if not planners:
+        raise ScenarioError(f"got none; allowed: one or more of {', '.join(allowed)}",
+                            file="--planners")  # fmt: skip
     for p in planners:
         if p not in allowed:
             raise ScenarioError(f"got {p!r}; allowed: {', '.join(allowed)}", file="--planners")
+    if len(set(planners)) < len(planners):  # each would be counted twice in the table
+        raise ScenarioError(f"got {', '.join(planners)}; allowed: each planner once",
+                            file="--planners")  # fmt: skip
+    names = [_name(s) for s in scens]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # their rows and folders would mix under one name
+        raise ScenarioError(f"scenario name {twice[0]!r} given twice; allowed: each scenario "
+                            "once, with names of their own", file=scens[0].path,
+                            field="name")  # fmt: skip
+    mc.check_workers(workers)
     rows: list[dict] = []
     for s in scens:
         vary = uncertainty_varies(s)
