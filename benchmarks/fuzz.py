@@ -98,7 +98,7 @@ BAD_OBJECTS = [None, 5, -1, 0.5, 10**400, float("nan"), "", "paper_adaptve", "\x
                [], {}, [None], (1, 2), True, object(), np.array([1.0]), b"bytes"]  # fmt: skip
 
 
-def api_calls(rng: random.Random) -> list[tuple[str, object]]:
+def api_calls(rng: random.Random, tmp: Path) -> list[tuple[str, object]]:
     """(label, call) pairs: the Python API given one bad argument each; each must raise
     a one-line :class:`needlesim.NeedlesimError` naming it (or run, if the value was
     valid after all)."""
@@ -123,7 +123,20 @@ def api_calls(rng: random.Random) -> list[tuple[str, object]]:
             (f"controllers.register('x', {bad!r:.40})",
              lambda b=bad: controllers.register("fuzz_x", b)),
             (f"sensors.register('x', {bad!r:.40})", lambda b=bad: sensors.register("fuzz_x", b)),
+            (f"compare({bad!r:.40})", lambda b=bad: needlesim.compare(b, runs=1, out=tmp)),
+            (f"compare(planar, planners={bad!r:.40})",
+             lambda b=bad: needlesim.compare([planar], b, runs=1, out=tmp)),
         ]  # fmt: skip
+        if not (isinstance(bad, int) and not isinstance(bad, bool) and bad >= 1):
+            out.append((f"compare(planar, runs={bad!r:.40})",
+                        lambda b=bad: needlesim.compare([planar], runs=b, out=tmp)))  # fmt: skip
+        if not isinstance(bad, str):  # (a string is a valid folder: it would run)
+            out += [
+                (f"run(s, out={bad!r:.40})", lambda b=bad: needlesim.run(s, b)),
+                (f"paper(out={bad!r:.40})", lambda b=bad: needlesim.paper(b)),
+                (f"compare(planar, out={bad!r:.40})",
+                 lambda b=bad: needlesim.compare([planar], runs=1, out=b)),
+            ]  # fmt: skip
     return out
 
 
@@ -259,7 +272,7 @@ def main(argv=None) -> int:
                 else:
                     counts["bad_exit"] += 1
                     problems.append(f"exit {rc} with {lines}: {a}")
-            for what, fn in api_calls(rng):
+            for what, fn in api_calls(rng, tmp / "api"):
                 counts["api_inputs"] += 1
 
                 def api_call(fn=fn):

@@ -147,10 +147,11 @@ def run(scenario, out: str | Path, *, recording: bool = True, trajectory_format:
     of ``recording``; ``progress(rows_done, rows_total)`` and ``warn(message)``
     callbacks (the command line's progress bar and viewer warnings)."""
     from .runner import run as _run
+    from .simulation import ENGINES
 
     _check_out("needlesim.run()", out)
-    if engine not in ("auto", "kernel", "steps"):
-        raise ScenarioError(f"got {engine!r}; allowed: 'auto', 'kernel', 'steps'",
+    if engine not in ENGINES:  # (before the folder is made)
+        raise ScenarioError(f"got {engine!r}; allowed: {', '.join(map(repr, ENGINES))}",
                             file="needlesim.run()", field="engine")  # fmt: skip
     s = scenario if isinstance(scenario, scn.Scenario) else scn.load_named(scenario)
     return _run(s, out, sinks=sinks if sinks is not None else _headless_sinks(recording),

@@ -78,7 +78,9 @@ class _Registered:
         return iter(self._names())
 
     def __contains__(self, name) -> bool:
-        return name in self._names()
+        from . import registry
+
+        return name in getattr(registry, self.package.upper())
 
     def __bool__(self) -> bool:
         return True
