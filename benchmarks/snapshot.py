@@ -23,8 +23,20 @@ def snapshot() -> dict:
     import needlesim
 
     out = {}
-    for name in needlesim.list_scenarios():
-        r = needlesim.simulate(needlesim.load(name))
+    runs = [(name, needlesim.load(name)) for name in needlesim.list_scenarios()]
+    # every estimator x controller the kernel has, on each mode and integrator, with
+    # noise in the sampled mode (the bundled scenarios do not cover them all)
+    base = needlesim.load("paper_adaptive").replace(insertion={"length": 0.1})
+    for obs in ("none", "high_gain"):
+        for ctrl in ("none", "kallem_cowan", "adaptive"):
+            for mode in ("sampled", "rk4", "dopri5", "rodas4"):
+                m = ({"mode": "sampled", "noise": 1e-5} if mode == "sampled"
+                     else {"mode": "continuous", "integrator": mode})
+                m["type"] = "state" if obs == "none" else "x"
+                v = base.replace(observer={"type": obs}, controller={"type": ctrl}, measurement=m)
+                runs.append((f"{obs}+{ctrl}+{mode}", v))
+    for name, sc in runs:
+        r = needlesim.simulate(sc)
         h = hashlib.sha256()
         for k in sorted(r.columns):
             h.update(k.encode())
