@@ -41,6 +41,8 @@ SOURCES = (
     "../noise.py",
     "../_compiled.py",
     "kernel.py",
+    "integrators.py",
+    "compose.py",
     "columns.py",
     "batch.py",
     "aot.py",
@@ -166,15 +168,23 @@ def _dtype(text: str) -> np.dtype:
     return d
 
 
-def compiled(name: str, jitted, args):
-    """The function ``name`` for these arguments: the ahead-of-time build if it is
-    current and was compiled for their types, else ``jitted`` (numba's JIT build of the
-    same function)."""
+def aot(name: str, args):
+    """The ahead-of-time build's function ``name`` if the build is current, has it and
+    compiled it for these arguments' types; else None."""
     mod, functions = load()
     if mod is not None:
         specs = functions.get(name)
         if specs is not None and matches(tuple(args), ["t", specs]):
             return getattr(mod, name)
+    return None
+
+
+def compiled(name: str, jitted, args):
+    """The function ``name`` for these arguments: the ahead-of-time build's (:func:`aot`),
+    else ``jitted`` (numba's JIT build of the same function)."""
+    f = aot(name, args)
+    if f is not None:
+        return f
     from . import _jit
 
     return _jit.compiled(jitted)  # the dispatcher itself (numba loads here)

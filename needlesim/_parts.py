@@ -64,26 +64,9 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
     if not isinstance(replace, bool):
         raise NeedlesimError(f"got {replace!r}; allowed: True or False", file=where,
                              field="replace")  # fmt: skip
-    code = getattr(cls, "kernel_code", None)
-    if code is not None:
-        known = _kernel_codes(kind)
-        if isinstance(code, bool) or code not in known:
-            raise NeedlesimError(
-                f"{cls.__name__}.kernel_code is {code!r}; allowed: None (the per-step "
-                f"driver runs the class's methods) or a code the kernel has: {sorted(known)}",
-                file=where,
-                field="cls",
-            )
-        if "kernel_code" not in vars(cls):
-            owner = next(c for c in cls.__mro__ if "kernel_code" in vars(c))
-            raise NeedlesimError(
-                f"{cls.__name__} inherits kernel_code {code!r} from {owner.__name__}, so the "
-                f"compiled kernel would run {owner.__name__}'s equations, not its "
-                "methods; allowed: kernel_code = None in the class (the per-step driver "
-                "runs its methods), or declared there if its equations are the parent's",
-                file=where,
-                field="cls",
-            )
+    spec = getattr(cls, "kernel", None)
+    if spec is not None:
+        _check_kernel(kind, cls, spec, where)
     if name in registry and registry[name] is not cls and not replace:
         pass  # (refused below, before anything is added)
     elif getattr(cls, "OPTIONS", None):
@@ -100,12 +83,49 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
     registry[name] = cls
 
 
-def _kernel_codes(kind: str) -> set[int]:
-    """The parts the compiled kernel has, by code (none for a kind it does not run)."""
-    from .loop import kernel
+def _check_kernel(kind: str, cls, spec, where: str) -> None:
+    """A part's compiled functions: of the kind's spec type, declared in the class itself
+    (inherited, the kernel would run the parent's equations, not its methods), its
+    recorded columns named and counted."""
+    from .loop.columns import PART_STATE as COLUMNS
 
     if kind == "estimators":
-        return {kernel.EST_NONE, kernel.EST_HGO}
-    if kind == "controllers":
-        return {kernel.CTRL_NONE, kernel.CTRL_KC, kernel.CTRL_ADAPTIVE}
-    return set()
+        from .estimators.base import EstimatorKernel as Spec
+    elif kind == "controllers":
+        from .controllers.base import ControllerKernel as Spec
+    else:
+        raise NeedlesimError(f"{cls.__name__}.kernel is set; allowed: None (the kernel runs no "
+                             f"{kind})", file=where, field="cls")  # fmt: skip
+    if not isinstance(spec, Spec):
+        raise NeedlesimError(
+            f"{cls.__name__}.kernel is {type(spec).__name__}; allowed: None (the per-step "
+            f"driver runs the class's methods) or a needlesim.{kind}.base.{Spec.__name__}",
+            file=where,
+            field="cls",
+        )
+    if "kernel" not in vars(cls):
+        owner = next(c for c in cls.__mro__ if "kernel" in vars(c))
+        raise NeedlesimError(
+            f"{cls.__name__} inherits its kernel from {owner.__name__}, so the compiled "
+            f"kernel would run {owner.__name__}'s equations, not its methods; allowed: "
+            "kernel = None in the class (the per-step driver runs its methods), or declared "
+            "there if its equations are the parent's",
+            file=where,
+            field="cls",
+        )
+    bad = [c for c in spec.columns if c not in COLUMNS]
+    if isinstance(spec.nx, bool) or not isinstance(spec.nx, int) or not 0 <= spec.nx <= 16:
+        why = f"nx is {spec.nx!r}; allowed: an integer 0 .. 16"
+    elif len(spec.columns) not in (0, spec.nx) or bad:
+        why = (f"columns {spec.columns!r}; allowed: () or {spec.nx} of the trajectory's "
+               "columns")  # fmt: skip
+    else:
+        return
+    raise NeedlesimError(f"{cls.__name__}.kernel: {why}", file=where, field="cls")
+
+
+def pack_nothing(batch):
+    """No constants per run: an (N, 0) array (a part's kernel ``pack``)."""
+    import numpy as np
+
+    return np.zeros((batch.n, 0))

@@ -119,7 +119,7 @@ RUN_PROGRESS_AFTER_S = 2.0
 
 
 def _max_steps() -> int:
-    from .loop.kernel import DP_MAX_STEPS
+    from .loop.integrators import DP_MAX_STEPS
 
     return DP_MAX_STEPS
 

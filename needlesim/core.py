@@ -207,12 +207,14 @@ def hgo_rates(w0, w1, w2, y, phi, H0, H1, H2):
 
 
 @_jit
-def hgo_zoh(w, y, phi, Ad, by, bphi):
+def hgo_zoh(w, y, phi, d, o):
     """The observer's exact zero-order-hold step, in place on w (3,):
-    w <- Ad w + by y + bphi phi0, with y and phi0 held over the step."""
+    w <- Ad w + by y + bphi phi0, with y and phi0 held over the step. d[o:o + 15] holds
+    Ad (3 x 3, by rows), by (3) and bphi (3): one run's discretisation, flat."""
     w0, w1, w2 = w[0], w[1], w[2]
     for r in range(3):
-        w[r] = (Ad[r, 0] * w0 + Ad[r, 1] * w1 + Ad[r, 2] * w2) + (by[r] * y) + bphi[r] * phi
+        a = o + 3 * r
+        w[r] = (d[a] * w0 + d[a + 1] * w1 + d[a + 2] * w2) + (d[o + 9 + r] * y) + d[o + 12 + r] * phi
 
 
 # ------------------------------------------------------------------- adaptation
@@ -262,17 +264,25 @@ def zoh_diagonal(z, dz, lam, h):
 
 @_jit
 def adaptive_step(x, sb, cb, sg, cg, th, zeta, u, gam, lam, P, kmin, kmax, h):
+    """:func:`adaptive_step_s` with Lambda's diagonal lam (3,) and P (3, 3)."""
+    return adaptive_step_s(x, sb, cb, sg, cg, th, zeta, u, gam, lam[0], lam[1], lam[2], P[1, 0],
+                           P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2], kmin, kmax, h)  # fmt: skip
+
+
+@_jit
+def adaptive_step_s(x, sb, cb, sg, cg, th, zeta, u, gam, l0, l1, l2, p10, p11, p12, p20, p21,
+                    p22, kmin, kmax, h):  # fmt: skip
     """One sampled-loop step of the adaptive controller's states, zeta (3,) in place.
 
     zeta by the exact ZOH of its stable linear part, th by one Euler step clipped to
     its projection bounds (clipping onto a convex set that holds the true kappa cannot
     increase |kappa - th|). Returns the new th.
     """
-    dth, d0, d1, d2 = adapt(x, sb, cb, sg, cg, th, zeta[0], zeta[1], zeta[2], u, gam, lam, P,
-                            kmin, kmax)  # fmt: skip
-    zeta[0] = zoh_diagonal(zeta[0], d0, lam[0], h)
-    zeta[1] = zoh_diagonal(zeta[1], d1, lam[1], h)
-    zeta[2] = zoh_diagonal(zeta[2], d2, lam[2], h)
+    dth, d0, d1, d2 = adapt_s(x, sb, cb, sg, cg, th, zeta[0], zeta[1], zeta[2], u, gam, l0, l1,
+                              l2, p10, p11, p12, p20, p21, p22, kmin, kmax)  # fmt: skip
+    zeta[0] = zoh_diagonal(zeta[0], d0, l0, h)
+    zeta[1] = zoh_diagonal(zeta[1], d1, l1, h)
+    zeta[2] = zoh_diagonal(zeta[2], d2, l2, h)
     return clip(th + h * dth, kmin, kmax)
 
 

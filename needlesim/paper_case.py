@@ -10,7 +10,7 @@ Returns data and writes files; never prints (``needlesim paper`` in cli.py does)
                           linearised closed-loop poles of the baseline with the wrong
                           kappa_nominal, in closed form; :func:`numerical_poles` checks
                           them against a central-difference Jacobian of the engine's own
-                          closed-loop rates (:func:`needlesim.loop.kernel.closed_loop_rates`).
+                          closed-loop rates (:func:`needlesim.loop.compose.closed_loop_rates`).
 - :func:`sweep`           poles x eps (and a Gamma sweep), batched, to DIR/sweep.md.
 
 Units: l in m, x in mm on figures and in tables (SI m in the CSV/JSON), angles in rad,
@@ -25,7 +25,7 @@ import numpy as np
 
 from . import control as ctl
 from ._io import write_atomic
-from .loop.kernel import closed_loop_rates
+from .loop.compose import closed_loop_rates, scenario_layout
 from .scenario import load_named as load
 from .simulation import simulate
 
@@ -84,7 +84,7 @@ def baseline_poles_output_feedback(kappa, kn, gains, a, eps) -> np.ndarray:
 
 def closed_loop_jacobian(scenario, h: float = 1e-7) -> np.ndarray:
     """Central-difference Jacobian at p = 0 (and w_hat = 0) of the simulator's own
-    continuous closed loop (:func:`needlesim.loop.kernel.closed_loop_rates`).
+    continuous closed loop (:func:`needlesim.loop.compose.closed_loop_rates`).
 
     State (x, beta, gamma) plus w_hat when there is an observer; th is held at
     kappa_nominal (the baseline). y, z, alpha do not enter the reduced dynamics.
@@ -93,13 +93,15 @@ def closed_loop_jacobian(scenario, h: float = 1e-7) -> np.ndarray:
     n = 6 if obs else 3
     th = scenario["controller"]["kappa_nominal"]
     rows = [0, 4, 5] + ([6, 7, 8] if obs else [])
+    lay = scenario_layout(scenario)
 
     def f(d):
-        state = np.zeros(13)
+        state = np.zeros(lay.nx)
         state[[0, 4, 5]] = d[:3]
         if obs:
             state[6:9] = d[3:6]
-        state[9] = th
+        if lay.adapts:
+            state[lay.o_c] = th
         return closed_loop_rates(scenario, state)[rows]
 
     J = np.zeros((n, n))
@@ -442,7 +444,7 @@ def analysis_markdown(an: dict) -> str:
             "State-feedback formula: s^3 + k3 s^2 + (r k2 + kappa^2 (1 - 1/r)) s + r k1. "
             "Output-feedback formula: eigenvalues of the 6x6 linearisation "
             "(`paper.baseline_output_feedback_matrix`). Jacobian: central differences of "
-            "`needlesim.loop.kernel.closed_loop_rates` at p = 0.",
+            "`needlesim.loop.compose.closed_loop_rates` at p = 0.",
         ]
     )
 

@@ -21,6 +21,7 @@ import numpy as np
 from . import controllers, estimators
 from .control import HighGainObserver
 from .errors import AccuracyWarning, NeedlesimError, StiffnessWarning
+from .loop import compose
 from .loop.batch import Batch, group, runs_alone
 from .loop.columns import COLUMNS
 from .loop.drivers import (
@@ -83,8 +84,7 @@ def _kernel_parts(b: Batch) -> bool:
     """Whether the kernel has the batch's estimator and controller (and no latency, no
     planar plan)."""
     return (
-        estimators.REGISTRY[b.observer].kernel_code is not None
-        and controllers.REGISTRY[b.controller].kernel_code is not None
+        compose.parts(b) is not None
         and b.latency_steps == 0
         and bool(np.all(b.col("controller.direction") == -1))  # the kernel: gamma about 0
         and not b.scenarios[0]["planar"]
@@ -343,14 +343,12 @@ def _run_batch(b: Batch, env, rec_idx, on_rows, chunk, engine, threads, stop) ->
     if engine == "kernel" and not (compiled or per_step):
         raise ValueError("engine='kernel' needs the high-gain or no observer, no latency "
                          "and no planar plan; allowed here: engine 'auto' or 'steps'")  # fmt: skip
-    # (the kernel needs only the parts' codes: their Python objects are not built)
-    est_code = estimators.REGISTRY[b.observer].kernel_code
-    ctrl_code = controllers.REGISTRY[b.controller].kernel_code
+    # (the kernel needs only the parts' compiled functions: their Python objects are not built)
     if compiled and engine != "steps" or b.mode == "continuous":
-        o = run_kernel(b, est_code, ctrl_code, rec_idx, on_rows, chunk, threads, stop)
+        o = run_kernel(b, compose.parts(b), rec_idx, on_rows, chunk, threads, stop)
         o.env_summary = env.summary()
     elif engine in ("auto", "kernel") and per_step:
-        o = run_kernel_per_step(b, env, est_code, ctrl_code, rec_idx, on_rows, chunk, stop)
+        o = run_kernel_per_step(b, env, compose.parts(b), rec_idx, on_rows, chunk, stop)
     else:
         est, ctrl = estimators.build(b), controllers.build(b, env)
         o = run_steps(b, env, est, ctrl, rec_idx, on_rows, chunk, stop)

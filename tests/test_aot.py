@@ -16,7 +16,7 @@ import pytest
 
 import needlesim
 from needlesim import _compiled
-from needlesim.loop import aot, kernel
+from needlesim.loop import aot, compose
 
 
 @pytest.fixture(scope="session")
@@ -34,19 +34,20 @@ def build_dir(tmp_path_factory):
 
 
 def _segment_args():
-    """The arguments the driver passes run_segment on a short paper run."""
+    """(estimator kernel, controller kernel, the arguments) the driver passes
+    run_segment on a short paper run."""
     got = []
-    pick = kernel.serial_segment
+    pick = compose.serial_segment
 
-    def spy(args):
-        got.append(args)
-        return pick(args)
+    def spy(est, ctrl, args):
+        got.append((est, ctrl, args))
+        return pick(est, ctrl, args)
 
-    kernel.serial_segment = spy
+    compose.serial_segment = spy
     try:
         needlesim.simulate(needlesim.load("paper_adaptive").replace(insertion={"length": 0.01}))
     finally:
-        kernel.serial_segment = pick
+        compose.serial_segment = pick
     return got[0]
 
 
@@ -68,15 +69,15 @@ def _run(cases, monkeypatch, directory):
     """simulate each case with the kernel build found in ``directory``; also returns
     the functions the driver was handed."""
     used = []
-    pick = kernel.serial_segment
+    pick = compose.serial_segment
 
-    def spy(args):
-        fn = pick(args)
-        used.append(fn)
+    def spy(est, ctrl, args):
+        fn = pick(est, ctrl, args)
+        used.append((fn, est, ctrl))
         return fn
 
     monkeypatch.setattr(_compiled, "BUILD_DIR", directory)
-    monkeypatch.setattr(kernel, "serial_segment", spy)
+    monkeypatch.setattr(compose, "serial_segment", spy)
     out = {name: needlesim.simulate(ss) for name, ss in cases.items()}
     monkeypatch.undo()
     return out, used
@@ -88,8 +89,9 @@ def test_the_ahead_of_time_build_gives_the_jit_builds_bits(build_dir, tmp_path, 
     ahead, used_a = _run(cases, monkeypatch, build_dir)
     jit, used_j = _run(cases, monkeypatch, tmp_path)  # an empty folder: no build there
     mod, _ = _compiled.load(build_dir)
-    assert used_a and all(fn is mod.run_segment for fn in used_a)
-    assert used_j and all(fn is kernel.run_segment for fn in used_j)
+    assert used_a and all(fn is getattr(mod, compose.name(e, c)) for fn, e, c in used_a)
+    assert used_j and all(fn is compose.module(e, c).run_segment for fn, e, c in used_j)
+    assert len({compose.name(e, c) for _, e, c in used_a}) == 2  # two combinations
     for name in cases:
         for ra, rj in zip(ahead[name], jit[name], strict=True):
             for col in rj.columns:  # bit for bit, NaN where NaN
@@ -129,9 +131,10 @@ def _copy_build(build_dir, dest, **meta_changes):
 @pytest.mark.slow
 def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tmp_path,
                                                                    monkeypatch):  # fmt: skip
-    args = _segment_args()
+    est, ctrl, args = _segment_args()
     monkeypatch.setattr(_compiled, "BUILD_DIR", build_dir)
-    assert kernel.serial_segment(args) is _compiled.load(build_dir)[0].run_segment  # the control
+    built = getattr(_compiled.load(build_dir)[0], compose.name(est, ctrl))
+    assert compose.serial_segment(est, ctrl, args) is built  # the control
     cases = {
         "stale": _copy_build(build_dir, tmp_path / "a", source_hash="0" * 64),  # an edit
         "built for a CPU": _copy_build(
@@ -144,7 +147,7 @@ def test_a_stale_foreign_or_unreadable_build_hands_over_to_the_jit(build_dir, tm
         mod, reason = _compiled.load(d)
         assert mod is None and reason.startswith(why), (why, reason)
         monkeypatch.setattr(_compiled, "BUILD_DIR", d)
-        assert kernel.serial_segment(args) is kernel.run_segment, why
+        assert compose.serial_segment(est, ctrl, args) is compose.module(est, ctrl).run_segment, why
 
     spec = ["a", "<f8", 2]
     ok = np.zeros((3, 4))
@@ -165,7 +168,7 @@ def test_the_build_compiles_the_source_not_numbas_cache(tmp_path):
     """numba's cache is checked against a function's own file only: a kernel cached
     before an edit of core.py still holds the old core. The build must not use it."""
     pkg = tmp_path / "pkg"
-    skip = shutil.ignore_patterns("__pycache__", "_kernel_aot*")
+    skip = shutil.ignore_patterns("__pycache__", "_kernel_aot*", "_composed")
     shutil.copytree(_compiled.HERE.parent, pkg / "needlesim", ignore=skip)
     repo = _compiled.HERE.parent.parent  # the bundled scenarios and models, as the wheel has them
     for data in ("scenarios", "models"):

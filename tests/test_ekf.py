@@ -215,4 +215,4 @@ def test_bundled_ekf_scenarios_build(name):
     # and as numpy code it runs on the per-step driver only.
     assert isinstance(est, estimators.EKFEstimator)
     assert est.ekf.position_std[0] == pytest.approx(3e-4)
-    assert est.kernel_code is None and engines_for(s) == ["steps"]
+    assert est.kernel is None and engines_for(s) == ["steps"]

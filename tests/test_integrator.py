@@ -208,42 +208,47 @@ def test_rodas4s_jacobian_and_its_structure_against_differences(combo):
     # here); measured: at most 0.2 of it in any combination. A wrong entry (a zero, a
     # sign) larger than that tolerance is caught; the few entries below it (~1e-6 ..
     # 1e-3 of a column's scale) are not checked here.
-    from needlesim.loop import kernel as kk
+    from needlesim.loop import compose
     from needlesim.loop.batch import Batch
 
     s = needlesim.load("paper_adaptive", _COMBOS[combo])
     b = Batch.from_scenarios([s])
-    c = kk._consts(b.params, 0)
+    est, ctrl = compose.parts(b)
+    kk, lay, P = compose.module(est, ctrl), compose.layout(est, ctrl), compose.params(b, est, ctrl)
+    nx = lay.nx
+    ce, cc, th0 = est.consts(P.est[0]), ctrl.consts(P.ctrl[0]), float(b.kappa_nominal[0])
     kap = float(b.params.kappa[0])
-    est = kk.EST_HGO if combo[0] == "hgo" else kk.EST_NONE
-    ctrl = {"adaptive": kk.CTRL_ADAPTIVE, "kallem_cowan": kk.CTRL_KC, "none": kk.CTRL_NONE}
-    ctrl = ctrl[combo[1]]
-    gain = np.zeros((kk.NX, kk.NX))  # the exact gain entries
-    if est == kk.EST_HGO:
-        H = b.params.H[0]
+    gain = np.zeros((nx, nx))  # the exact gain entries
+    hgo = combo[0] == "hgo"
+    if hgo:
+        H = np.array(ce[2:5])
         gain[6:9, 0], gain[6:9, 6] = H, -H
-    used = [j for j in range(kk.NX) if kk._dp_used(est, ctrl, j)]
-    c0 = c[: kk.C_H0] + (0.0, 0.0, 0.0) + c[kk.C_H2 + 1 :]  # the constants with H = 0
-    out = np.empty((1, kk.NX))
+    used = range(nx)
+    c0 = est.no_gain(ce)  # the constants with H = 0
+    out = np.empty((1, nx))
 
     def rates(state):
-        kk._closed_loop_rates(state, kap, est, ctrl, c0, out, 0)
+        kk._closed_loop_rates(state, kap, th0, c0, cc, out, 0)
         return out[0].copy()
 
     rng = np.random.default_rng(7)
-    work = np.zeros((kk.W_ROWS, kk.NX))
+    work = np.zeros((kk.w_rows(nx), nx))
     for _ in range(5):
-        y = np.concatenate([rng.uniform(-2e-3, 2e-3, 3), rng.uniform(-0.3, 0.3, 3),
-                            [rng.uniform(-2e-3, 2e-3), rng.uniform(-0.2, 0.2),
-                             rng.uniform(-0.5, 0.5), rng.uniform(3.0, 8.0)],
-                            rng.uniform(-0.2, 0.2, 3)])  # fmt: skip
-        f = np.zeros((7, kk.NX))
-        kk._ros_jacobian(y.copy(), kap, est, ctrl, c, work, f)
+        y13 = np.concatenate([rng.uniform(-2e-3, 2e-3, 3), rng.uniform(-0.3, 0.3, 3),
+                              [rng.uniform(-2e-3, 2e-3), rng.uniform(-0.2, 0.2),
+                               rng.uniform(-0.5, 0.5), rng.uniform(3.0, 8.0)],
+                              rng.uniform(-0.2, 0.2, 3)])  # fmt: skip
+        # (q, w_hat, th, zeta) to this combination's layout
+        keep = list(range(6)) + (list(range(6, 9)) if hgo else []) + (
+            list(range(9, 13)) if lay.adapts else [])  # fmt: skip
+        y = y13[keep]
+        f = np.zeros((7, nx))
+        kk._ros_jacobian(y.copy(), kap, th0, ce, cc, work, f)
         # ... which also hands back f(y), the same bits as the rates evaluated directly
-        direct = np.empty((1, kk.NX))
-        kk._closed_loop_rates(y.copy(), kap, est, ctrl, c, direct, 0)
+        direct = np.empty((1, nx))
+        kk._closed_loop_rates(y.copy(), kap, th0, ce, cc, direct, 0)
         np.testing.assert_array_equal(f[6], direct[0])
-        J = work[kk.W_J : kk.W_J + kk.NX] - gain
+        J = work[kk.W_J : kk.W_J + nx] - gain
         ref = np.zeros_like(J)
         for j in used:
             d = 1e-6 * max(abs(y[j]), 1e-3)
@@ -255,8 +260,9 @@ def test_rodas4s_jacobian_and_its_structure_against_differences(combo):
             scale = np.abs(ref[:, j]).max()
             np.testing.assert_allclose(J[:, j], ref[:, j], rtol=0, atol=1e-5 * scale + 1e-3,
                                        err_msg=f"column {j}")  # fmt: skip
-        np.testing.assert_array_equal(work[kk.W_J + 6 : kk.W_J + 9][:, [0, 6]] - J[6:9][:, [0, 6]],
-                                      gain[6:9][:, [0, 6]])  # fmt: skip
+        if hgo:
+            np.testing.assert_array_equal(
+                work[kk.W_J + 6 : kk.W_J + 9][:, [0, 6]] - J[6:9][:, [0, 6]], gain[6:9][:, [0, 6]]
+            )  # fmt: skip
         assert not ref[:, 1:3].any()  # y, z: no rate depends on them
         assert not np.delete(ref[:, 3], [1, 2]).any()  # alpha: only y' and z'
-        assert not J[:, [j for j in range(kk.NX) if j not in used]].any()  # unused: zero

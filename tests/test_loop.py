@@ -392,19 +392,18 @@ def test_the_kernel_rows_after_a_stop_are_nan_and_before_it_equal_a_full_run():
     # The kernel's row buffer is not pre-filled: it writes every row up to a run's stop,
     # and the driver sets the rows after it to NaN. A stop flag raised before the run
     # stops both runs after the first segment (chunk rows: rows 0 .. chunk - 1 kept).
-    from needlesim import controllers, estimators
+    from needlesim.loop import compose
     from needlesim.loop.batch import Batch
     from needlesim.loop.drivers import StopFlag, run_kernel
 
     scens = _varied("paper_adaptive", "continuous", 2, 0.02, False)
     b = Batch.from_scenarios(scens)
-    codes = (estimators.REGISTRY[b.observer].kernel_code,
-             controllers.REGISTRY[b.controller].kernel_code)  # fmt: skip
-    full = run_kernel(b, *codes, None, None, 256, 1, StopFlag(False))
+    parts = compose.parts(b)
+    full = run_kernel(b, parts, None, None, 256, 1, StopFlag(False))
     stop = StopFlag(False)
     stop.raised = True
     chunk = 50
-    o = run_kernel(b, *codes, None, lambda *_: None, chunk, 1, stop)
+    o = run_kernel(b, parts, None, lambda *_: None, chunk, 1, stop)
     assert o.reasons == ["interrupted"] * 2 and list(o.stop_index) == [chunk - 1] * 2
     assert np.isnan(o.rec[:, :, chunk:]).all()
     assert np.array_equal(o.rec[:, :, :chunk], full.rec[:, :, :chunk])

@@ -13,7 +13,7 @@ from needlesim import cli
 from needlesim import control as ctl
 from needlesim import paper_case as paper
 from needlesim.loop.batch import Batch
-from needlesim.loop.kernel import closed_loop_rates
+from needlesim.loop.compose import closed_loop_rates
 from needlesim.loop.result import read_trajectory
 
 
@@ -149,7 +149,8 @@ def test_output_feedback_e_is_driven_by_innovation_only():
         dw, dth, dzeta = d[6:9], d[9], d[10:13]
         e = (w - zeta)[0]
         innov = q[0, 0] - w[0, 0]
-        pred = b.params.lam[0] * e + b.params.H[0] * innov
+        H = ctl.HighGainObserver(b.col("observer.a"), b.col("observer.eps")).H[0]
+        pred = b.params.lam[0] * e + H * innov
         pred[2] -= np.cos(ph[0, 1]) * np.sin(ph[0, 2]) * dth
         np.testing.assert_allclose(dw - dzeta, pred, rtol=1e-12, atol=1e-12)
         checked += 1
@@ -172,7 +173,7 @@ def test_state_feedback_wrong_kn_is_exactly_linear_in_w():
             continue
         q = np.zeros((1, 6))
         q[0, [0, 4, 5]] = x, be, g
-        d = closed_loop_rates(s, np.concatenate([q[0], np.full(3, np.nan), [kn], np.zeros(3)]))
+        d = closed_loop_rates(s, q[0])  # (no observer, th held at kappa_nominal = kn)
         db, dg = d[4], d[5]
         w3dot = kappa * (-np.sin(be) * np.sin(g) * db + np.cos(be) * np.cos(g) * dg)
         w1, w2, w3 = x, np.sin(be), kappa * np.cos(be) * np.sin(g)

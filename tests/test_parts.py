@@ -4,14 +4,17 @@ editing a needlesim module."""
 
 from __future__ import annotations
 
+import os
+
+import numba
 import numpy as np
 import pytest
 
 import needlesim
-from needlesim import controllers, estimators, sensors
+from needlesim import controllers, core, estimators, sensors
 from needlesim.control import law, regulation_frame, trig
-from needlesim.controllers.base import Controller, ControllerBase
-from needlesim.estimators.base import Estimator, EstimatorBase
+from needlesim.controllers.base import Controller, ControllerBase, ControllerKernel
+from needlesim.estimators.base import Estimator, EstimatorBase, EstimatorKernel
 from needlesim.loop.batch import Batch
 from needlesim.sensors.base import DelayedTip, Sensor
 from needlesim.simulation import engines_for
@@ -39,7 +42,7 @@ def test_every_registered_estimator_satisfies_the_protocol(name):
     b = Batch.from_scenarios([_scenario(**SETTING[name])])
     est = cls.from_batch(b)
     assert isinstance(est, Estimator), name
-    assert cls.kernel_code is None or isinstance(cls.kernel_code, int)
+    assert cls.kernel is None or isinstance(cls.kernel, EstimatorKernel)
 
 
 @pytest.mark.parametrize("name", sorted(controllers.REGISTRY))
@@ -143,7 +146,7 @@ def test_unregistered_names_and_bad_classes_are_one_line_errors(registered):
         _scenario(**{"controller.type": "pid"})
 
     class Half:
-        kernel_code = None
+        kernel = None
 
         def command(self, t, th_s):
             return 0.0
@@ -201,18 +204,18 @@ def test_a_sensor_defined_in_a_test_runs_and_equals_the_noise_free_tip():
 
 
 def test_register_refuses_what_the_loop_would_run_wrongly():
-    # A subclass of a built-in inherits its kernel code: the compiled kernel would run
+    # A subclass of a built-in inherits its compiled functions: the kernel would run
     # the parent's law, not the override. Refused, with what to do.
     class Zero(controllers.KallemCowan):
         def command(self, t, th_s):
             return 0.0 * th_s
 
-    with pytest.raises(needlesim.NeedlesimError, match=r"Zero inherits kernel_code 1 from "
-                       r"KallemCowan.*allowed: kernel_code = None"):  # fmt: skip
+    with pytest.raises(needlesim.NeedlesimError, match=r"Zero inherits its kernel from "
+                       r"KallemCowan.*allowed: kernel = None"):  # fmt: skip
         controllers.register("zero", Zero)
 
     class ZeroSteps(Zero):
-        kernel_code = None  # the per-step driver runs its command
+        kernel = None  # the per-step driver runs its command
 
     controllers.register("zero_steps", ZeroSteps)
     try:
@@ -223,13 +226,21 @@ def test_register_refuses_what_the_loop_would_run_wrongly():
         del controllers.REGISTRY["zero_steps"]
 
     class Odd(_LawCopy):
-        kernel_code = 99
+        kernel = 99
 
-    with pytest.raises(needlesim.NeedlesimError, match=r"kernel_code is 99; allowed: None"):
+    with pytest.raises(needlesim.NeedlesimError, match=r"Odd.kernel is int; allowed: None "
+                       r".*ControllerKernel"):  # fmt: skip
         controllers.register("odd", Odd)
 
+    class Wide(_LawCopy):
+        kernel = ControllerKernel(nx=2, columns=("zeta_1", "x"), pack=lambda b: None)
+
+    with pytest.raises(needlesim.NeedlesimError, match=r"Wide.kernel: columns \('zeta_1', "
+                       r"'x'\); allowed: \(\) or 2 of the trajectory's"):  # fmt: skip
+        controllers.register("wide", Wide)
+
     class Bare:  # the Protocol's methods, but not its attributes (measurements, ...)
-        kernel_code = None
+        kernel = None
         for _m in ("from_batch", "check", "initial", "update", "estimate", "kappa_hat",
                    "predict", "pose", "record", "kappa_std"):  # fmt: skip
             locals()[_m] = classmethod(lambda cls, *a: None)
@@ -311,3 +322,155 @@ def test_a_part_declares_its_own_options_and_the_schema_is_assembled_from_them()
     finally:
         del estimators.REGISTRY["test_tuned"]
         del scn.SCHEMA["observer"]["test_gain"]
+
+
+# ---- parts with compiled functions, defined only here: the kernel runs them ---------
+# An estimator that measures the whole state (the defaults' estimate: the measured x,
+# the true angles) and keeps one state, the integral of the measured x; a controller
+# with the Kallem-Cowan law (its own compiled copy) and one state, the integral of u.
+# Their trajectories must equal the built-in none + kallem_cowan bit for bit, and their
+# states the integrals of the x and u columns: an independent computation.
+
+_hook = numba.njit(inline="always")
+
+
+@_hook
+def _int_start(x, y, c):
+    x[0] = 0.0
+
+
+@_hook
+def _int_rates(s, o, y, sb, cb, cg, th, u, c, outs, r):
+    outs[r, o] = y
+
+
+@_hook
+def _int_sampled(x, y, sb, cb, cg, th, u, c, p, h, last):
+    x[0] = x[0] + h * y
+
+
+@_hook
+def _law_consts(p):
+    return (p[0], p[1], p[2], p[3], p[4])
+
+
+@_hook
+def _law(x, sb, cb, sg, cg, th, c):
+    return core.law(x, sb, cb, sg, cg, th, c[0], c[1], c[2], c[3], c[4])
+
+
+@_hook
+def _u_start(z, x, sb, cb, sg, th, c):
+    z[0] = 0.0
+
+
+@_hook
+def _u_rates(s, o, x, sb, cb, sg, cg, th, u, c, outs, r):
+    outs[r, o] = u
+
+
+@_hook
+def _u_sampled(x, sb, cb, sg, cg, th, z, u, c, h):
+    z[0] = z[0] + h * u
+    return th
+
+
+class _IntegratingCopy(_StateCopy):
+    """_StateCopy that also integrates the measured x (its w_hat_1 column)."""
+
+    kernel = EstimatorKernel(nx=1, columns=("w_hat_1",), pack=lambda b: np.zeros((b.n, 0)),
+                             start=_int_start, rates=_int_rates, sampled=_int_sampled)  # fmt: skip
+
+    def initial(self, m):
+        super().initial(m)
+        self.i = np.zeros(self.n)
+
+    def update(self, m, active):
+        super().update(m, active)
+
+    def predict(self, u, h, active, spin=False):
+        self.i = np.where(active, self.i + h * self._t[:, 0], self.i)
+
+    def record(self):
+        return np.column_stack([self.i, np.full((self.n, 2), np.nan)])
+
+
+class _IntegratingLaw(_LawCopy):
+    """_LawCopy that also integrates u (its zeta_1 column)."""
+
+    kernel = ControllerKernel(
+        nx=1, columns=("zeta_1",),
+        pack=lambda b: np.column_stack([b.params.gains, b.params.c_min, b.params.u_max]),
+        consts=_law_consts, law=_law, start=_u_start, rates=_u_rates, sampled=_u_sampled,
+    )  # fmt: skip
+
+    def initial(self, t, th_s):
+        self.z = np.zeros(self.n)
+
+    def advance(self, t, th_s, u, h, active, spin=False):
+        self.z = np.where(active, self.z + h * u, self.z)
+
+    def record(self):
+        return np.column_stack([self.z, np.full((self.n, 2), np.nan)])
+
+
+@pytest.fixture
+def compiled_parts(tmp_path, monkeypatch):
+    from needlesim.loop import compose
+
+    monkeypatch.setattr(compose, "directory", lambda: tmp_path)  # its kernel's copy
+    estimators.register("test_integrating", _IntegratingCopy)
+    controllers.register("test_integrating_law", _IntegratingLaw)
+    try:
+        yield compose
+    finally:
+        del estimators.REGISTRY["test_integrating"], controllers.REGISTRY["test_integrating_law"]
+
+
+@pytest.mark.parametrize("mode", ["sampled", "rk4"])
+def test_parts_with_compiled_functions_defined_in_a_test_run_on_the_kernel(compiled_parts, mode,
+                                                                          monkeypatch):  # fmt: skip
+    compose = compiled_parts
+    m = ({"measurement.mode": "sampled", "measurement.noise": 1e-4} if mode == "sampled"
+         else {"measurement.mode": "continuous", "measurement.integrator": "rk4"})  # fmt: skip
+    base = {"measurement.type": "state", "initial.x": 0.003, "initial.gamma": 0.4, **m}
+    mine = _scenario(**base, **{"observer.type": "test_integrating",
+                                "controller.type": "test_integrating_law"})  # fmt: skip
+    ref = _scenario(**base, **{"observer.type": "none", "controller.type": "kallem_cowan"})
+    used = []
+    pick = compose.serial_segment
+
+    def spy(est, ctrl, args):
+        used.append((est, ctrl))
+        return pick(est, ctrl, args)
+
+    monkeypatch.setattr(compose, "serial_segment", spy)
+    a = needlesim.simulate(mine)  # engine "auto": the kernel, composed of the test's parts
+    assert used == [(_IntegratingCopy.kernel, _IntegratingLaw.kernel)]
+    b = needlesim.simulate(ref)
+    own = ("w_hat_1", "zeta_1")
+    for k in b.columns:
+        if k not in own:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert a.summary.to_dict() == b.summary.to_dict()
+    dl = float(a["l"][1] - a["l"][0])
+    if mode == "sampled":
+        # x_{k+1} = x_k + h_k y_k: the running sum of the measured x (x_hat, the estimate
+        # is the measurement) and of u, in the same order of additions: the same bits
+        h = np.diff(a["l"])  # (the step's own h: l_k+1 - l_k, not dl itself)
+        np.testing.assert_array_equal(a["w_hat_1"][1:], np.cumsum(h * a["x_hat"][:-1]))
+        np.testing.assert_array_equal(a["zeta_1"][1:], np.cumsum(h * a["u"][:-1]))
+        # and the per-step driver runs the classes' Python methods to the same numbers
+        steps = needlesim.simulate(mine, engine="steps")
+        for k in a.columns:
+            np.testing.assert_array_equal(steps[k], a[k], err_msg=k)
+    else:
+        # RK4 integrates x and u with the loop: against the trapezoid rule on the rows,
+        # whose error is dl^2 / 12 |x''| L ~ 1e-9 m here (x'' < 1 1/m over 0.05 m,
+        # dl 1e-3 m); a wrong state (u for x, a missing h) is off by > 1e-6
+        trap = np.concatenate([[0.0], np.cumsum(dl * (a["x"][1:] + a["x"][:-1]) / 2)])
+        np.testing.assert_allclose(a["w_hat_1"], trap, rtol=0, atol=1e-8)
+        trap = np.concatenate([[0.0], np.cumsum(dl * (a["u"][1:] + a["u"][:-1]) / 2)])
+        np.testing.assert_allclose(a["zeta_1"], trap, rtol=1e-3, atol=1e-6)
+    # its kernel is the composed copy of the kernel's text, named by the parts' digest
+    assert os.path.basename(compose.module(*used[0]).__file__) == compose.name(*used[0]) + ".py"

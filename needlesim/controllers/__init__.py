@@ -24,7 +24,8 @@ Every controller implements, over the N runs of a batch:
 ``report()``
     what it adds to the run's result (the plans).
 
-``kernel_code`` is the compiled kernel's code for it (None: the per-step driver runs it).
+``kernel`` is its compiled functions (:class:`~needlesim.controllers.base.ControllerKernel`;
+None: the per-step driver runs it), which the compiled kernel is composed of.
 The interface is :class:`needlesim.controllers.base.Controller`; a class's ``check``
 says what it requires of the scenario. A new controller is one module with a class
 (subclass :class:`~needlesim.controllers.base.ControllerBase` for the defaults) and one

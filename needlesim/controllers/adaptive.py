@@ -18,14 +18,63 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import core
+from .._jit import jit as njit
 from ..control import AdaptiveParams, W_trig, adaptive_step, regulation_frame
-from ..loop.kernel import CTRL_ADAPTIVE
-from .base import check_initial_kappa
-from .kallem_cowan import KallemCowan
+from .base import ControllerKernel, check_initial_kappa
+from .kallem_cowan import KallemCowan, kc_law, pack_law
+
+_hook = njit(cache=True, error_model="numpy", inline="always")
+
+# ---- its compiled functions (see needlesim.controllers.base.ControllerKernel) -------
+# A run's row: the law's five (kallem_cowan.pack_law), Gamma, Lambda's diagonal (3), P's
+# rows 1 and 2 (6), kappa_min, kappa_max. Its states: th, then zeta (3).
+
+
+def _pack(batch) -> np.ndarray:
+    p = batch.params
+    rows = [pack_law(batch), p.gam, p.lam, p.P[:, 1:, :].reshape(batch.n, 6), p.kmin, p.kmax]
+    return np.ascontiguousarray(np.column_stack(rows))
+
+
+@_hook
+def _consts(p):
+    return (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12],
+            p[13], p[14], p[15], p[16])  # fmt: skip
+
+
+@_hook
+def _start(z, x, sb, cb, sg, th, c):  # e(0) = 0
+    z[0], z[1], z[2] = core.w_map(x, sb, cb, sg, th)
+
+
+@_hook
+def _rates(s, o, x, sb, cb, sg, cg, th, u, c, outs, r):
+    outs[r, o], outs[r, o + 1], outs[r, o + 2], outs[r, o + 3] = core.adapt_s(
+        x, sb, cb, sg, cg, th, s[o + 1], s[o + 2], s[o + 3], u, c[5], c[6], c[7], c[8], c[9],
+        c[10], c[11], c[12], c[13], c[14], c[15], c[16],
+    )  # fmt: skip
+
+
+@_hook
+def _sampled(x, sb, cb, sg, cg, th, z, u, c, h):
+    return core.adaptive_step_s(x, sb, cb, sg, cg, th, z, u, c[5], c[6], c[7], c[8], c[9], c[10],
+                                c[11], c[12], c[13], c[14], c[15], c[16], h)  # fmt: skip
+
+
+@_hook
+def _project(th, c):
+    return core.clip(th, c[15], c[16])
+
+
+KERNEL = ControllerKernel(
+    nx=3, columns=("zeta_1", "zeta_2", "zeta_3"), pack=_pack, adapts=True, consts=_consts,
+    law=kc_law, start=_start, rates=_rates, sampled=_sampled, project=_project,
+)  # fmt: skip
 
 
 class AdaptiveController(KallemCowan):
-    kernel_code = CTRL_ADAPTIVE
+    kernel = KERNEL
     estimates_kappa = True
 
     @classmethod

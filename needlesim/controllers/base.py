@@ -10,11 +10,89 @@ new controller implements (checked structurally, ``isinstance(c, Controller)``);
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._jit import jit as njit
 from .._parts import Part
+
+_hook = njit(cache=True, error_model="numpy", inline="always")
+
+
+@_hook
+def no_consts(p):
+    """No constants: the empty tuple."""
+    return ()
+
+
+@_hook
+def no_law(x, sb, cb, sg, cg, th, c):
+    """No spin at all."""
+    return 0.0
+
+
+@_hook
+def no_start(z, x, sb, cb, sg, th, c):
+    """No state to start."""
+
+
+@_hook
+def no_rates(s, o, x, sb, cb, sg, cg, th, u, c, outs, r):
+    """No continuous state."""
+
+
+@_hook
+def no_sampled(x, sb, cb, sg, cg, th, z, u, c, h):
+    """No state: th as it is."""
+    return th
+
+
+@_hook
+def no_projection(th, c):
+    """th as it is."""
+    return th
+
+
+@dataclass(frozen=True)
+class ControllerKernel:
+    """A controller's compiled functions, composed into the kernel with an estimator's
+    (:class:`needlesim.estimators.base.EstimatorKernel`, which says how constants are
+    packed). th is the run's curvature value (controller.kappa_nominal at the start).
+
+    With ``adapts``, th is a state: the first of the controller's states in the loop's
+    state s (offset o), its ``nx`` other states after it; without, th is held. Its
+    functions (numba-compiled; ``inline="always"`` for the ones called per evaluation):
+
+    - ``law(x, sb, cb, sg, cg, th, c) -> u``: the spin input from the estimate;
+    - ``start(z, x, sb, cb, sg, th, c)``: its states z (nx,) at step 0 from the estimate;
+    - ``rates(s, o, x, sb, cb, sg, cg, th, u, c, outs, r)``: d/dl of th (with
+      ``adapts``) and of its states into outs[r, o:...];
+    - ``sampled(x, sb, cb, sg, cg, th, z, u, c, h) -> th``: one sampled step of length
+      h, z in place;
+    - ``project(th, c) -> th``: th back into its bounds after a continuous step.
+
+    ``columns``: the trajectory's columns its nx states are recorded in (th is the
+    kappa_hat column).
+    """
+
+    nx: int
+    columns: tuple[str, ...]
+    pack: Callable[[Any], np.ndarray]
+    adapts: bool = False
+    consts: Any = no_consts
+    law: Any = no_law
+    start: Any = no_start
+    rates: Any = no_rates
+    sampled: Any = no_sampled
+    project: Any = no_projection
+
+    def hooks(self) -> dict[str, Any]:
+        """Its compiled functions by the names the composed kernel gives them."""
+        names = ("consts", "law", "start", "rates", "sampled", "project")
+        return {f"ctrl_{k}": getattr(self, k) for k in names}
 
 #: One piece of a control step: (length m, u rad/m or None, the bevel spins over it, a
 #: bevel flip ends with it). None: the law on the estimate predicted to the piece's start.
@@ -25,8 +103,8 @@ Piece = tuple[float, "np.ndarray | None", bool, bool]
 class Controller(Part, Protocol):
     """The spin command from the estimate, for the N runs of a batch."""
 
-    #: The compiled kernel's code for this controller, or None (the per-step driver).
-    kernel_code: int | None
+    #: Its compiled functions (:class:`ControllerKernel`), or None (the per-step driver).
+    kernel: ControllerKernel | None
     #: Whether it estimates the curvature itself (an estimator that does is refused).
     estimates_kappa: bool
 
@@ -83,7 +161,7 @@ class ControllerBase:
     events, the bevel held by ``controller.direction``, u held over each step; and
     what it requires of the scenario (:meth:`check`: nothing)."""
 
-    kernel_code: int | None = None
+    kernel: ControllerKernel | None = None
     #: Whether it estimates the curvature itself (an estimator that does is then refused).
     estimates_kappa: bool = False
     #: The fields of the controller section it reads beyond the common ones (see

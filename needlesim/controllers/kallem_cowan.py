@@ -19,13 +19,37 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import core
+from .._jit import jit as njit
+from .._parts import pack_nothing
 from ..control import law, regulation_frame
-from ..loop.kernel import CTRL_KC, CTRL_NONE
-from .base import ControllerBase
+from .base import ControllerBase, ControllerKernel
+
+_hook = njit(cache=True, error_model="numpy", inline="always")
+
+# ---- its compiled functions (see needlesim.controllers.base.ControllerKernel) -------
+# A run's row: the gains k1, k2, k3, c_min = cos(beta_max) cos(gamma_max), u_max.
+
+
+def pack_law(batch) -> np.ndarray:
+    """The law's constants of every run, (N, 5) (the adaptive controller's first five)."""
+    p = batch.params
+    return np.ascontiguousarray(np.column_stack([p.gains, p.c_min, p.u_max]))
+
+
+@_hook
+def _consts(p):
+    return (p[0], p[1], p[2], p[3], p[4])
+
+
+@_hook
+def kc_law(x, sb, cb, sg, cg, th, c):
+    """:func:`needlesim.core.law` with the constants c[:5] (see :func:`pack_law`)."""
+    return core.law(x, sb, cb, sg, cg, th, c[0], c[1], c[2], c[3], c[4])
 
 
 class KallemCowan(ControllerBase):
-    kernel_code = CTRL_KC
+    kernel = ControllerKernel(nx=0, columns=(), pack=pack_law, consts=_consts, law=kc_law)
 
     def __init__(self, params, kappa_nominal: np.ndarray, direction=-1):
         super().__init__(kappa_nominal.shape[0], direction)
@@ -48,7 +72,7 @@ class KallemCowan(ControllerBase):
 class NoControl(KallemCowan):
     """No spin at all (u = 0): the open-loop needle."""
 
-    kernel_code = CTRL_NONE
+    kernel = ControllerKernel(nx=0, columns=(), pack=pack_nothing)
 
     def command(self, t, th_s) -> np.ndarray:
         return np.zeros(t.shape[0])

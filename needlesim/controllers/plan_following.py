@@ -82,7 +82,7 @@ class PlanFollowing:
     """The plan-following controller of one run (planar scenarios run alone): the
     scenario's controller (``base``) holds the plane about the plan's bevel."""
 
-    kernel_code = None
+    kernel = None
     estimates_kappa = False
 
     @classmethod

@@ -18,14 +18,16 @@ order at each control step k (arrays over the N runs of a batch):
 
 ``record()`` gives the internal states for the trajectory (w_hat, NaN elsewhere),
 ``kappa_std()`` the estimator's own curvature standard deviation (NaN if none), and
-``kernel_code`` the compiled kernel's code for it (None: the per-step driver runs it).
+``kernel`` its compiled functions (:class:`~needlesim.estimators.base.EstimatorKernel`;
+None: the per-step driver runs it), which the compiled kernel is composed of.
 The interface is :class:`needlesim.estimators.base.Estimator`; a class's ``check``
 says what it requires of the scenario (the measurement it needs, ...).
 
 A new estimator (a UKF, a particle filter) is one new module with a class like these
 (subclass :class:`~needlesim.estimators.base.EstimatorBase` for the defaults) and
 one line in :data:`REGISTRY`, or :func:`register` at run time: ``observer.type`` then
-accepts its name and the per-step driver runs it.
+accepts its name and the per-step driver runs it; with a ``kernel``, the compiled kernel
+runs it too (tests/test_parts.py defines one).
 """
 
 from __future__ import annotations

@@ -9,20 +9,120 @@ first measurement), else ``update(m, active)``; then ``kappa_hat()`` and
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._jit import jit as njit
 from .._parts import Part
 from ..errors import ScenarioError
+
+_hook = njit(cache=True, error_model="numpy", inline="always")
+
+
+@_hook
+def no_consts(p):
+    """No constants: the empty tuple."""
+    return ()
+
+
+@_hook
+def no_start(x, y, c):
+    """No state to start."""
+
+
+@_hook
+def measured_estimate(x, o, th, c, y, beta, gamma):
+    """The measured x and the true angles (a part that measures the whole state)."""
+    return y, math.sin(beta), math.cos(beta), math.sin(gamma), math.cos(gamma)
+
+
+@_hook
+def no_rates(s, o, y, sb, cb, cg, th, u, c, outs, r):
+    """No continuous state."""
+
+
+@_hook
+def no_sampled(x, y, sb, cb, cg, th, u, c, p, h, last):
+    """No sampled state."""
+
+
+@_hook
+def same_consts(c):
+    """The constants as they are (no gain terms to take out)."""
+    return c
+
+
+@_hook
+def no_gain_rates(y, o, f, rf, out, ro, c):
+    """No gain terms."""
+
+
+@_hook
+def no_gain_jacobian(J, o, c):
+    """No gain terms."""
+
+
+@dataclass(frozen=True)
+class EstimatorKernel:
+    """An estimator's compiled functions, which :mod:`needlesim.loop.compose` composes
+    into the kernel with a controller's (:class:`needlesim.controllers.base.ControllerKernel`).
+
+    The kernel's continuous state is the plant's q (6), then the estimator's ``nx``
+    states at offset o, then the controller's. Its constants per run are ``pack(batch)``
+    (N, m) floats, and ``consts(row)`` turns a run's row into a tuple c once per run
+    (what the functions called per evaluation take). Each function is numba-compiled
+    (``needlesim._jit.jit``, ``inline="always"`` for the ones called per evaluation):
+
+    - ``start(x, y, c)``: the state x (nx,) at step 0 from the first measured x, y;
+    - ``estimate(x, o, th, c, y, beta, gamma) -> (x, sin b, cos b, sin g, cos g)``: the
+      estimate from the state x[o:o + nx], the curvature value th, the measured x y and
+      the true angles (an observer that does not read them ignores them);
+    - ``rates(s, o, y, sb, cb, cg, th, u, c, outs, r)``: d/dl of its states into
+      outs[r, o:o + nx], from the loop's state s, the measured y, the estimate's
+      (sin b, cos b, cos g), th and u;
+    - ``sampled(x, y, sb, cb, cg, th, u, c, p, h, last)``: its states over one sampled
+      step of length h, x in place (p the run's row; ``last``: the final step, which
+      may be shorter);
+    - with ``output_feedback``, Rodas4's exact split of its stiff gain terms
+      G (y - x_o): its estimate reads only its own states, and its rates read y only
+      through those terms. ``no_gain(c)`` is c without them, ``gain_rates(y, o, f, rf,
+      out, ro, c)`` adds them to rates f[rf] into out[ro], ``gain_jacobian(J, o, c)``
+      adds their entries to the Jacobian J.
+
+    ``columns``: the trajectory's columns its nx states are recorded in (the others
+    of a part's columns are NaN).
+    """
+
+    nx: int
+    columns: tuple[str, ...]
+    pack: Callable[[Any], np.ndarray]
+    consts: Any = no_consts
+    start: Any = no_start
+    estimate: Any = measured_estimate
+    rates: Any = no_rates
+    sampled: Any = no_sampled
+    output_feedback: bool = False
+    no_gain: Any = same_consts
+    gain_rates: Any = no_gain_rates
+    gain_jacobian: Any = no_gain_jacobian
+
+    def hooks(self) -> dict[str, Any]:
+        """Its compiled functions by the names the composed kernel gives them."""
+        names = ("consts", "start", "estimate", "rates", "sampled", "no_gain", "gain_rates",
+                 "gain_jacobian")  # fmt: skip
+        return {f"est_{k}": getattr(self, k) for k in names}
 
 
 @runtime_checkable
 class Estimator(Part, Protocol):
     """The belief about the tip state (and, for some, the curvature)."""
 
-    #: The compiled kernel's code for this estimator, or None (the per-step driver).
-    kernel_code: int | None
+    #: Its compiled functions (:class:`EstimatorKernel`), or None (the per-step driver).
+    kernel: EstimatorKernel | None
     #: The measurement.type values it consumes.
     measurements: tuple[str, ...]
     #: Whether it estimates the curvature itself (a kappa-adapting controller then
@@ -71,7 +171,7 @@ class EstimatorBase:
     """Defaults: no curvature estimate, no pose, nothing recorded; and what the
     estimator requires of the scenario (:meth:`check`)."""
 
-    kernel_code: int | None = None
+    kernel: EstimatorKernel | None = None
     n: int
     #: The measurement.type values it consumes, and how to say what they are.
     measurements: tuple[str, ...] = ("x", "position")

@@ -225,7 +225,7 @@ class EKFEstimator(EstimatorBase):
     gives the controller its curvature estimate.
     """
 
-    kernel_code = None  # numpy code: the per-step driver runs it
+    kernel = None  # numpy code: the per-step driver runs it
     measurements = ("position",)
     needs = "the tip position"
     estimates_kappa = True

@@ -6,14 +6,15 @@ import numpy as np
 
 from ..control import trig
 from ..errors import ScenarioError
-from ..loop.kernel import EST_NONE
-from .base import EstimatorBase
+from .._parts import pack_nothing
+from .base import EstimatorBase, EstimatorKernel
 
 
 class FullStateEstimator(EstimatorBase):
     """The estimate is the measured x (with its noise) and the true angles."""
 
-    kernel_code = EST_NONE
+    #: the measured x and the true angles (the defaults), no state of its own
+    kernel = EstimatorKernel(nx=0, columns=(), pack=pack_nothing)
     measurements = ("state",)
     needs = "the whole state"
     latency_ok = False  # latency delays a position measurement

@@ -25,6 +25,7 @@ from .._compiled import HERE, MODULE, _find, cpu_flags, source_hash
 
 
 def _spec(t):
+    """The loader's record of an argument type (:func:`needlesim._compiled.matches`)."""
     from numba.core import types
 
     if isinstance(t, types.Array):
@@ -41,28 +42,40 @@ def _spec(t):
 
 
 def _segment_types():
-    """run_segment's argument types as the driver passes them on a real run (the
-    paper's case, shortened): captured at the driver's call, before any compilation."""
+    """run_segment's argument types, spelled out (the same for every combination: the
+    parts' sizes are in the arrays' shapes, not their types)."""
     import numba
+    from numba.core import types as t
 
-    from .. import api, simulation
+    from .batch import State, Stats
+    from .compose import KernelParams
 
-    class Captured(Exception):
-        pass
+    def arr(dtype, ndim):
+        return t.Array(dtype, ndim, "C")
 
-    def capture(args):
-        raise Captured(tuple(numba.typeof(a) for a in args))
+    f1, f2, f3, i1, b1 = arr(t.float64, 1), arr(t.float64, 2), arr(t.float64, 3), \
+        arr(t.int64, 1), arr(t.boolean, 1)  # fmt: skip
 
-    from . import kernel
+    def bundle(cls, kinds):
+        return t.NamedUniTuple(kinds[0], len(kinds), cls) if len(set(kinds)) == 1 else \
+            t.NamedTuple(kinds, cls)  # fmt: skip
 
-    old, kernel.serial_segment = kernel.serial_segment, capture
-    try:
-        simulation.simulate(api.load("paper_adaptive").replace(insertion={"length": 0.001}))
-    except Captured as c:
-        return c.args[0]
-    finally:
-        kernel.serial_segment = old
-    raise RuntimeError("the driver never called run_segment")
+    P = bundle(KernelParams, [f1] * 6 + [f2, f2])
+    S = bundle(State, [f2, f2, f2, f2, f1, f2, f2, f1, f1, f2, f1, f3, f1])
+    M = bundle(Stats, [f2, f2, f1, f1, f1, f2])
+    i8, bo = numba.int64, numba.boolean
+    # k0, k1, K, lengths, sampled, integ, use_last, measured, noise, noise_d0, P, S, M,
+    # active, stop_index, non_finite, rec_slot, rec
+    return (i8, i8, i8, f1, bo, i8, bo, bo, f2, i8, P, S, M, b1, i1, b1, i1, f3)
+
+
+def combinations() -> list[tuple]:
+    """(estimator kernel, controller kernel) of every built-in pair that has them."""
+    from ..registry import CONTROLLERS, ESTIMATORS
+
+    ests = [ESTIMATORS[k].kernel for k in ESTIMATORS if ESTIMATORS[k].kernel is not None]
+    ctrls = [CONTROLLERS[k].kernel for k in CONTROLLERS if CONTROLLERS[k].kernel is not None]
+    return [(e, c) for e in ests for c in ctrls]
 
 
 def build(directory: Path | None = None, cache_dir: Path | None = None) -> Path:
@@ -101,15 +114,15 @@ def _build_here(directory: Path, target_cpu: str = "host") -> Path:
         from numba.pycc import CC
 
     from .. import _jit, noise
-    from . import kernel
+    from . import compose
 
     _jit.load()
     u64 = numba.types.Array(numba.types.uint64, 1, "C")
     f8_2d = numba.types.Array(numba.types.float64, 2, "C")
-    exports = {
-        "run_segment": (kernel.run_segment, _segment_types()),
-        "normal_block": (noise._normal_block, (u64, u64, numba.int64, numba.int64, f8_2d)),
-    }
+    seg = _segment_types()
+    exports = {compose.name(e, c): (compose.module(e, c).run_segment, seg)
+               for e, c in combinations()}  # fmt: skip
+    exports["normal_block"] = (noise._normal_block, (u64, u64, numba.int64, numba.int64, f8_2d))
     cc = CC(MODULE)
     cc.output_dir = str(directory)
     cc.target_cpu = target_cpu

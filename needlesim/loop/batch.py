@@ -44,13 +44,6 @@ Params = namedtuple(
         "P",  # (N, 3, 3) Lyapunov matrix
         "kmin",  # (N,) projection bounds of kappa_hat, 1/m
         "kmax",
-        "H",  # (N, 3) high-gain observer gains
-        "Ad",  # (N, 3, 3) observer ZOH over dl, and its input columns
-        "by",
-        "bphi",
-        "Ad_last",  # the same over a shorter final step
-        "by_last",
-        "bphi_last",
         "settle_x_tol",  # (N,) m
         "settle_angle_tol",  # (N,) rad
         "rtol",  # (N,) Dormand-Prince relative tolerance (continuous mode)
@@ -62,11 +55,14 @@ State = namedtuple(
     "State",
     [
         "quat", "pos",  # (N, 4), (N, 3) sampled mode: the exact plant
-        "q", "w_hat", "th", "zeta",  # (N, 6), (N, 3), (N,), (N, 3) at the current row
-        # continuous mode, Dormand-Prince: the integrator's state (N, 13) at dp_l (N,),
+        # at the current row: q (N, 6), the estimator's states xe (N, est_nx), the
+        # curvature value th (N,), the controller's other states xc (N, ctrl_nx)
+        "q", "xe", "th", "xc",
+        # continuous mode, error-controlled: the integrator's state (N, NX) at dp_l (N,),
         # its next step dp_h; the last step's start dp_y0, length dp_hl, stages dp_k
-        # (N, 7, 13), whose rows 0..3 hold its dense output's coefficients once it is
-        # accepted (for the rows inside it)
+        # (N, 7, NX), whose rows 0..3 hold its dense output's coefficients once it is
+        # accepted (for the rows inside it); NX: the kernel's layout
+        # (:class:`needlesim.loop.compose.Layout`)
         "dp_y", "dp_l", "dp_h", "dp_y0", "dp_hl", "dp_k",
         "dp_n",  # (N,) steps taken; -1: stalled (DP_MAX_STEPS or the step underflowed)
     ],
@@ -203,14 +199,6 @@ class Batch:
             col("controller.adaptation_gain"), col("controller.lambda_poles"), col("controller.q"),
             col("controller.kappa_min"), col("controller.kappa_max"),
         )  # fmt: skip
-        n = len(scenarios)
-        H = np.zeros((n, 3))
-        disc = disc_last = (np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
-        if s0["observer"]["type"] == "high_gain":
-            obs = ctl.HighGainObserver(col("observer.a"), col("observer.eps"))
-            H = obs.H
-            if s0["measurement"]["mode"] == "sampled":
-                disc = disc_last = ctl.discretise_unique(obs, dl)
         b = cls(
             scenarios=scenarios,
             controller=s0["controller"]["type"],
@@ -228,9 +216,6 @@ class Batch:
             settle_hold=col("summary.settle_hold"),
             params=None,  # set below, once the lengths are known
         )
-        if s0["observer"]["type"] == "high_gain" and b.mode == "sampled" and b.short_last_step:
-            ls = b.lengths
-            disc_last = ctl.discretise_unique(obs, ls[-1] - ls[-2])
         c = np.ascontiguousarray
         b.params = Params(
             kappa=col("needle.kappa"),
@@ -245,9 +230,6 @@ class Batch:
             P=c(ap.P),
             kmin=ap.kappa_min,
             kmax=ap.kappa_max,
-            H=c(H),
-            Ad=c(disc[0]), by=c(disc[1]), bphi=c(disc[2]),
-            Ad_last=c(disc_last[0]), by_last=c(disc_last[1]), bphi_last=c(disc_last[2]),
             settle_x_tol=col("summary.settle_x_tol"),
             settle_angle_tol=col("summary.settle_angle_tol"),
             rtol=col("measurement.rtol"),
@@ -255,10 +237,14 @@ class Batch:
         )  # fmt: skip
         return b
 
-    def initial_state(self) -> State:
+    def initial_state(self, layout=None) -> State:
+        """The state at step 0; ``layout`` (:class:`needlesim.loop.compose.Layout`) sizes
+        the parts' states and the integrator's (none without: the per-step driver's
+        parts keep their own)."""
         from ..kinematics import pose_from_coordinates
 
         n = self.n
+        ne, nc, nx = (layout.est_nx, layout.ctrl_nx, layout.nx) if layout else (0, 0, 0)
         if self.mode == "sampled":
             quat, pos = pose_from_coordinates(self.q0)
         else:  # the continuous mode integrates q; it never reads the pose (NaN shows it)
@@ -267,15 +253,15 @@ class Batch:
             quat=np.ascontiguousarray(quat),
             pos=np.ascontiguousarray(pos),
             q=self.q0.copy(),
-            w_hat=np.full((n, 3), np.nan),
+            xe=np.full((n, ne), np.nan),
             th=self.kappa_nominal.copy(),
-            zeta=np.full((n, 3), np.nan),
-            dp_y=np.zeros((n, 13)),
+            xc=np.full((n, nc), np.nan),
+            dp_y=np.zeros((n, nx)),
             dp_l=np.zeros(n),
             dp_h=np.zeros(n),
-            dp_y0=np.zeros((n, 13)),
+            dp_y0=np.zeros((n, nx)),
             dp_hl=np.zeros(n),
-            dp_k=np.zeros((n, 7, 13)),
+            dp_k=np.zeros((n, 7, nx)),
             dp_n=np.zeros(n),
         )
 

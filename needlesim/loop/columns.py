@@ -43,3 +43,6 @@ DOCS: dict[str, str] = {c[0]: c[2] for c in CORE + SCENE}
 INTEGER_COLUMNS = ("step", "layer")
 
 INDEX = {name: j for j, name in enumerate(COLUMNS)}
+#: The columns of the parts' own states (an estimator's or a controller's, recorded by
+#: the part that has them, NaN otherwise).
+PART_STATE: tuple[str, ...] = COLUMNS[COLUMNS.index("w_hat_1") :]

@@ -15,8 +15,9 @@ Both call the parts in the same fixed order at every control step k:
    over part of the step (duty cycling, a bevel flip). Stopped runs keep their state,
    so a run's numbers never depend on the batch it is in.
 
-:func:`run_kernel` does this in compiled code (:mod:`needlesim.loop.kernel`) when every
-part has a kernel code and the tissue is homogeneous; :func:`run_steps` is a Python
+:func:`run_kernel` does this in compiled code (:mod:`needlesim.loop.kernel`, composed of
+the parts' compiled functions by :mod:`needlesim.loop.compose`) when every part has
+them and the tissue is homogeneous; :func:`run_steps` is a Python
 loop over steps whose parts may be Python code (a MuJoCo scene, imaging, the EKF). The
 per-run equations are the same compiled functions (:mod:`needlesim.core`) in both.
 """
@@ -35,7 +36,9 @@ from .._jit import jit as njit
 from ..control import angle, angles
 from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
+from . import compose
 from . import kernel as kk
+from .integrators import INT_RK4, INTEGRATORS
 from .batch import Batch, Stats
 from .columns import COLUMNS, INDEX
 
@@ -134,24 +137,24 @@ def _stream(on_rows, rec, extra, record, start: int, stop: int) -> None:
 # ------------------------------------------------------------------- the kernel
 
 
-def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCallback | None,
-               chunk: int, threads: int, stop: StopFlag) -> Output:  # fmt: skip
-    """The compiled driver. Steps run in segments: between segments ``on_rows`` streams
-    recorded run 0's new rows and the next block of noise is drawn (so memory stays
-    O(N x segment))."""
+def run_kernel(b: Batch, parts: tuple, record, on_rows: RowsCallback | None, chunk: int,
+               threads: int, stop: StopFlag) -> Output:  # fmt: skip
+    """The compiled driver of a batch whose estimator and controller have compiled
+    functions (``parts``: their kernels, :func:`needlesim.loop.compose.parts`). Steps run
+    in segments: between segments ``on_rows`` streams recorded run 0's new rows and the
+    next block of noise is drawn (so memory stays O(N x segment))."""
     n, K = b.n, b.steps
+    est, ctrl = parts
     record, slot = _slots(n, record)
     # (see kernel.REC_ROWS) Not filled: the kernel writes every row up to a run's stop,
     # the rows after it are set to NaN below (filling the whole first was ~3 % of the
     # paper case).
     rec = np.empty((kk.REC_ROWS, record.size, K + 1))
-    S, M = b.initial_state(), b.initial_stats()
+    S, M = b.initial_state(compose.layout(est, ctrl)), b.initial_stats()
+    P = compose.params(b, est, ctrl)
     noise = NoiseStream(b.seeds, b.noise)
     sampled = b.mode == "sampled"
-    integ = kk.INT_RK4 if sampled else kk.INTEGRATORS[b.integrator]  # (unread when sampled)
-    if est_code == kk.EST_HGO:  # starts at the first measurement (draw 1), w2 = w3 = 0
-        S.w_hat[:] = 0.0
-        S.w_hat[:, 0] = b.q0[:, 0] + (noise.at(1) if sampled else 0.0)
+    integ = INT_RK4 if sampled else INTEGRATORS[b.integrator]  # (unread when sampled)
     active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
     noisy = sampled and noise.any
     if on_rows is not None:
@@ -166,7 +169,7 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
 
         restore = numba.get_num_threads()
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-        segment = kk.run_segment_parallel
+        segment = compose.parallel_segment(est, ctrl)
     lengths = b.lengths
     use_last = sampled and b.short_last_step
     flushed, interrupted, finished = 0, False, 0  # finished: rows 0 .. finished-1 done
@@ -175,11 +178,10 @@ def run_kernel(b: Batch, est_code: int, ctrl_code: int, record, on_rows: RowsCal
             k1 = min(K + 1, k0 + seg)
             # noise of draws k0+1 .. k1 (steps k0 .. k1-1); a dummy block when noise-free
             block = noise.draws(k0 + 1, k1 + 1) if noisy else np.zeros((n, k1 - k0))
-            args = (k0, k1, K, lengths, sampled, integ, est_code, ctrl_code, use_last, False,
-                    block, k0 + 1, b.params, S, M, active, stop_index, non_finite, slot,
-                    rec)  # fmt: skip
+            args = (k0, k1, K, lengths, sampled, integ, use_last, False, block, k0 + 1, P, S, M,
+                    active, stop_index, non_finite, slot, rec)  # fmt: skip
             if segment is None:  # serial: the ahead-of-time build if it fits, else the JIT
-                segment = kk.serial_segment(args)
+                segment = compose.serial_segment(est, ctrl, args)
             segment(*args)
             _finish_rows(rec, record, stop_index, k0, k1)
             finished = k1
@@ -249,9 +251,8 @@ def _stopping(active, reasons, ended: bool, stop: StopFlag):
     return stopping
 
 
-def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
-                        on_rows: RowsCallback | None, chunk: int,
-                        stop: StopFlag) -> Output:  # fmt: skip
+def run_kernel_per_step(b: Batch, env, parts: tuple, record, on_rows: RowsCallback | None,
+                        chunk: int, stop: StopFlag) -> Output:  # fmt: skip
     """The compiled kernel's step body, called once per control step with an
     environment in between: the sampled loop of a scene (or of any Python environment)
     whose estimator and controller the kernel has.
@@ -263,15 +264,17 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
     (:func:`run_steps`) does the same with the parts' Python methods, and gives the same
     bits (tested on every bundled scene)."""
     n, K = b.n, b.steps
+    est, ctrl = parts
     record, slot = _slots(n, record)
     rec = np.empty((kk.REC_ROWS, record.size, K + 1))  # (the rows after a stop: NaN below)
     extra = {k: np.full((record.size, K + 1), np.nan) for k in env.extra_columns}
-    S, M = b.initial_state(), b.initial_stats()
+    S, M = b.initial_state(compose.layout(est, ctrl)), b.initial_stats()
+    P = compose.params(b, est, ctrl)
     sensor = sensors.build(b, env)
     active, stop_index, non_finite = np.ones(n, bool), np.full(n, K), np.zeros(n, bool)
     reasons = ["completed"] * n
     events: list[list] = [[] for _ in range(n)]
-    lengths, kappa = b.lengths, b.params.kappa  # kappa: the plant's, set at every step
+    lengths, kappa = b.lengths, P.kappa  # kappa: the plant's, set at every step
     y = np.zeros((n, 1))  # the step's measured x, the kernel's input
     use_last = b.short_last_step
     every = _every(n, record)
@@ -279,10 +282,10 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
 
     def call(k, last, act):  # the kernel's step k for the runs in act (in place)
         nonlocal segment
-        args = (k, k + 1, last, lengths, True, kk.INT_RK4, est_code, ctrl_code, use_last,
-                True, y, k + 1, b.params, S, M, act, stop_index, non_finite, slot, rec)  # fmt: skip
+        args = (k, k + 1, last, lengths, True, INT_RK4, use_last, True, y, k + 1, P, S, M, act,
+                stop_index, non_finite, slot, rec)  # fmt: skip
         if segment is None:  # the ahead-of-time build if it fits, else the JIT
-            segment = kk.serial_segment(args)
+            segment = compose.serial_segment(est, ctrl, args)
         segment(*args)
 
     def convert(end):  # rows converted .. end-1 finished (_finish_rows)
@@ -301,9 +304,6 @@ def run_kernel_per_step(b: Batch, env, est_code: int, ctrl_code: int, record,
             m = sensor.measure(k, pos, euler_array(quat) if sensor.state else None, active)
             kappa[:] = q.kappa
             y[:, 0] = m.position[:, 0]
-            if k == 0 and est_code == kk.EST_HGO:  # starts at the first measurement
-                S.w_hat[:] = 0.0
-                S.w_hat[:, 0] = m.position[:, 0]
             ended = _take_events(q.events, active, k, l, events, reasons)
             stopping = _stopping(active, reasons, ended, stop)
             _keep_columns(extra, q.columns, k, active[record], record, every)
