@@ -23,14 +23,14 @@ fi
 [[ -x .venv/bin/python ]] || python3 -m venv .venv
 .venv/bin/pip install -q --upgrade pip
 if ((dev)); then .venv/bin/pip install -q -e '.[dev]'; else .venv/bin/pip install -q -e .; fi
-# The kernel compiled ahead of time (numba pycc, ~30 s here): a run then loads neither
+# The kernel compiled ahead of time (numba pycc, ~90 s here: 6 part pairs): a run then loads neither
 # numba nor its cache (~0.6 s). Built only when the build there is not current (a fresh
 # checkout, an edit of the kernel's source, an upgrade). Without it (no C compiler)
 # needlesim JIT-compiles instead, once, then from numba's cache.
 if .venv/bin/python -c "import sys; from needlesim import _compiled; sys.exit(_compiled.load()[0] is None)" 2>/dev/null; then
   echo "setup.sh: the ahead-of-time kernel is current"
 else
-  echo "setup.sh: compiling the kernel ahead of time (once, about 30 s)"
+  echo "setup.sh: compiling the kernel ahead of time (once, about 90 s: each built-in estimator x controller)"
   .venv/bin/python -m needlesim.loop.aot || echo "setup.sh: no ahead-of-time kernel; numba's JIT serves" >&2
 fi
 echo "setup.sh: ready (.venv)"

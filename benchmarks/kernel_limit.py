@@ -35,8 +35,8 @@ from pathlib import Path
 from _common import best_of, machine, sampled_scenarios
 from numba import njit
 
-from needlesim import _compiled, controllers, estimators
-from needlesim.loop import kernel as kk
+from needlesim import _compiled
+from needlesim.loop import compose
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
 
@@ -102,28 +102,29 @@ def kernel_ns(scens, repeat: int, threads: int = 1, build: str = "default"
     of the same body), "parallel-1" (the body compiled with numba's parallel=True, held
     to one thread: a diagnostic)."""
     b = Batch.from_scenarios(scens)
-    est = estimators.REGISTRY[b.observer].kernel_code
-    ctrl = controllers.REGISTRY[b.controller].kernel_code
-    saved, saved_dir, pick = kk.run_segment, _compiled.BUILD_DIR, kk.serial_segment
+    parts = compose.parts(b)
+    saved_dir, pick = _compiled.BUILD_DIR, compose.serial_segment
 
-    def spy(args):  # record which build the driver was handed
-        fn = pick(args)
-        CHOSEN[build] = "ahead-of-time build" if fn is not kk.run_segment else "JIT build"
+    def spy(est, ctrl, args):  # record which build the driver was handed
+        fn = pick(est, ctrl, args)
+        jit = fn is compose.module(est, ctrl).run_segment
+        CHOSEN[build] = "JIT build" if jit else "ahead-of-time build"
+        if build == "parallel-1":
+            return compose.parallel_segment(est, ctrl)
         return fn
 
-    kk.serial_segment = spy
+    compose.serial_segment = spy
     if build != "default":
         _compiled.BUILD_DIR = Path(tempfile.gettempdir()) / "needlesim-no-aot-build"
     if build == "parallel-1":
         import numba
 
         numba.set_num_threads(1)
-        kk.run_segment = kk.run_segment_parallel
     try:
-        t, _ = best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, threads,
+        t, _ = best_of(lambda: run_kernel(b, parts, None, None, 256, threads,
                                           StopFlag(False)), repeat)  # fmt: skip
     finally:
-        kk.run_segment, _compiled.BUILD_DIR, kk.serial_segment = saved, saved_dir, pick
+        _compiled.BUILD_DIR, compose.serial_segment = saved_dir, pick
     return t, b
 
 

@@ -24,6 +24,7 @@ _os.environ.setdefault("MUJOCO_GL", "egl")
 from .api import compare, list_scenarios, load, paper, plan, run, sweep  # noqa: E402
 from .errors import (  # noqa: E402
     AccuracyWarning,
+    CompileNotice,
     NeedlesimError,
     NeedlesimWarning,
     ScenarioError,
@@ -60,6 +61,7 @@ def __dir__():
 
 __all__ = [
     "AccuracyWarning",
+    "CompileNotice",
     "StiffnessWarning",
     "NeedlesimWarning",
     "Event",

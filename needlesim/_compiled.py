@@ -1,15 +1,17 @@
 """Loading compiled code: the ahead-of-time build of the kernel, or numba's JIT build.
 
 The bottom of needlesim's import graph for compiled code (it imports no needlesim module
-at import time): :mod:`needlesim.noise` and :mod:`needlesim.loop.kernel` ask
-:func:`compiled` for a function, and get the extension's when it is current and was
-compiled for the arguments' types, else numba's JIT build of the same function. The
-build itself is a tool, :mod:`needlesim.loop.aot` (``python -m needlesim.loop.aot``).
+at import time): :mod:`needlesim.noise` and :mod:`needlesim.loop.compose` ask
+:func:`compiled` or :func:`aot` for a function, and get the extension's when it is
+current and was compiled for the arguments' types, else numba's JIT build of the same
+function. The build itself is a tool, :mod:`needlesim.loop.aot`
+(``python -m needlesim.loop.aot``).
 
-numba compiles :func:`needlesim.loop.kernel.run_segment` to machine code at the first
-call of a process, or loads it from its cache: ~0.17 s to import numba and ~0.4 s to
+numba compiles a combination's kernel (``run_segment``, :mod:`needlesim.loop.compose`) to
+machine code at the first call of a process, or loads it from its cache: ~0.17 s to import numba and ~0.4 s to
 load the cache, against a few ms for the paper's whole run. ``setup.sh`` therefore
-also compiles the same function, from the same source, into a CPython extension
+also compiles the same function of every built-in estimator x controller pair, from
+the same source, into a CPython extension
 (numba's ``pycc``) next to the kernel, ``_kernel_aot*.so`` and ``_kernel_aot.json``.
 The extension needs only numpy at run time. Current means: the recorded hash of the
 kernel's source files and of the numpy, numba and llvmlite versions matches, and this
@@ -35,7 +37,7 @@ HERE = Path(__file__).resolve().parent / "loop"  # where the build lives, beside
 #: Where :func:`load` looks for the build (the package; the tests point it elsewhere).
 BUILD_DIR = HERE
 #: The files whose text is compiled into the extension, or fixes the layout of its
-#: arguments (the namedtuples of batch.py); any edit makes the build stale.
+#: arguments (the namedtuples of batch.py, compose.py); any edit makes the build stale.
 SOURCES = (
     "../core.py",
     "../noise.py",
@@ -46,6 +48,14 @@ SOURCES = (
     "columns.py",
     "batch.py",
     "aot.py",
+    # the built-in parts compiled into it (each pair's function is also named by their
+    # digest, needlesim.loop.compose.name)
+    "../estimators/base.py",
+    "../estimators/none.py",
+    "../estimators/high_gain.py",
+    "../controllers/base.py",
+    "../controllers/kallem_cowan.py",
+    "../controllers/adaptive.py",
 )
 
 _loaded: dict[Path, tuple] = {}

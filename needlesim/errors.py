@@ -34,6 +34,11 @@ class AccuracyWarning(NeedlesimWarning):
     RK4 step too coarse for the loop's fastest pole)."""
 
 
+class CompileNotice(NeedlesimWarning):
+    """numba is about to compile a kernel that neither the ahead-of-time build nor
+    numba's cache has (a wheel's first run, a new part): once, tens of seconds."""
+
+
 class StiffnessWarning(NeedlesimWarning):
     """A run's numbers are accurate, but its loop is stiff for the explicit
     error-controlled integrator (dopri5): stability, not accuracy, bounds its step, so it

@@ -173,8 +173,9 @@ class HighGainEstimator(EstimatorBase):
                    batch.col("observer.eps"), discretisations(batch))  # fmt: skip
 
     def initial(self, m) -> None:
-        self.w[:, 0] = m.position[:, 0]
         self.y = m.position[:, 0].copy()
+        for i in range(self.n):  # the start state, as the kernel's (written once: _start)
+            _start(self.w[i], self.y[i], ())
 
     def update(self, m, active) -> None:
         self.y = np.where(active, m.position[:, 0], self.y)

@@ -198,7 +198,24 @@ def module(est, ctrl) -> types.ModuleType:
         exec(compile(text, str(path), "exec"), vars(mod))
         vars(mod).update(_globals(est, ctrl))  # (before numba compiles anything of it)
         _modules[key] = mod
+        if not any((path.parent / "__pycache__").glob(f"{path.stem}.run_segment*.nbi")):
+            _notice(est, ctrl)
     return mod
+
+
+def _notice(est, ctrl) -> None:
+    """Say once that numba compiles this combination now (nothing cached for it)."""
+    import warnings
+
+    from ..errors import CompileNotice
+    from ..registry import CONTROLLERS, ESTIMATORS
+
+    def named(reg, spec):
+        return next((k for k in reg if getattr(reg[k], "kernel", None) is spec), "?")
+
+    warnings.warn(f"compiling the kernel for observer {named(ESTIMATORS, est)!r} and "
+                  f"controller {named(CONTROLLERS, ctrl)!r}, once (about 15-30 s; numba "
+                  "caches it)", CompileNotice, stacklevel=2)  # fmt: skip
 
 
 def serial_segment(est, ctrl, args):
