@@ -32,9 +32,10 @@ _hook = njit(cache=True, error_model="numpy", inline="always")
 
 
 def _pack(batch) -> np.ndarray:
-    p = batch.params
-    rows = [pack_law(batch), p.gam, p.lam, p.P[:, 1:, :].reshape(batch.n, 6), p.kmin, p.kmax]
-    return np.ascontiguousarray(np.column_stack(rows))
+    p, row = batch.params, np.empty((batch.n, 17))
+    row[:, :5], row[:, 5], row[:, 6:9] = pack_law(batch), p.gam, p.lam
+    row[:, 9:15], row[:, 15], row[:, 16] = p.P[:, 1:, :].reshape(batch.n, 6), p.kmin, p.kmax
+    return row
 
 
 @_hook

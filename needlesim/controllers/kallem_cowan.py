@@ -33,8 +33,9 @@ _hook = njit(cache=True, error_model="numpy", inline="always")
 
 def pack_law(batch) -> np.ndarray:
     """The law's constants of every run, (N, 5) (the adaptive controller's first five)."""
-    p = batch.params
-    return np.ascontiguousarray(np.column_stack([p.gains, p.c_min, p.u_max]))
+    p, row = batch.params, np.empty((batch.n, 5))
+    row[:, :3], row[:, 3], row[:, 4] = p.gains, p.c_min, p.u_max
+    return row
 
 
 @_hook

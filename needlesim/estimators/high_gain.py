@@ -56,10 +56,11 @@ def discretisations(batch) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pack(batch) -> np.ndarray:
-    H = HighGainObserver(batch.col("observer.a"), batch.col("observer.eps")).H
-    p = batch.params
-    d, d_last = discretisations(batch)
-    return np.ascontiguousarray(np.column_stack([p.sb_max, p.sg_max, H, d, d_last]))
+    p, row = batch.params, np.empty((batch.n, 35))
+    row[:, 0], row[:, 1] = p.sb_max, p.sg_max
+    row[:, 2:5] = HighGainObserver(batch.col("observer.a"), batch.col("observer.eps")).H
+    row[:, 5:20], row[:, 20:35] = discretisations(batch)
+    return row
 
 
 @_hook

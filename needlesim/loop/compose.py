@@ -232,6 +232,9 @@ def parallel_segment(est, ctrl):
 
 def _rows(part, what: str, b) -> np.ndarray:
     p = part.pack(b)
+    if type(p) is np.ndarray and p.dtype == np.float64 and p.flags.c_contiguous and \
+            p.ndim == 2 and p.shape[0] == b.n:  # fmt: skip
+        return p
     if not (isinstance(p, np.ndarray) and p.ndim == 2 and p.shape[0] == b.n):
         got = getattr(p, "shape", type(p).__name__)
         raise NeedlesimError(f"{what}'s kernel pack gave {got}; allowed: an (N, m) float "
