@@ -34,7 +34,7 @@ import numpy as np
 from _common import best_of, check_competitor, machine, rtol_grid, whole_process
 from paper_case import max_dp
 
-from needlesim import montecarlo as mc
+from needlesim import sweeps as mc
 from needlesim import scenario as scn
 from needlesim import simulate
 

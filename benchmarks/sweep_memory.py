@@ -32,7 +32,7 @@ import competitor as cp
 from _common import machine
 
 import needlesim
-from needlesim import montecarlo
+from needlesim import sweeps
 from needlesim.loop.batch import Batch
 from needlesim.loop.columns import COLUMNS
 
@@ -56,7 +56,7 @@ def main():
         "controller.kappa_nominal=uniform(3, 7)",
         "initial.beta=uniform(-0.3, 0.3)",
     ]
-    spec = montecarlo.SweepSpec.build("paper_adaptive", sets, vary, a.runs, 200)
+    spec = sweeps.SweepSpec.build("paper_adaptive", sets, vary, a.runs, 200)
     steps = Batch.from_scenarios([spec.base]).steps
     assert steps == a.steps, steps
     needlesim.simulate(spec.base, record=False)  # load the kernel
@@ -64,13 +64,13 @@ def main():
     # pass 1, untraced: time and resident memory
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        res = montecarlo.run_sweep(spec, tmp, workers=a.workers)
+        res = sweeps.run_sweep(spec, tmp, workers=a.workers)
         dt = time.perf_counter() - t
         size = sum(p.stat().st_size for p in Path(tmp).rglob("*") if p.is_file())
     # pass 2, traced: tracemalloc's peak of Python and numpy allocations (slower)
     tracemalloc.start()
     with tempfile.TemporaryDirectory() as tmp:
-        montecarlo.run_sweep(spec, tmp, workers=a.workers)
+        sweeps.run_sweep(spec, tmp, workers=a.workers)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -90,7 +90,7 @@ def main():
         f"files written: {size / 2**20:.1f} MiB; all trajectories in memory would be {full:.0f} MiB"
     )
     # the baseline: a user's loop over runs (plain-float sampled loop, final state kept)
-    comp, _ = montecarlo.build_scenarios(spec, range(a.competitor_runs))
+    comp, _ = sweeps.build_scenarios(spec, range(a.competitor_runs))
     t = time.perf_counter()
     for s in comp:
         cp.sampled_loop(s.to_dict(), seed=s["seed"])

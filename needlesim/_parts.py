@@ -40,9 +40,12 @@ def members(protocol) -> list[str]:
     return sorted(names)
 
 
-def register(registry: dict, kind: str, protocol, name, cls, replace: bool = False) -> None:
+def register(registry: dict, kind: str, protocol, name, cls, replace: bool = False,
+             kernel_type: type | None = None) -> None:  # fmt: skip
     """Add ``cls`` to ``registry`` under ``name``; one-line errors for a bad name, a class
-    that lacks a member of the Protocol, or a name taken (unless ``replace``)."""
+    that lacks a member of the Protocol, a ``kernel`` that is not a ``kernel_type`` (the
+    kind's compiled functions; None: the kernel runs no part of this kind), or a name
+    taken (unless ``replace``)."""
     where = f"needlesim.{kind}.register()"
     if not isinstance(name, str) or not _NAME.fullmatch(name):
         raise NeedlesimError(
@@ -66,7 +69,7 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
                              field="replace")  # fmt: skip
     spec = getattr(cls, "kernel", None)
     if spec is not None:
-        _check_kernel(kind, cls, spec, where)
+        _check_kernel(kind, cls, spec, where, kernel_type)
     if name in registry and registry[name] is not cls and not replace:
         pass  # (refused below, before anything is added)
     elif getattr(cls, "OPTIONS", None):
@@ -83,17 +86,13 @@ def register(registry: dict, kind: str, protocol, name, cls, replace: bool = Fal
     registry[name] = cls
 
 
-def _check_kernel(kind: str, cls, spec, where: str) -> None:
+def _check_kernel(kind: str, cls, spec, where: str, Spec) -> None:
     """A part's compiled functions: of the kind's spec type, declared in the class itself
     (inherited, the kernel would run the parent's equations, not its methods), its
     recorded columns named and counted."""
     from .loop.columns import PART_STATE as COLUMNS
 
-    if kind == "estimators":
-        from .estimators.base import EstimatorKernel as Spec
-    elif kind == "controllers":
-        from .controllers.base import ControllerKernel as Spec
-    else:
+    if Spec is None:
         raise NeedlesimError(f"{cls.__name__}.kernel is set; allowed: None (the kernel runs no "
                              f"{kind})", file=where, field="cls")  # fmt: skip
     if not isinstance(spec, Spec):

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from . import scenario as scn
-from .errors import ScenarioError
+from .errors import NeedlesimError, ScenarioError
 
 
 def list_scenarios() -> dict[str, str]:
@@ -45,34 +45,45 @@ def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
     return scn.load_named(name_or_path, {**(overrides or {}), **sections})
 
 
-def sweep(base, vary: Mapping[str, str] | Sequence[str], runs: int | None = None, *,
-          workers: int = 1, out: str | Path | None = None, chunk_size: int = 200,
-          scheduler: str | None = None, plots: bool = True,
-          start_method: str = "spawn"):  # fmt: skip
-    """Monte Carlo over sampled fields of ``base`` (a Scenario, name or path); returns
-    the per-run table {column: array} (see :mod:`needlesim.sweep`).
+def sweep(base, vary, runs: int | None = None, *, workers: int = 1,
+          out: str | Path | None = None, chunk_size: int = 200, scheduler: str | None = None,
+          plots: bool = True, start_method: str = "spawn"):  # fmt: skip
+    """Monte Carlo over sampled fields of ``base`` (a Scenario, name or path); returns a
+    :class:`needlesim.sweeps.SweepResult`: its ``table`` (runs.csv's columns, with
+    ``.to_pandas()``; ``result["settle_length"]`` reads it too) and ``aggregates``.
 
-    ``vary``: {"needle.kappa": "uniform(4, 8)", ...} or ["needle.kappa=uniform(4, 8)"].
-    Row i equals :func:`needlesim.simulate` of run i. With ``out`` the chunk files and
-    reports are written there (and a rerun resumes), with plots unless ``plots`` is
-    False; without ``out``, a temporary folder and no plots. ``start_method``: how the
-    ``workers - 1`` worker processes start (see :func:`needlesim.montecarlo.run_sweep`;
-    "fork" saves ~0.3 s of imports per worker where this process has no other threads).
+    ``vary``: {"needle.kappa": Uniform(4, 8), ...} (the distributions of
+    :mod:`needlesim.sweeps`), the same with texts ({"needle.kappa": "uniform(4, 8)"}),
+    or ["needle.kappa=uniform(4, 8)", ...]. Row i equals :func:`needlesim.simulate` of
+    run i. With ``out`` the chunk files and reports are written there (and a rerun
+    resumes), with plots unless ``plots`` is False; without ``out``, a temporary folder
+    and no plots (``result.out`` is None). ``start_method``: how the ``workers - 1``
+    worker processes start (see :func:`needlesim.sweeps.run_sweep`; "fork" saves ~0.3 s
+    of imports per worker where this process has no other threads).
     """
     import tempfile
 
-    from . import montecarlo as sw
+    from . import sweeps as sw
 
-    texts = [f"{k}={v}" for k, v in vary.items()] if isinstance(vary, Mapping) else list(vary)
-    spec = sw.SweepSpec.build(base, [], texts, runs, chunk_size, ())
+    if isinstance(vary, Mapping):
+        varies = list(vary.items())
+    elif isinstance(vary, str) or not isinstance(vary, Sequence):
+        raise NeedlesimError(
+            f"got {type(vary).__name__}; allowed: a mapping field -> distribution, or a list "
+            "of 'KEY=DIST' texts",
+            field="vary",
+        )
+    else:
+        varies = list(vary)
+    spec = sw.SweepSpec.build(base, [], varies, runs, chunk_size, ())
     if out is None:
         with tempfile.TemporaryDirectory() as tmp:
             res = sw.run_sweep(spec, Path(tmp), workers, scheduler, plots=False,
                                start_method=start_method)  # fmt: skip
-            return sw.read_table(Path(tmp) / "runs.csv") if res.complete else None
-    res = sw.run_sweep(spec, Path(out), workers, scheduler, plots=plots,
-                       start_method=start_method)  # fmt: skip
-    return sw.read_table(Path(out) / "runs.csv")
+        res.out = None
+        return res
+    return sw.run_sweep(spec, Path(out), workers, scheduler, plots=plots,
+                        start_method=start_method)  # fmt: skip
 
 
 def plan(scenario, planner: str | None = None, seed: int | None = None):

@@ -250,7 +250,7 @@ SWEEP_START_METHOD = "fork" if sys.platform == "linux" else "spawn"
 
 
 def cmd_sweep(args) -> int:
-    from . import montecarlo as sweep
+    from . import sweeps as sweep
     from .errors import ScenarioError
 
     record = []

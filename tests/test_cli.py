@@ -429,7 +429,7 @@ def test_a_stalled_integration_exits_1_with_its_rows_and_what_to_change(tmp_path
 def test_compare_and_sweep_refuse_bad_planner_lists_and_worker_counts(tmp_path, capsys):
     # --planners '' gave an IndexError, rrt,rrt counted each run twice, and --workers
     # 1000000 started processes without bound: each is one line and exit 2, no run made.
-    from needlesim.montecarlo import max_workers
+    from needlesim.sweeps import max_workers
 
     cases = [
         (["compare", "planar/open_central", "--planners", ""], "--planners: got none"),

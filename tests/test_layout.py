@@ -129,3 +129,20 @@ def test_the_type_checker_is_clean_on_the_public_api(tmp_path):
     bad.write_text("from needlesim.api import load\n\nx: int = load('paper_adaptive')\n")
     p = subprocess.run([*args, str(bad)], capture_output=True, text=True, timeout=600)
     assert p.returncode != 0 and "Incompatible types in assignment" in p.stdout, p.stdout
+
+
+def test_every_package_is_declared_for_the_wheel():
+    # pyproject lists the packages explicitly (the data folders map onto
+    # needlesim.scenarios and needlesim.models): a code package missing from the list is
+    # missing from a wheel (needlesim.sensors once was), which only an install shows.
+    import tomllib
+
+    root = PKG.parent
+    declared = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+                   ["packages"])  # fmt: skip
+    found = {
+        ".".join(p.parent.relative_to(root).parts)
+        for p in PKG.rglob("__init__.py")
+        if "__pycache__" not in p.parts and "_composed" not in p.parts
+    }
+    assert found - declared == set()

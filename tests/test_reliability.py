@@ -77,7 +77,7 @@ _DIMENSIONLESS = {
 
 def test_every_numeric_field_states_its_unit():
     # The unit comes from the description (", m.", ", 1/m (...") and labels sweep plots.
-    from needlesim.montecarlo import parse_vary
+    from needlesim.sweeps import parse_vary
     from needlesim.scenario import field_spec
 
     def _unit_of(dotted):
@@ -387,7 +387,7 @@ def test_a_service_that_is_not_dask_is_a_one_line_error_not_a_hang(tmp_path):
     # Silent (an HTTP server): Dask's connect timeout does not cover the handshake, so
     # needlesim's own deadline ends the wait (2 s here; CONNECT_TIMEOUT_S on the CLI).
     from needlesim.errors import NeedlesimError
-    from needlesim.montecarlo import _connect
+    from needlesim.sweeps import _connect
 
     silent = _NotDask(None)
     try:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import needlesim
-from needlesim import montecarlo as sw
+from needlesim import sweeps as sw
 from needlesim import scenario as scn
 from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 from needlesim.simulation import engines_for

@@ -15,7 +15,7 @@ import pytest
 
 import needlesim
 from needlesim import cli
-from needlesim import montecarlo as sweep
+from needlesim import sweeps as sweep
 from needlesim.errors import NeedlesimError, ScenarioError
 from needlesim.loop.result import read_trajectory
 
@@ -216,7 +216,7 @@ def test_forked_workers_draw_the_plots_and_they_equal_those_drawn_here(
     spec_args = ("paper_adaptive", BASE_SET, VARY, 40, 10)
     code = (
         "import sys\n"
-        "from needlesim import montecarlo as sweep\n"
+        "from needlesim import sweeps as sweep\n"
         f"spec = sweep.SweepSpec.build(*{spec_args!r})\n"
         f"res = sweep.run_sweep(spec, {str(tmp_path / 'two')!r}, workers=2,"
         f" start_method={start_method!r})\n"
@@ -249,7 +249,7 @@ def test_a_callers_matplotlib_style_is_kept_with_workers(tmp_path, start_method)
         "matplotlib.use('Agg')\n"
         "import matplotlib.pyplot as plt\n"
         "plt.rcParams['axes.facecolor'] = '#ffe0e0'\n"
-        "from needlesim import montecarlo as sweep\n"
+        "from needlesim import sweeps as sweep\n"
         f"spec = sweep.SweepSpec.build(*{spec_args!r})\n"
         f"sweep.run_sweep(spec, {str(tmp_path / 'one')!r})\n"
         f"sweep.run_sweep(spec, {str(tmp_path / 'two')!r}, workers=2,"

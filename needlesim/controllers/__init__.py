@@ -36,7 +36,7 @@ from __future__ import annotations
 
 from ..registry import CONTROLLERS
 from .adaptive import AdaptiveController
-from .base import Controller, ControllerBase
+from .base import Controller, ControllerBase, ControllerKernel
 from .kallem_cowan import KallemCowan, NoControl
 
 #: controller.type -> controller class; each has ``from_batch(batch)`` (the registry of
@@ -49,7 +49,7 @@ def register(name: str, cls: type, *, replace: bool = False) -> None:
     ``controller.type = name``; one-line errors for a bad name or class."""
     from .._parts import register as _register
 
-    _register(REGISTRY, "controllers", Controller, name, cls, replace)
+    _register(REGISTRY, "controllers", Controller, name, cls, replace, ControllerKernel)
 
 
 def build(batch, env=None):
@@ -67,6 +67,7 @@ __all__ = [
     "build",
     "register",
     "Controller",
+    "ControllerKernel",
     "ControllerBase",
     "AdaptiveController",
     "KallemCowan",

@@ -33,7 +33,7 @@ runs it too (tests/test_parts.py defines one).
 from __future__ import annotations
 
 from ..registry import ESTIMATORS
-from .base import Estimator, EstimatorBase
+from .base import Estimator, EstimatorBase, EstimatorKernel
 from .ekf import EKFEstimator
 from .high_gain import HighGainEstimator
 from .none import FullStateEstimator
@@ -48,7 +48,7 @@ def register(name: str, cls: type, *, replace: bool = False) -> None:
     ``observer.type = name``; one-line errors for a bad name or class."""
     from .._parts import register as _register
 
-    _register(REGISTRY, "estimators", Estimator, name, cls, replace)
+    _register(REGISTRY, "estimators", Estimator, name, cls, replace, EstimatorKernel)
 
 
 def build(batch):
@@ -61,6 +61,7 @@ __all__ = [
     "build",
     "register",
     "Estimator",
+    "EstimatorKernel",
     "EstimatorBase",
     "EKFEstimator",
     "HighGainEstimator",

@@ -1,7 +1,7 @@
 """``needlesim compare``: planners executed in 3D under each scenario's uncertainty.
 
 Each (scenario, planner) pair is a Monte Carlo sweep through the one run path
-(:mod:`needlesim.montecarlo`: chunks, workers or Dask, resume). Run i of every
+(:mod:`needlesim.sweeps`: chunks, workers or Dask, resume). Run i of every
 planner of a scenario sees the same draws: a seed and, from ``[uncertainty]``, the
 sign of the curvature error (controller.kappa_nominal = needle.kappa (1 +/- e), what
 the planner and the controller assume), of the out-of-plane start offset x(0) and
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import montecarlo as mc
+from .. import sweeps as mc
 from .._io import atomic_open, write_atomic
 from ..errors import ScenarioError
 from ..scenario import load_named as load
@@ -46,18 +46,19 @@ TABLE_COLUMNS = (
 )
 
 
-def uncertainty_varies(s) -> list[str]:
-    """The --vary texts of a scenario's [uncertainty]: a random sign per run."""
+def uncertainty_varies(s) -> list[tuple[str, mc.Choice]]:
+    """The varied fields of a scenario's [uncertainty]: a random sign per run, as
+    (field, :class:`needlesim.sweeps.Choice`) pairs."""
     u, ini = s["uncertainty"], s["initial"]
     out = []
     k = s["needle"]["kappa"]
     if u["kappa_error"] > 0:
         e = u["kappa_error"]
-        out.append(f"controller.kappa_nominal=choice({k * (1 - e)!r}, {k * (1 + e)!r})")
+        out.append(("controller.kappa_nominal", mc.Choice(k * (1 - e), k * (1 + e))))
     for field, key in (("x", "x0"), ("beta", "beta0"), ("gamma", "gamma0")):
         if u[key] > 0:
             c = ini[field]
-            out.append(f"initial.{field}=choice({c - u[key]!r}, {c + u[key]!r})")
+            out.append((f"initial.{field}", mc.Choice(c - u[key], c + u[key])))
     return out
 
 
@@ -164,13 +165,13 @@ def write(out: Path, rows: list[dict]) -> dict[str, Path]:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(keys)
         for r in rows:
-            w.writerow([mc._fmt(r[k]) for k in keys])
+            w.writerow([mc.format_cell(r[k]) for k in keys])
     table = aggregate(rows)
     with atomic_open(paths["table_csv"], newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(TABLE_COLUMNS)
         for t in table:
-            w.writerow([mc._fmt(t[k]) for k in TABLE_COLUMNS])
+            w.writerow([mc.format_cell(t[k]) for k in TABLE_COLUMNS])
     write_atomic(paths["table_md"], markdown(table) + "\n")
     return paths
 
