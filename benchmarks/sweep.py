@@ -34,9 +34,9 @@ import numpy as np
 from _common import best_of, check_competitor, machine, rtol_grid, whole_process
 from paper_case import max_dp
 
-from needlesim import sweeps as mc
 from needlesim import scenario as scn
 from needlesim import simulate
+from needlesim import sweeps as mc
 
 VARY = "needle.kappa=uniform(4,8)"
 #: The solve_ivp settings tried for the match (paper_case.py tries 1e-3 .. 1e-10; the

@@ -5,6 +5,7 @@ Run it from anywhere once needlesim is installed (no environment variable needed
 """
 
 import needlesim
+from needlesim.sweeps import Uniform
 
 # A bundled scenario (see needlesim.list_scenarios()), with Python-value overrides.
 s = needlesim.load("paper_adaptive", controller={"adaptation_gain": 500.0})
@@ -18,9 +19,8 @@ rs = needlesim.simulate(scene)
 print(rs.summary.stopped_reason, "clearance", rs.summary.min_clearance, "m")
 
 # Monte Carlo: row i of the table is needlesim.simulate of run i.
-table = needlesim.sweep(
-    s.replace(insertion={"length": 0.1}), {"needle.kappa": "uniform(4, 8)"}, runs=20
-)
-print("success rate", table["success"].mean())
+sw = needlesim.sweep(s, {"needle.kappa": Uniform(4.0, 8.0)}, runs=20)
+print("settle lengths (m):", sw.table["settle_length"][:4])  # or sw.table.to_pandas()
+print("success rate", sw.aggregates["success_rate"], "of", sw.aggregates["runs"], "runs")
 
 r.save("out/quickstart")  # trajectory.csv and summary.json, as `needlesim run` writes

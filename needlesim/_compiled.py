@@ -7,11 +7,11 @@ current and was compiled for the arguments' types, else numba's JIT build of the
 function. The build itself is a tool, :mod:`needlesim.loop.aot`
 (``python -m needlesim.loop.aot``).
 
-numba compiles a combination's kernel (``run_segment``, :mod:`needlesim.loop.compose`) to
-machine code at the first call of a process, or loads it from its cache: ~0.17 s to import numba and ~0.4 s to
-load the cache, against a few ms for the paper's whole run. ``setup.sh`` therefore
-also compiles the same function of every built-in estimator x controller pair, from
-the same source, into a CPython extension
+numba compiles a combination's kernel (``run_segment``, :mod:`needlesim.loop.compose`)
+to machine code at the first call of a process, or loads it from its cache: ~0.17 s to
+import numba and ~0.4 s to load the cache, against a few ms for the paper's whole run.
+``setup.sh`` therefore also compiles the same function of every built-in estimator x
+controller pair, from the same source, into a CPython extension
 (numba's ``pycc``) next to the kernel, ``_kernel_aot*.so`` and ``_kernel_aot.json``.
 The extension needs only numpy at run time. Current means: the recorded hash of the
 kernel's source files and of the numpy, numba and llvmlite versions matches, and this

@@ -89,6 +89,43 @@ def test_sweep_returns_the_table_and_row_i_is_run_i(tmp_path):
         assert one.summary.final_kappa_hat == table["final_kappa_hat"][i]
 
 
+def test_sweep_takes_distribution_objects_and_returns_a_sweep_result(tmp_path):
+    from needlesim.sweeps import Choice, Grid, Normal, SweepResult, Uniform
+
+    s = needlesim.load("paper_adaptive", {"insertion.length": 0.02})
+    varies = {"needle.kappa": Uniform(4, 8), "initial.gamma": Normal(0.5, 0.1),
+              "controller.poles[0]": Grid(-25.0, -15.0, 2),
+              "measurement.integrator": Choice("rk4", "dopri5")}  # fmt: skip
+    res = needlesim.sweep(s, varies, runs=4)
+    # the objects are the language: the same sweep written as text, the same table
+    texts = needlesim.sweep(s, {k: str(v) for k, v in varies.items()}, runs=4)
+    assert isinstance(res, SweepResult) and res.complete and res.out is None
+    for k in texts.table:
+        if res[k].dtype == object:
+            assert list(res[k]) == list(texts[k]), k
+        else:
+            assert np.array_equal(res[k], texts[k], equal_nan=True), k
+    assert res.table["controller.poles[0]"].tolist() == [-25.0, -15.0, -25.0, -15.0]
+    assert set(res.table["measurement.integrator"]) <= {"rk4", "dopri5"}
+    assert res.aggregates["runs"] == 4
+    assert res.aggregates["varied"][0] == "needle.kappa=uniform(4, 8)"
+    df = res.table.to_pandas()
+    assert list(df["run"]) == [0, 1, 2, 3] and df.shape[0] == 4
+    # a bad object is a one-line error naming the field, as its text would be
+    cases = [
+        (Uniform(8, 4), r"needle.kappa: uniform\(8, 4\); allowed: uniform\(a, b\) with numbers"),
+        (Normal(0, 0), r"allowed: normal\(m, s\)"),
+        (Grid(1, 2, 0), r"allowed: grid\(a, b, n\)"),
+        (Choice(), r"choice\(\) is empty"),
+        (3.0, r"got float; allowed: Uniform, Normal, Grid, Choice"),
+    ]
+    for bad, msg in cases:
+        with pytest.raises(needlesim.ScenarioError, match=msg):
+            needlesim.sweep(s, {"needle.kappa": bad}, runs=2)
+    with pytest.raises(needlesim.NeedlesimError, match=r"vary: got int; allowed: a mapping"):
+        needlesim.sweep(s, 5, runs=2)
+
+
 def test_plan_of_a_planar_scenario_and_the_error_for_another():
     s = needlesim.load("planar/target_behind")
     p = needlesim.plan(s, "rrt", seed=1)

@@ -77,8 +77,8 @@ _DIMENSIONLESS = {
 
 def test_every_numeric_field_states_its_unit():
     # The unit comes from the description (", m.", ", 1/m (...") and labels sweep plots.
-    from needlesim.sweeps import parse_vary
     from needlesim.scenario import field_spec
+    from needlesim.sweeps import parse_vary
 
     def _unit_of(dotted):
         return field_spec(dotted).unit

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import needlesim
-from needlesim import sweeps as sw
 from needlesim import scenario as scn
+from needlesim import sweeps as sw
 from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 from needlesim.simulation import engines_for
 

@@ -275,7 +275,7 @@ def test_plots_fall_back_to_this_process_when_the_pool_broke(tmp_path):
             f.result(timeout=120)
         (pid,) = list(pool._processes)
         os.kill(pid, signal.SIGKILL)
-        sweep._plot_somewhere(res.table, spec, tmp_path / "fallback", pool)
+        sweep.plot_somewhere(res.table, spec, tmp_path / "fallback", pool)
     finally:
         sweep._kill_pool(pool)
     sweep.plot(res.table, spec, tmp_path / "direct")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._parts import pack_nothing
 from ..control import trig
 from ..errors import ScenarioError
-from .._parts import pack_nothing
 from .base import EstimatorBase, EstimatorKernel
 
 

@@ -105,8 +105,11 @@ def _hook_files(est, ctrl) -> list[Path]:
     for f in (*est.hooks().values(), *ctrl.hooks().values()):
         src = inspect.getsourcefile(_py(f))
         if src is None:
-            raise NeedlesimError(f"{_py(f).__qualname__} has no source file; allowed: compiled "
-                                 "functions defined in a module's file", field="kernel")  # fmt: skip
+            raise NeedlesimError(
+                f"{_py(f).__qualname__} has no source file; allowed: compiled functions "
+                "defined in a module's file",
+                field="kernel",
+            )
         files.add(Path(src).resolve())
     return sorted(files)
 

@@ -38,9 +38,9 @@ from ..kinematics import euler_array, step, wrap
 from ..noise import NoiseStream
 from . import compose
 from . import kernel as kk
-from .integrators import INT_RK4, INTEGRATORS
 from .batch import Batch, Stats
 from .columns import COLUMNS, INDEX
+from .integrators import INT_RK4, INTEGRATORS
 
 RowsCallback = Callable[[int, int, dict[str, np.ndarray]], None]
 

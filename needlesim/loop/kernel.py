@@ -332,7 +332,8 @@ def _ros_try(y, kk, h, kap, th0, ce, cc, work):
     """One Rodas4 attempt of length h from y (f(y) in kk[6], the Jacobian in work): the
     stages k_1..k_6 into kk[0..5], the solution into work[W_YNEW], its error estimate
     (k_6) into work[W_TMP]. False if M = I / (gamma h) - J is singular."""
-    J, LU, piv, core_j = work[W_J : W_J + NX], work[W_J + NX : W_J + 2 * NX], work[W_PIV], work[W_F0]
+    J, LU = work[W_J : W_J + NX], work[W_J + NX : W_J + 2 * NX]
+    piv, core_j = work[W_PIV], work[W_F0]
     ytmp, ynew, err_v, v = work[W_SV], work[W_YNEW], work[W_TMP], work[W_F1]
     g, hinv = 1.0 / (ROS_GAMMA * h), 1.0 / h
     m = 0  # the core's components (core_j[:m], as floats)

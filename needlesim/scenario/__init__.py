@@ -12,6 +12,7 @@ Its modules: :mod:`.schema` (:mod:`.sections`, :mod:`.world`, :mod:`.bounds`),
 
 from __future__ import annotations
 
+from ..errors import ScenarioError
 from ..fields import Field
 from .bounds import MAX_STEPS, PI_2
 from .document import Scenario, Section, _rebuild
@@ -30,7 +31,8 @@ from .schema import (
 from .validation import _cross_checks, part_classes, validate, validate_changes
 
 __all__ = [
-    "MAX_STEPS", "PART_SECTIONS", "PI_2", "SCHEMA", "TABLES", "Field", "Scenario", "Section",
+    "MAX_STEPS", "PART_SECTIONS", "PI_2", "SCHEMA", "TABLES", "Field", "Scenario",
+    "ScenarioError", "Section",
     "_check_value", "_cross_checks", "_rebuild", "add_part_options", "apply_overrides",
     "bundled", "bundled_dir", "bundled_name", "field_spec", "flatten_overrides", "load",
     "load_named", "parse_override", "part_classes", "read_toml", "resolve", "split_field",
