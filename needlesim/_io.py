@@ -40,19 +40,25 @@ def write_atomic(path: str | Path, text: str) -> None:
         fh.write(text)
 
 
-def make_folder(out: str | Path, field: str = "--out") -> Path:
+def check_folder_arg(where: str, out, field: str = "out") -> None:
+    """A folder argument of an API call (``where``): a non-empty str or a path."""
+    if not isinstance(out, str | os.PathLike) or not str(out):
+        raise NeedlesimError(f"got {out!r:.80}; allowed: a folder path", file=where,
+                             field=field)  # fmt: skip
+
+
+def make_folder(out: str | Path, field: str = "out") -> Path:
     """Create the results folder before any work, so a bad folder fails at once."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise NeedlesimError(
-            "exists and is not a folder; allowed: a folder path", file=str(out), field=field
+            f"{out}: exists and is not a folder; allowed: a folder path", field=field
         )
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise NeedlesimError(
-            f"cannot be created ({exc.strerror}); allowed: a writable folder path",
-            file=str(out),
+            f"{out}: cannot be created ({exc.strerror}); allowed: a writable folder path",
             field=field,
         ) from None
     return out
@@ -74,7 +80,7 @@ def _alive(pid: int) -> bool:
 
 
 @contextmanager
-def folder_lock(folder: str | Path, field: str = "--out") -> Iterator[None]:
+def folder_lock(folder: str | Path, field: str = "out") -> Iterator[None]:
     """Hold ``folder/.needlesim.lock`` while writing there: a second process writing to
     the same folder is refused (one line, naming the holder's pid) instead of the last
     writer winning silently. Re-entrant within a process; a lock left by a process that
@@ -97,10 +103,9 @@ def folder_lock(folder: str | Path, field: str = "--out") -> Iterator[None]:
             holder = 0
         if holder and _alive(holder):
             raise NeedlesimError(
-                f"another needlesim process (pid {holder}) is writing here; allowed: a "
-                f"folder no other run is writing to (or remove {LOCK_NAME} if pid "
-                f"{holder} is not needlesim)",
-                file=str(folder),
+                f"{folder}: another needlesim process (pid {holder}) is writing here; "
+                f"allowed: a folder no other run is writing to (or remove {LOCK_NAME} if "
+                f"pid {holder} is not needlesim)",
                 field=field,
             ) from None
         write_atomic(lock, me)  # a stale lock: its process is gone

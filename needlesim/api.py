@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from . import scenario as scn
+from ._io import check_folder_arg
 from .errors import NeedlesimError, ScenarioError
 
 
@@ -47,7 +48,9 @@ def load(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
 
 def sweep(base, vary, runs: int | None = None, *, workers: int = 1,
           out: str | Path | None = None, chunk_size: int = 200, scheduler: str | None = None,
-          plots: bool = True, start_method: str = "spawn"):  # fmt: skip
+          plots: bool = True, start_method: str = "spawn", sets: Sequence[str] = (),
+          record: Sequence[int] = (), max_chunks: int | None = None, progress=None,
+          on_start=None):  # fmt: skip
     """Monte Carlo over sampled fields of ``base`` (a Scenario, name or path); returns a
     :class:`needlesim.sweeps.SweepResult`: its ``table`` (runs.csv's columns, with
     ``.to_pandas()``; ``result["settle_length"]`` reads it too) and ``aggregates``.
@@ -60,6 +63,12 @@ def sweep(base, vary, runs: int | None = None, *, workers: int = 1,
     and no plots (``result.out`` is None). ``start_method``: how the ``workers - 1``
     worker processes start (see :func:`needlesim.sweeps.run_sweep`; "fork" saves ~0.3 s
     of imports per worker where this process has no other threads).
+
+    Also: ``sets``, "KEY=VALUE" overrides of ``base`` (TOML values; part of a resume's
+    identity); ``record``, run indices whose whole trajectories are written
+    (records/); ``max_chunks``, stop after this many new chunks (``result.complete``
+    False; a rerun resumes); ``progress(runs)`` as each chunk lands and
+    ``on_start(total_runs, runs_on_disk)`` once the arguments are valid.
     """
     import tempfile
 
@@ -71,19 +80,26 @@ def sweep(base, vary, runs: int | None = None, *, workers: int = 1,
         raise NeedlesimError(
             f"got {type(vary).__name__}; allowed: a mapping field -> distribution, or a list "
             "of 'KEY=DIST' texts",
+            file="needlesim.sweep()",
             field="vary",
         )
     else:
         varies = list(vary)
-    spec = sw.SweepSpec.build(base, [], varies, runs, chunk_size, ())
+    for name, value in (("sets", sets), ("record", record)):
+        if isinstance(value, str) or not isinstance(value, Sequence):
+            raise NeedlesimError(f"got {type(value).__name__}; allowed: a list",
+                                 file="needlesim.sweep()", field=name)  # fmt: skip
+    if out is not None:
+        check_folder_arg("needlesim.sweep()", out)
+    spec = sw.SweepSpec.build(base, list(sets), varies, runs, chunk_size, tuple(record))
+    kw = dict(progress=progress, max_chunks=max_chunks, on_start=on_start,
+              start_method=start_method)  # fmt: skip
     if out is None:
         with tempfile.TemporaryDirectory() as tmp:
-            res = sw.run_sweep(spec, Path(tmp), workers, scheduler, plots=False,
-                               start_method=start_method)  # fmt: skip
+            res = sw.run_sweep(spec, Path(tmp), workers, scheduler, plots=False, **kw)
         res.out = None
         return res
-    return sw.run_sweep(spec, Path(out), workers, scheduler, plots=plots,
-                        start_method=start_method)  # fmt: skip
+    return sw.run_sweep(spec, Path(out), workers, scheduler, plots=plots, **kw)
 
 
 def plan(scenario, planner: str | None = None, seed: int | None = None):
@@ -160,7 +176,7 @@ def run(scenario, out: str | Path, *, recording: bool = True, trajectory_format:
     from .runner import run as _run
     from .simulation import ENGINES
 
-    _check_out("needlesim.run()", out)
+    check_folder_arg("needlesim.run()", out)
     if engine not in ENGINES:  # (before the folder is made)
         raise ScenarioError(f"got {engine!r}; allowed: {', '.join(map(repr, ENGINES))}",
                             file="needlesim.run()", field="engine")  # fmt: skip
@@ -170,26 +186,30 @@ def run(scenario, out: str | Path, *, recording: bool = True, trajectory_format:
                 warn=warn)  # fmt: skip
 
 
-def paper(out: str | Path, *, sweep: bool = False, recording: bool = True) -> dict:
+def paper(out: str | Path, *, sweep: bool = False, recording: bool = True, sinks=None,
+          warn=None) -> dict:  # fmt: skip
     """The paper's case (``needlesim paper``): both controllers run into out/baseline and
     out/adaptive, Figs. 2-4 as PNG, paper_table.md and analysis.md (with ``sweep``, the
     gain / eps sweep too). Returns {"results": {case: Result}, "summaries": {case:
-    summary.json's dict}, "paths": {name: Path}}."""
+    summary.json's dict}, "paths": {name: Path}}. ``sinks`` and ``warn`` as
+    :func:`run`'s."""
     from . import paper_case as _paper
 
-    _check_out("needlesim.paper()", out)
-    return _paper.run_case(Path(out), _headless_sinks(recording), do_sweep=sweep)
+    check_folder_arg("needlesim.paper()", out)
+    return _paper.run_case(Path(out), sinks if sinks is not None else _headless_sinks(recording),
+                           warn=warn, do_sweep=sweep)  # fmt: skip
 
 
 def compare(scenarios, planners=("rrt", "smr"), runs: int = 20, out: str | Path = "out/compare",
-            *, workers: int = 1) -> dict:  # fmt: skip
+            *, workers: int = 1, scheduler: str | None = None, progress=None) -> dict:  # fmt: skip
     """Each planner ``runs`` times per planar scenario, executed in 3D under the scenario's
     uncertainty (``needlesim compare``); writes runs.csv, table.md, table.csv, plots/
-    and recordings/ into ``out`` and returns {"rows", "table", "paths"}."""
+    and recordings/ into ``out`` and returns {"rows", "table", "paths"}. ``workers``
+    and ``scheduler`` as :func:`sweep`'s; ``progress(runs)`` as runs land."""
     from .planning import compare as _compare
 
     where = "needlesim.compare()"
-    _check_out(where, out)
+    check_folder_arg(where, out)
     one = isinstance(scenarios, str | Path | scn.Scenario)
     if not one and not isinstance(scenarios, list | tuple):
         raise ScenarioError(f"got {scenarios!r:.80}; allowed: a planar scenario (a Scenario, "
@@ -203,12 +223,5 @@ def compare(scenarios, planners=("rrt", "smr"), runs: int = 20, out: str | Path 
         raise ScenarioError(f"got {runs!r:.80}; allowed: an integer >= 1", file=where,
                             field="runs")  # fmt: skip
     scens = [scenarios] if one else list(scenarios)
-    return _compare.run(scens, list(names), runs, Path(out), workers)
-
-
-def _check_out(where: str, out) -> None:
-    """An output folder argument: a str or a path."""
-    import os
-
-    if not isinstance(out, str | os.PathLike) or not str(out):
-        raise ScenarioError(f"got {out!r:.80}; allowed: a folder path", file=where, field="out")
+    return _compare.run(scens, list(names), runs, Path(out), workers, scheduler,
+                        progress=progress)  # fmt: skip

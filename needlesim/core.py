@@ -214,8 +214,8 @@ def hgo_zoh(w, y, phi, d, o):
     w0, w1, w2 = w[0], w[1], w[2]
     for r in range(3):
         a = o + 3 * r
-        w[r] = (d[a] * w0 + d[a + 1] * w1 + d[a + 2] * w2) + (d[o + 9 + r] * y) + (
-            d[o + 12 + r] * phi
+        w[r] = (
+            (d[a] * w0 + d[a + 1] * w1 + d[a + 2] * w2) + (d[o + 9 + r] * y) + (d[o + 12 + r] * phi)
         )
 
 

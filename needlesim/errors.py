@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 
 class NeedlesimError(ValueError):
     """A user's mistake (bad scenario, bad model, unreachable viewer...).
@@ -13,12 +15,23 @@ class NeedlesimError(ValueError):
         parts = [p for p in (file, field) if p]
         full = ": ".join([*parts, message])
         super().__init__(full)
-        self.file = file
-        self.field = field
+        self.message, self.file, self.field = message, file, field
+
+    def named(self, names: Mapping[str, str]) -> str:
+        """The one line with an argument of an API call named as ``names`` names it:
+        the command line maps {"runs": "--runs", ...} so that its errors name its flags.
+
+        An argument's error has ``file`` the call ("needlesim.sweep()") or None, and
+        ``field`` the argument; any other error (a scenario file's field) is unchanged.
+        """
+        call = self.file is None or self.file.endswith("()")
+        if call and self.field in names:
+            return f"{names[self.field]}: {self.message}"
+        return str(self)
 
 
 class ScenarioError(NeedlesimError):
-    """A scenario file or a --set override is malformed or out of range."""
+    """A scenario file, an override or an argument is malformed or out of range."""
 
 
 class ModelError(NeedlesimError):

@@ -30,6 +30,8 @@ class Field:
     choices: tuple[str, ...] | _Registered | None = None
     allow_none: bool = False
     why: str = ""  # the reason for the range, shown with it
+    #: a str field's values: a regular expression each must match whole, and its words
+    pattern: tuple[str, str] | None = None
 
     @property
     def unit(self) -> str:
@@ -39,6 +41,8 @@ class Field:
         return m.group(1) if m else ""
 
     def allowed(self) -> str:
+        if self.pattern:
+            return self.pattern[1]
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         rng = ""

@@ -30,10 +30,10 @@ from .loop.drivers import (
     StopFlag,
     run_kernel,
     run_kernel_per_step,
-    run_steps,
 )
 from .loop.environment import Homogeneous
 from .loop.result import Event, Result, Summary
+from .loop.steps import run_steps
 from .scenario import Scenario
 
 ENGINES = ("auto", "kernel", "steps")

@@ -82,7 +82,7 @@ def test_figures_exist_and_not_blank(paper_out):
 
 
 def _close(a, b, tol):
-    a, b = paper._sort(a), paper._sort(b)
+    a, b = paper.sort_poles(a), paper.sort_poles(b)
     return np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))) < tol
 
 

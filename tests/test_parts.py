@@ -378,8 +378,10 @@ def _u_sampled(x, sb, cb, sg, cg, th, z, u, c, h):
 class _IntegratingCopy(_StateCopy):
     """_StateCopy that also integrates the measured x (its w_hat_1 column)."""
 
+    # its "curvature std" is |w_hat_1| at the end (any function of the final states)
     kernel = EstimatorKernel(nx=1, columns=("w_hat_1",), pack=lambda b: np.zeros((b.n, 0)),
-                             start=_int_start, rates=_int_rates, sampled=_int_sampled)  # fmt: skip
+                             start=_int_start, rates=_int_rates, sampled=_int_sampled,
+                             kappa_std=lambda xe, rows: np.abs(xe[:, 0]))  # fmt: skip
 
     def initial(self, m):
         super().initial(m)
@@ -393,6 +395,9 @@ class _IntegratingCopy(_StateCopy):
 
     def record(self):
         return np.column_stack([self.i, np.full((self.n, 2), np.nan)])
+
+    def kappa_std(self):
+        return np.abs(self.i)
 
 
 class _IntegratingLaw(_LawCopy):
@@ -452,7 +457,11 @@ def test_parts_with_compiled_functions_defined_in_a_test_run_on_the_kernel(compi
     for k in b.columns:
         if k not in own:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    assert a.summary.to_dict() == b.summary.to_dict()
+    sa, sb = a.summary.to_dict(), b.summary.to_dict()
+    # the kernel asks the part for its std (hook kappa_std) of its final state
+    assert sa.pop("final_kappa_hat_std") == abs(float(a["w_hat_1"][-1])) > 0
+    assert sb.pop("final_kappa_hat_std") is None  # (the observer "none" has none: NaN)
+    assert sa == sb
     dl = float(a["l"][1] - a["l"][0])
     if mode == "sampled":
         # x_{k+1} = x_k + h_k y_k: the running sum of the measured x (x_hat, the estimate
@@ -464,6 +473,7 @@ def test_parts_with_compiled_functions_defined_in_a_test_run_on_the_kernel(compi
         steps = needlesim.simulate(mine, engine="steps")
         for k in a.columns:
             np.testing.assert_array_equal(steps[k], a[k], err_msg=k)
+        assert steps.summary.to_dict() == a.summary.to_dict()
     else:
         # RK4 integrates x and u with the loop: against the trapezoid rule on the rows,
         # whose error is dl^2 / 12 |x''| L ~ 1e-9 m here (x'' < 1 1/m over 0.05 m,

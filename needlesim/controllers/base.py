@@ -94,6 +94,7 @@ class ControllerKernel:
         names = ("consts", "law", "start", "rates", "sampled", "project")
         return {f"ctrl_{k}": getattr(self, k) for k in names}
 
+
 #: One piece of a control step: (length m, u rad/m or None, the bevel spins over it, a
 #: bevel flip ends with it). None: the law on the estimate predicted to the piece's start.
 Piece = tuple[float, "np.ndarray | None", bool, bool]

@@ -66,6 +66,11 @@ def no_gain_jacobian(J, o, c):
     """No gain terms."""
 
 
+def no_kappa_std(xe: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """No curvature standard deviation: NaN for each run."""
+    return np.full(len(xe), np.nan)
+
+
 @dataclass(frozen=True)
 class EstimatorKernel:
     """An estimator's compiled functions, which :mod:`needlesim.loop.compose` composes
@@ -94,7 +99,10 @@ class EstimatorKernel:
       adds their entries to the Jacobian J.
 
     ``columns``: the trajectory's columns its nx states are recorded in (the others
-    of a part's columns are NaN).
+    of a part's columns are NaN). ``kappa_std(xe, rows)`` (plain Python, once per
+    batch): each run's curvature standard deviation (1/m) from its final states xe
+    (N, nx) and its constants' rows (N, m); NaN for an estimator with no such belief,
+    as the per-step driver's ``kappa_std()``.
     """
 
     nx: int
@@ -109,6 +117,7 @@ class EstimatorKernel:
     no_gain: Any = same_consts
     gain_rates: Any = no_gain_rates
     gain_jacobian: Any = no_gain_jacobian
+    kappa_std: Callable[[np.ndarray, np.ndarray], np.ndarray] = no_kappa_std
 
     def hooks(self) -> dict[str, Any]:
         """Its compiled functions by the names the composed kernel gives them."""

@@ -90,6 +90,7 @@ ROS_D = np.array([
 #: the stiff case.
 ROS_FD, ROS_FD_FLOOR = 1.4901161193847656e-08, 1e-5
 
+
 @_jit_inline
 def lu_factor(a, piv, m) -> bool:
     """LU factorisation in place of a[:m, :m] with partial pivoting (Doolittle; row k

@@ -103,7 +103,6 @@ _jit_inline = njit(cache=True, error_model="numpy", inline="always")
 _jit_borrowed = njit(cache=True, error_model="numpy", _nrt=False)
 
 
-
 @_jit_inline
 def _closed_loop_rates(s, kap, th0, ce, cc, outs, r):
     """d/dl of the continuous closed loop's state s (see the module's docstring) into

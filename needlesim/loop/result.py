@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._io import atomic_open, write_atomic
+from .._io import atomic_open, check_folder_arg, write_atomic
 from ..errors import NeedlesimError
 from .columns import DOCS, INTEGER_COLUMNS, UNITS
 
@@ -49,7 +49,8 @@ class Summary:
         row, and root mean square over the rows; gamma is measured from the bevel the
         controller holds (gamma - pi when flipped).
     final_kappa_hat : 1/m, the curvature the controller used on the last row.
-    final_kappa_hat_std : 1/m, the EKF's own standard deviation of it (NaN otherwise).
+    final_kappa_hat_std : 1/m, the estimator's own standard deviation of it (the EKF's; NaN
+        for an estimator with none).
     saturated_length : m run with |u| = u_max.
     nan_free : the state stayed finite.
     stopped_reason : "completed", an event, "non_finite" or "interrupted".
@@ -157,6 +158,7 @@ class Result:
         with ``trajectory_format="npz"`` ``trajectory.npz``: the same columns as numpy
         arrays, ~20x faster to write), summary.json and the kept imaging frames
         (frames/*.png). Returns summary.json's content."""
+        check_folder_arg("Result.save()", out_dir, "out_dir")
         path = trajectory_path(out_dir, trajectory_format)
         out = path.parent
         out.mkdir(parents=True, exist_ok=True)

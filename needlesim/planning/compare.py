@@ -28,6 +28,8 @@ from .._io import atomic_open, write_atomic
 from ..errors import ScenarioError
 from ..scenario import load_named as load
 
+WHERE = "needlesim.compare()"  # what an argument's error names as its file
+
 #: The columns of table.csv, in order.
 TABLE_COLUMNS = (
     "scenario",
@@ -71,6 +73,9 @@ def run(scenarios, planners: list[str], runs: int, out: Path, workers: int = 1,
     """Run every (scenario, planner) sweep into ``out``; returns {"rows": [...],
     "table": [...], "paths": {...}}. ``scenarios``: Scenarios, names or paths."""
     out = Path(out)
+    if not scenarios:  # empty tables would look like a comparison
+        raise ScenarioError("got none; allowed: one or more planar scenarios", file=WHERE,
+                            field="scenarios")  # fmt: skip
     scens = [s if hasattr(s, "to_dict") else load(s) for s in scenarios]
     for s in scens:
         if not s["planar"]:
@@ -79,20 +84,21 @@ def run(scenarios, planners: list[str], runs: int, out: Path, workers: int = 1,
     allowed = ("rrt", "smr", "ompl")
     if not planners:
         raise ScenarioError(f"got none; allowed: one or more of {', '.join(allowed)}",
-                            file="--planners")  # fmt: skip
+                            file=WHERE, field="planners")  # fmt: skip
     for p in planners:
         if p not in allowed:
-            raise ScenarioError(f"got {p!r}; allowed: {', '.join(allowed)}", file="--planners")
+            raise ScenarioError(f"got {p!r}; allowed: {', '.join(allowed)}", file=WHERE,
+                                field="planners")  # fmt: skip
     if len(set(planners)) < len(planners):  # each would be counted twice in the table
         raise ScenarioError(f"got {', '.join(planners)}; allowed: each planner once",
-                            file="--planners")  # fmt: skip
+                            file=WHERE, field="planners")  # fmt: skip
     names = [_name(s) for s in scens]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:  # their rows and folders would mix under one name
         raise ScenarioError(f"scenario name {twice[0]!r} given twice; allowed: each scenario "
                             "once, with names of their own", file=scens[0].path,
                             field="name")  # fmt: skip
-    mc.check_workers(workers)
+    mc.check_workers(workers, WHERE)
     rows: list[dict] = []
     for s in scens:
         vary = uncertainty_varies(s)

@@ -80,8 +80,10 @@ def resolve(name_or_path: str | Path) -> Path:
     p = Path(name_or_path)
     if p.is_file():
         return p
+    root = bundled_dir().resolve()
     for cand in (bundled_dir() / name_or_path, bundled_dir() / f"{name_or_path}.toml"):
-        if cand.is_file():
+        # a bundled name stays inside the bundle ("planar/../../../etc/passwd" is none)
+        if cand.is_file() and cand.resolve().is_relative_to(root):
             return cand
     return p
 

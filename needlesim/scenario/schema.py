@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import math
 import numbers
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -97,9 +98,30 @@ def flatten_overrides(overrides: Mapping[str, Any]) -> list[tuple[str, Any]]:
     return pairs
 
 
+def _shown(value, width: int = 80) -> str:
+    """A value as an error shows it: its repr, cut to ``width`` characters (an integer
+    of 10**5000 has no repr under Python's digit limit: its size instead)."""
+    try:
+        text = repr(value)
+    except ValueError:
+        return f"an integer of about {value.bit_length() * 0.30103:.0f} digits"
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _real(value) -> float | None:
+    """A real number as a float; None where it is not one, or is too large for a float
+    (an integer literal of 10**400: float() would raise OverflowError)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
 def _check_value(file: str, dotted: str, field: Field, value):
     def bad(extra=""):
-        shown = repr(value)
+        shown = _shown(value)
         raise ScenarioError(
             f"got {shown}{extra}; allowed: {field.allowed()}", file=file, field=dotted
         )
@@ -107,13 +129,11 @@ def _check_value(file: str, dotted: str, field: Field, value):
     if value is None and field.allow_none:
         return None
     if field.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        f = _real(value)
+        if f is None or not math.isfinite(f):
             bad()
-        value = float(value)
-        if not math.isfinite(value):
-            bad()
-        _check_range(value, field, bad)
-        return value
+        _check_range(f, field, bad)
+        return f
     if field.kind == "int":
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             bad()
@@ -129,6 +149,8 @@ def _check_value(file: str, dotted: str, field: Field, value):
             bad()
         if field.choices and value not in field.choices:
             bad()
+        if field.pattern and not re.fullmatch(field.pattern[0], value):
+            bad()
         return value
     if field.kind in ("list3", "list"):
         if isinstance(value, np.ndarray):
@@ -137,10 +159,11 @@ def _check_value(file: str, dotted: str, field: Field, value):
             bad()
         out = []
         for v in value:
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            f = _real(v)
+            if f is None or not math.isfinite(f):
                 bad()
-            _check_range(float(v), field, bad)
-            out.append(float(v))
+            _check_range(f, field, bad)
+            out.append(f)
         return out
     raise AssertionError(field.kind)
 

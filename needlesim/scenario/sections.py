@@ -11,7 +11,16 @@ from .bounds import _WHY_KAPPA, _WHY_LENGTH, _WHY_SPIN, _WHY_TISSUE, MAX_STEPS, 
 
 CORE: dict[str, dict[str, Field]] = {
     "": {
-        "name": Field("str", "unnamed", "Short name of the scenario."),
+        "name": Field(
+            "str",
+            "unnamed",
+            "Short name of the scenario (a folder's name in compare's results).",
+            pattern=(
+                r"[A-Za-z0-9][A-Za-z0-9 _.+-]{0,79}",
+                "1-80 letters, digits, spaces and _ . + -, the first a letter "
+                "or digit (it names folders: no / or ..)",
+            ),
+        ),  # fmt: skip
         "description": Field("str", "", "One or two sentences on what the scenario shows."),
         "seed": Field(
             "int",

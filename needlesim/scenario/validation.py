@@ -129,6 +129,9 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
     out: dict = {}
     for key in raw:
         if key in TABLES:
+            if not isinstance(raw[key], dict):  # (planar = 0 is no "no planar table")
+                raise ScenarioError(f"got {raw[key]!r:.60}; allowed: a [{key}] table",
+                                    file=file, field=key)  # fmt: skip
             continue
         if key in SCHEMA and key != "":
             if not isinstance(raw[key], dict):

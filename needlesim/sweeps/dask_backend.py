@@ -6,6 +6,7 @@ import re
 
 from ..errors import NeedlesimError
 from .chunks import _chunk_task
+from .distributions import SWEEP
 from .pool import _lost
 
 _SCHEDULER_RE = re.compile(r"(tcp|tls)://([^\s/:\[\]]+|\[[0-9a-fA-F:.]+\])(:(\d{1,5}))?")
@@ -60,7 +61,7 @@ def _connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
             why = f"cannot reach the Dask scheduler at {address} ({exc})"
         else:  # it answered, and not in Dask's protocol (the message can be absurd)
             why = f"the service at {address} is not a Dask scheduler ({type(exc).__name__})"
-    raise NeedlesimError(f"{why}; {allowed}", file="--scheduler")
+    raise NeedlesimError(f"{why}; {allowed}", file=SWEEP, field="scheduler")
 
 
 def _run_dask(spec, pending, values_of, land, client, out) -> int:

@@ -16,6 +16,10 @@ from dataclasses import dataclass
 from .. import scenario as scn
 from ..errors import ScenarioError
 
+#: What an argument's error names as its file: the API call (the command line maps its
+#: fields, "vary", "runs", ..., to its flags).
+SWEEP = "needlesim.sweep()"
+
 DISTS = ("uniform", "normal", "grid", "choice")
 _DIST_RE = re.compile(r"^\s*([A-Za-z_]+)\s*\((.*)\)\s*$", re.S)
 _KEY_RE = re.compile(r"^([A-Za-z_]+(?:\.[A-Za-z_]+)?)(?:\[(-?\d+)\])?$")
@@ -142,7 +146,7 @@ def _field(dotted: str) -> scn.Field:
 
 
 def _err(text: str, message: str) -> ScenarioError:
-    return ScenarioError(message, file="--vary", field=text)
+    return ScenarioError(f"{text}: {message}", file=SWEEP, field="vary")
 
 
 def _parse_args(body: str) -> list:
@@ -170,7 +174,19 @@ def _parse_args(body: str) -> list:
 
 
 def _is_num(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    """A finite number that a float holds (an integer literal of 10**400 is not one)."""
+    if not isinstance(v, int | float) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _span_ok(a, b) -> bool:
+    """b - a is a finite float: numpy draws U(a, b) as a + (b - a) U(0, 1), and a grid's
+    spacing is (b - a) / (n - 1); uniform(-1e308, 1e308) overflows both."""
+    return math.isfinite(float(b) - float(a))
 
 
 def parse_vary(text: str) -> Vary:
@@ -239,6 +255,8 @@ def _check(key: str, f, dist: str, args: list, written: str) -> None:
     if dist == "uniform":
         if len(args) != 2 or not all(map(_is_num, args)) or not args[0] < args[1]:
             raise _err(key, f"{written}; allowed: uniform(a, b) with numbers a < b")
+        if not _span_ok(*args):
+            raise _err(key, f"{written}; allowed: uniform(a, b) with b - a below ~1.8e308")
     elif dist == "normal":
         if len(args) != 2 or not all(map(_is_num, args)) or not args[1] > 0:
             raise _err(key, f"{written}; allowed: normal(m, s) with numbers, s > 0")
@@ -247,6 +265,8 @@ def _check(key: str, f, dist: str, args: list, written: str) -> None:
         ok = ok and isinstance(args[2], int) and not isinstance(args[2], bool) and args[2] >= 1
         if not ok:
             raise _err(key, f"{written}; allowed: grid(a, b, n) with numbers a, b, n >= 1")
+        if not _span_ok(args[0], args[1]):
+            raise _err(key, f"{written}; allowed: grid(a, b, n) with b - a below ~1.8e308")
     elif dist == "choice" and not args:
         raise _err(key, "choice() is empty; allowed: choice(v1, v2, ...)")
 

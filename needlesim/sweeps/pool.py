@@ -18,7 +18,7 @@ def max_workers() -> int:
     return max(8, 4 * (os.cpu_count() or 1))
 
 
-def check_workers(workers) -> None:
+def check_workers(workers, where: str = "needlesim.sweep()") -> None:
     """A one-line error for a worker count that is not an integer in [1, max_workers()]
     (compare --workers 1000000 started processes without bound)."""
     hi = max_workers()
@@ -26,7 +26,8 @@ def check_workers(workers) -> None:
         raise ScenarioError(
             f"got {workers!r}; allowed: an integer in [1, {hi}] (4 per core: more only "
             "contend for the cores; a Dask cluster is the scheduler's)",
-            file="--workers",
+            file=where,
+            field="workers",
         )
 
 

@@ -13,6 +13,7 @@ from ..errors import NeedlesimError, ScenarioError
 from ..loop.result import write_trajectory
 from .chunks import _chunk_path
 from .dask_backend import _connect, _run_dask, _scheduler_address_ok
+from .distributions import SWEEP
 from .figures import plot_somewhere
 from .pool import _kill_pool, _run_local, _start_pool, check_workers
 from .sampling import build_scenarios, sample
@@ -113,17 +114,19 @@ def run_sweep(
     if start_method not in mp.get_all_start_methods():
         raise NeedlesimError(
             f"got {start_method!r}; allowed: one of {', '.join(mp.get_all_start_methods())}",
-            file="start_method",
+            file=SWEEP,
+            field="start_method",
         )
     if scheduler is not None and not _scheduler_address_ok(scheduler):
         raise NeedlesimError(
             f"got {scheduler!r}; allowed: a Dask scheduler address tcp://HOST:PORT",
-            file="--scheduler",
+            file=SWEEP,
+            field="scheduler",
         )
     if max_chunks is not None:
         if isinstance(max_chunks, bool) or not isinstance(max_chunks, int) or max_chunks < 1:
             raise ScenarioError(
-                f"got {max_chunks!r}; allowed: an integer >= 1", file="--max-chunks"
+                f"got {max_chunks!r}; allowed: an integer >= 1", file=SWEEP, field="max_chunks"
             )
     out = Path(out)
     # The workers start now: they import and load the compiled kernel (and matplotlib,

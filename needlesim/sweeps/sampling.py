@@ -13,7 +13,8 @@ import numpy as np
 
 from .. import scenario as scn
 from ..errors import ScenarioError
-from .distributions import Vary
+from ..scenario.schema import _shown
+from .distributions import SWEEP, Vary
 from .spec import SweepSpec
 
 
@@ -90,8 +91,11 @@ def build_scenarios(spec: SweepSpec, runs, values: dict[str, list] | None = None
             if exc.file and inner.startswith(exc.file + ": "):
                 inner = inner[len(exc.file) + 2 :]
             culprit = next((v.key for v in spec.varies if exc.field == v.field), None)
-            shown = {v.key: values[v.key][pos] for v in spec.varies}
+            shown = "{" + ", ".join(f"{v.key!r}: {_shown(values[v.key][pos])}"
+                                    for v in spec.varies) + "}"  # fmt: skip
             raise ScenarioError(
-                f"run {i} with {shown}: {inner}", file="--vary", field=culprit
+                f"{culprit + ': ' if culprit else ''}run {i} with {shown}: {inner}",
+                file=SWEEP,
+                field="vary",
             ) from None
     return out, seeds

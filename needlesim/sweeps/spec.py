@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .. import scenario as scn
 from ..errors import ScenarioError
-from .distributions import Vary, _err, parse_vary, vary
+from .distributions import SWEEP, Vary, _err, parse_vary, vary
 
 #: Runs per sweep at most: its sampled values and its result rows (about 0.4 kB a run)
 #: are held in memory, 4 GB at this bound.
@@ -58,19 +58,30 @@ class SweepSpec:
             raise ScenarioError(
                 f"the grids give {grid_size:,} runs; allowed: at most {MAX_RUNS:,} per sweep "
                 "(its values and rows are held in memory)",
-                file="--vary",
+                file=SWEEP,
+                field="vary",
             )
-        if runs is None:
-            runs = grid_size if any(v.dist == "grid" for v in varies) else 1
+        if runs is None and any(v.dist == "grid" for v in varies):
+            runs = grid_size
+        elif runs is None and varies:  # one sample of a distribution is no Monte Carlo
+            raise ScenarioError(
+                "not given; allowed: the number of runs, an integer >= 1 (only grids give "
+                "their own count: their product's size)",
+                file=SWEEP,
+                field="runs",
+            )
+        elif runs is None:
+            runs = 1  # nothing varied: the base scenario once
         if isinstance(runs, bool) or not isinstance(runs, int) or not 1 <= runs <= MAX_RUNS:
             raise ScenarioError(
                 f"got {runs!r}; allowed: an integer in [1, {MAX_RUNS:,}] (a sweep's values "
                 "and rows are held in memory)",
-                file="--runs",
+                file=SWEEP,
+                field="runs",
             )
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
             raise ScenarioError(
-                f"got {chunk_size!r}; allowed: an integer >= 1", file="--chunk-size"
+                f"got {chunk_size!r}; allowed: an integer >= 1", file=SWEEP, field="chunk_size"
             )
         record = tuple(sorted(set(record)))
         bad = [
@@ -78,7 +89,9 @@ class SweepSpec:
         ]
         if bad:
             raise ScenarioError(
-                f"got run {bad[0]!r}; allowed: run indices 0 .. {runs - 1}", file="--record"
+                f"got run {bad[0]!r}; allowed: run indices 0 .. {runs - 1}",
+                file=SWEEP,
+                field="record",
             )
         return cls(str(path), list(overrides), varies, runs, chunk_size, record, base, sha)
 

@@ -1,0 +1,40 @@
+"""``needlesim compare``: planners executed in 3D under the scenarios' uncertainty."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .. import api
+from .._io import make_folder
+from .common import Progress, load_scenario
+
+
+def add_parser(sub) -> None:
+    c = sub.add_parser("compare", help="planners executed in 3D under the scenarios' uncertainty")
+    c.add_argument("scenarios", nargs="+", help="planar scenarios")
+    c.add_argument("--planners", default="rrt,smr", help="comma-separated: rrt, smr, ompl")
+    c.add_argument("--runs", type=int, default=20, help="runs per scenario and planner")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
+    c.add_argument("--workers", type=int, default=1,
+                   help="local processes, this one included (default 1)")  # fmt: skip
+    c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
+    c.add_argument("--out", help="results folder (default: out/compare)")
+    c.set_defaults(func=command)
+
+
+def command(args) -> int:
+    from ..planning import compare
+
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    out = make_folder(Path(args.out) if args.out else Path("out") / "compare")
+    scens = [load_scenario(name, args.set) for name in args.scenarios]
+    total = args.runs * len(planners) * len(scens)
+    bar = Progress(total)
+    try:
+        res = api.compare(scens, planners, args.runs, out, workers=args.workers,
+                          scheduler=args.scheduler, progress=bar.update)  # fmt: skip
+    finally:
+        bar.close()
+    print(compare.markdown(res["table"]))
+    print(f"{out}: runs.csv, table.md, table.csv, plots/, recordings/")
+    return 0
