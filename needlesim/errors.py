@@ -25,7 +25,7 @@ class NeedlesimError(ValueError):
         ``field`` the argument; any other error (a scenario file's field) is unchanged.
         """
         call = self.file is None or self.file.endswith("()")
-        if call and self.field in names:
+        if call and self.field is not None and self.field in names:
             return f"{names[self.field]}: {self.message}"
         return str(self)
 

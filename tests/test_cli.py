@@ -385,7 +385,7 @@ def test_unreadable_scenarios_and_a_bad_out_folder_are_one_line_errors(tmp_path,
         ([str(empty)], "is empty"),
         ([str(binary)], "not UTF-8"),
         ([str(tmp_path)], "is a folder"),
-        (["paper_adaptive", "--out", str(afile)], "--out: exists and is not a folder"),
+        (["paper_adaptive", "--out", str(afile)], f"--out: {afile}: exists and is not a folder"),
     ]
     for argv, expected in cases:
         assert cli.main(["run", *argv, "--no-recording"]) == 2
@@ -396,13 +396,14 @@ def test_unreadable_scenarios_and_a_bad_out_folder_are_one_line_errors(tmp_path,
 def test_render_mode_says_how_long_it_will_take(capsys):
     # Two camera images per control step: a full insertion at the largest image size is
     # minutes; the command line says so before it starts (one line on stderr).
-    c = cli
+    from needlesim.cli import run as c
+
     s = needlesim.load("obstacles_ekf", {"imaging.mode": "render", "imaging.width": 1920,
                                          "imaging.height": 1440})  # fmt: skip
-    c._render_note(s)
+    c.render_note(s)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "render mode" in err[0] and "1920 x 1440" in err[0]
-    c._render_note(needlesim.load("obstacles_ekf"))  # analytic imaging: nothing to say
+    c.render_note(needlesim.load("obstacles_ekf"))  # analytic imaging: nothing to say
     assert capsys.readouterr().err == ""
 
 
@@ -448,3 +449,26 @@ def test_compare_and_sweep_refuse_bad_planner_lists_and_worker_counts(tmp_path, 
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and msg in err[0], (args, err)
         assert not list((tmp_path / f"o{j}").glob("**/runs.csv"))
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["sweep", "paper_adaptive", "--runs", "0"], "--runs: got 0"),
+        (["sweep", "paper_adaptive", "--vary", "needle.kappa=uniform(1)"], "--vary: needle.kappa"),
+        (["sweep", "paper_adaptive", "--workers", "0"], "--workers: got 0"),
+        (["sweep", "paper_adaptive", "--chunk-size", "0"], "--chunk-size: got 0"),
+        (["sweep", "paper_adaptive", "--scheduler", "nowhere"], "--scheduler: got 'nowhere'"),
+        (["compare", "planar/target_behind", "--planners", "foo"], "--planners: got 'foo'"),
+        (["compare", "planar/target_behind", "--planners", ","], "--planners: got none"),
+        (["compare", "planar/target_behind", "--workers", "1000000"], "--workers: got 1000000"),
+        (["plan", "planar/target_behind", "--seed", "-1"], "--seed: got -1"),
+    ],
+)
+def test_the_librarys_argument_errors_name_the_commands_flags(argv, flag, tmp_path, capsys):
+    # The library names its API arguments (needlesim.sweep(): runs: ...); the command
+    # line alone maps them to the flags its user typed, one line, exit 2, before any run.
+    assert cli.main([*argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"needlesim: error: {flag}"), err
+    assert "needlesim.sweep()" not in err[0] and "needlesim.compare()" not in err[0]

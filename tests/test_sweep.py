@@ -72,16 +72,18 @@ def test_bad_specs_are_one_line_errors(text, names):
     with pytest.raises(ScenarioError) as exc:
         sweep.parse_vary(text)
     msg = str(exc.value)
-    assert "\n" not in msg and names in msg and msg.startswith("--vary")
+    # a library error names the API's argument (the command line maps it to --vary)
+    assert "\n" not in msg and names in msg and msg.startswith("needlesim.sweep(): vary: ")
+    assert exc.value.named({"vary": "--vary"}).startswith("--vary: ")
 
 
 def test_bad_counts_and_duplicates():
     for runs in (0, -3):
-        with pytest.raises(ScenarioError, match="--runs"):
+        with pytest.raises(ScenarioError, match=r"^needlesim.sweep\(\): runs: got"):
             _spec(runs=runs)
-    with pytest.raises(ScenarioError, match="--chunk-size"):
+    with pytest.raises(ScenarioError, match=r"sweep\(\): chunk_size: got 0"):
         _spec(chunk=0)
-    with pytest.raises(ScenarioError, match="--record"):
+    with pytest.raises(ScenarioError, match=r"sweep\(\): record: got run 40"):
         _spec(record=(40,))
     with pytest.raises(ScenarioError, match="varied twice"):
         _spec(vary=["needle.kappa=uniform(4,8)", "needle.kappa=normal(6,1)"])
@@ -94,7 +96,7 @@ def test_out_of_range_sample_names_the_key(tmp_path):
     with pytest.raises(ScenarioError) as exc:
         sweep.run_sweep(spec, tmp_path / "s")
     msg = str(exc.value)
-    assert "\n" not in msg and msg.startswith("--vary: needle.kappa: run ")
+    assert "\n" not in msg and msg.startswith("needlesim.sweep(): vary: needle.kappa: run ")
     assert not (tmp_path / "s" / "sweep.json").exists()  # nothing written on a bad sample
     # the same through the CLI: one line on stderr, exit 2
     rc = cli.main(["sweep", "paper_adaptive", "--vary", "needle.kappa=normal(0.5, 1)",
