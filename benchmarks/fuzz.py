@@ -38,8 +38,22 @@ import numpy as np
 import needlesim
 from needlesim import cli, scenario
 
-BAD_VALUES = ["-1e308", "1e308", "nan", "inf", "-inf", "18446744073709551616", "-1",
-              "0", "'text'", "true", "[1, 2]", "{a = 1}", "[[[[[[1]]]]]]"]  # fmt: skip
+BAD_VALUES = [
+    "-1e308",
+    "1e308",
+    "nan",
+    "inf",
+    "-inf",
+    "18446744073709551616",
+    "-1",
+    "0",
+    "'text'",
+    "true",
+    "[1, 2]",
+    "{a = 1}",
+    "[[[[[[1]]]]]]",
+    "1" + "0" * 400,
+]  # fmt: skip  (the last: an integer no float holds)
 SHORT = ["--set", "insertion.length=0.01"]
 
 
@@ -90,7 +104,96 @@ def malformed_inputs(rng: random.Random, tmp: Path) -> list[list[str]]:
         out.append(["sweep", "paper_adaptive", "--workers", w, "--runs", "2"])
     for seed in ("-1", "18446744073709551616"):
         out.append(["plan", "planar/open_central", "--seed", seed, "--no-recording"])
+    out += planar_tables(rng, tmp)
+    for flag in ("--obstacles", "--seed", "--count"):
+        for v in ("-1", "1000000", "18446744073709551616"):
+            out.append(["planar-random", flag, v])
     return out
+
+
+#: Mutations of a [planar] table's obstacle list: (label, function of the list).
+_OBSTACLE_MUTATIONS = [
+    ("too many", lambda obs: obs * (600 // max(1, len(obs)) + 1)),
+    ("zero-size rect", lambda obs: [{"shape": "rect", "min": [0.05, 0.05], "max": [0.05, 0.06]}]),
+    ("names a, a_2, a", lambda obs: [{"shape": "circle", "center": [0.02 + 0.01 * i, 0.05],
+                                      "radius": 0.002, "name": n}
+                                     for i, n in enumerate(("a", "a_2", "a"))]),
+    ("shape", lambda obs: [{"shape": "hexagon", "center": [0.05, 0.05], "radius": 0.01}]),
+    ("not a table", lambda obs: [0]),
+    ("far away", lambda obs: [{"shape": "circle", "center": [1e308, 0.05], "radius": 0.01}]),
+]  # fmt: skip
+
+
+def planar_tables(rng: random.Random, tmp: Path) -> list[list[str]]:
+    """plan and run on planar scenario files whose [planar] table is malformed: a field
+    set to a bad value (BAD_VALUES), an obstacle list mutated, the table not a table."""
+    import tomllib
+
+    out = []
+    for name in [n for n in needlesim.list_scenarios() if n.startswith("planar/")]:
+        raw = tomllib.loads(Path(needlesim.load(name).path).read_text())
+        stem = name.replace("/", "_")
+        variants = []
+        for dotted in ("start.y", "start.heading", "target.tolerance", "margin",
+                       "workspace.min", "obstacles"):  # fmt: skip
+            for v in rng.sample(BAD_VALUES, 2):
+                variants.append((dotted, v))
+        texts = []
+        for dotted, v in variants:
+            head, _, key = dotted.rpartition(".")
+            t = Path(needlesim.load(name).path).read_text()
+            section = "[planar." + head + "]" if head else "[planar]"
+            texts.append(_set_in_table(t, section, key, v))
+        for _label, mutate in _OBSTACLE_MUTATIONS:
+            obs = mutate(list(raw["planar"].get("obstacles", [])))
+            texts.append(_toml({**raw, "planar": {**raw["planar"], "obstacles": obs}}))
+        for bad in (0, [], False, "text"):  # [planar] not a table
+            texts.append(_toml({**raw, "planar": bad}))
+        for j, text in enumerate(texts):
+            f = tmp / f"{stem}_planar{j}.toml"
+            f.write_text(text)
+            out.append(["plan", str(f), "--no-recording"])
+            out.append(["run", str(f)])
+    return out
+
+
+def _set_in_table(text: str, section: str, key: str, value: str) -> str:
+    """The TOML text with ``key = value`` in ``section`` (added after the header)."""
+    lines = text.splitlines()
+    for i, ln in enumerate(lines):
+        if ln.strip() == section:
+            j = i + 1
+            while j < len(lines) and not lines[j].startswith("["):
+                if lines[j].split("=")[0].strip() == key:
+                    lines[j] = f"{key} = {value}"
+                    return "\n".join(lines) + "\n"
+                j += 1
+            lines.insert(i + 1, f"{key} = {value}")
+            return "\n".join(lines) + "\n"
+    return text + f"\n{section}\n{key} = {value}\n"
+
+
+def _toml(raw: dict) -> str:
+    """A scenario's raw tables as TOML text (top-level values first, tables inline)."""
+    import json
+
+    def value(v):
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        return json.dumps(v) if isinstance(v, str) else repr(v)
+
+    lines = []
+    for k, v in raw.items():
+        if not isinstance(v, dict):
+            lines.append(f"{k} = {value(v)}")
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines.append(f"{k} = {value(v)}")
+    return "\n".join(lines) + "\n"
 
 
 #: Python values no caller means, for the API's arguments.
@@ -102,9 +205,10 @@ def api_calls(rng: random.Random, tmp: Path) -> list[tuple[str, object]]:
     """(label, call) pairs: the Python API given one bad argument each; each must raise
     a one-line :class:`needlesim.NeedlesimError` naming it (or run, if the value was
     valid after all)."""
-    from needlesim import controllers, estimators, sensors
+    from needlesim import controllers, estimators, sensors, sweeps
 
     s = needlesim.load("paper_adaptive", {"insertion.length": 0.01})
+    short = needlesim.simulate(s)
     planar = needlesim.load("planar/open_central")
     out = []
     for bad in BAD_OBJECTS:
@@ -126,6 +230,27 @@ def api_calls(rng: random.Random, tmp: Path) -> list[tuple[str, object]]:
             (f"compare({bad!r:.40})", lambda b=bad: needlesim.compare(b, runs=1, out=tmp)),
             (f"compare(planar, planners={bad!r:.40})",
              lambda b=bad: needlesim.compare([planar], b, runs=1, out=tmp)),
+            (f"sweep(s, {bad!r:.40})", lambda b=bad: needlesim.sweep(s, b, runs=2)),
+            (f"sweep(s, vary, runs={bad!r:.40})",
+             lambda b=bad: needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=b)),
+            (f"sweep(s, {{kappa: {bad!r:.40}}})",
+             lambda b=bad: needlesim.sweep(s, {"needle.kappa": b}, runs=2)),
+            (f"sweep(s, Uniform({bad!r:.40}, 8))",
+             lambda b=bad: needlesim.sweep(s, {"needle.kappa": sweeps.Uniform(b, 8)}, runs=2)),
+            (f"sweep(s, vary, record={bad!r:.40})",
+             lambda b=bad: needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=2,
+                                           record=b)),
+            (f"sweep(s, vary, workers={bad!r:.40})",
+             lambda b=bad: needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=2,
+                                           workers=b)),
+            (f"planar_random(seed={bad!r:.40})",
+             lambda b=bad: needlesim.planar_random(tmp / "pr", seed=b)),
+            (f"planar_random(obstacles={bad!r:.40})",
+             lambda b=bad: needlesim.planar_random(tmp / "pr", obstacles=b)),
+            (f"planar_random(count={bad!r:.40})",
+             lambda b=bad: needlesim.planar_random(tmp / "pr", count=b)),
+            (f"load(planar, planar={bad!r:.40})",
+             lambda b=bad: needlesim.load("planar/open_central", planar=b)),
         ]  # fmt: skip
         if not (isinstance(bad, int) and not isinstance(bad, bool) and bad >= 1):
             out.append((f"compare(planar, runs={bad!r:.40})",
@@ -136,6 +261,11 @@ def api_calls(rng: random.Random, tmp: Path) -> list[tuple[str, object]]:
                 (f"paper(out={bad!r:.40})", lambda b=bad: needlesim.paper(b)),
                 (f"compare(planar, out={bad!r:.40})",
                  lambda b=bad: needlesim.compare([planar], runs=1, out=b)),
+                (f"sweep(s, vary, out={bad!r:.40})",
+                 lambda b=bad: needlesim.sweep(s, {"needle.kappa": "uniform(4, 8)"}, runs=2,
+                                               out=b)),
+                (f"planar_random(out={bad!r:.40})", lambda b=bad: needlesim.planar_random(b)),
+                (f"Result.save({bad!r:.40})", lambda b=bad: short.save(b)),
             ]  # fmt: skip
     return out
 

@@ -21,7 +21,16 @@ import os as _os
 # must be set before mujoco is first imported, so a scene runs with no variable set.
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
-from .api import compare, list_scenarios, load, paper, plan, run, sweep  # noqa: E402
+from .api import (  # noqa: E402
+    compare,
+    list_scenarios,
+    load,
+    paper,
+    plan,
+    planar_random,
+    run,
+    sweep,
+)
 from .errors import (  # noqa: E402
     AccuracyWarning,
     CompileNotice,
@@ -75,6 +84,7 @@ __all__ = [
     "load",
     "paper",
     "plan",
+    "planar_random",
     "run",
     "simulate",
     "sweep",

@@ -109,6 +109,11 @@ def plan(scenario, planner: str | None = None, seed: int | None = None):
     ``seed`` to the scenario's seed; the budget is planning.max_expansions (with the
     wall-clock guard planning.time_limit), and the plan aims within
     planning.goal_tolerance of the target (as executed plans do)."""
+    return plan_with_problem(scenario, planner, seed)[1]
+
+
+def plan_with_problem(scenario, planner: str | None = None, seed: int | None = None):
+    """:func:`plan`, with the planar problem it planned in: (problem, plan)."""
     from .controllers.plan_following import plan_within
 
     s = scenario if isinstance(scenario, scn.Scenario) else load(scenario)
@@ -119,9 +124,55 @@ def plan(scenario, planner: str | None = None, seed: int | None = None):
         seed = scn._check_value("needlesim.plan()", "seed", scn.SCHEMA[""]["seed"], seed)
     problem = planar_problem(s)
     name = planner or s["planning"]["planner"]
-    return plan_within(problem, name, s["seed"] if seed is None else seed,
-                       s["planning"]["max_expansions"], s["planning"]["time_limit"],
-                       s["planning"]["goal_tolerance"])  # fmt: skip
+    return problem, plan_within(problem, name, s["seed"] if seed is None else seed,
+                                s["planning"]["max_expansions"], s["planning"]["time_limit"],
+                                s["planning"]["goal_tolerance"])  # fmt: skip
+
+
+def planar_random(out: str | Path, seed: int = 0, count: int = 1, obstacles: int = 6
+                  ) -> list[Path]:  # fmt: skip
+    """``count`` random feasible planar scenarios (``needlesim planar-random``), seeds
+    ``seed`` .. ``seed + count - 1``, each with ``obstacles`` discs and bars, written
+    as out/random_<seed>.toml (each checked as a scenario before it appears, whole).
+    Returns their paths; deterministic for a seed on any machine."""
+    import os
+
+    from ._io import make_folder
+    from .planning.defaults import EXECUTION_TOML
+    from .planning.random_scene import MAX_RANDOM_OBSTACLES, random_problem, to_toml
+
+    where = "needlesim.planar_random()"
+    check_folder_arg(where, out)
+    seed_field = scn.SCHEMA[""]["seed"]
+    first = scn._check_value(where, "seed", seed_field, seed)
+    for name, value, lo, hi in (("count", count, 1, 1000),
+                                ("obstacles", obstacles, 0, MAX_RANDOM_OBSTACLES)):  # fmt: skip
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise ScenarioError(f"got {value!r:.40}; allowed: an integer in [{lo}, {hi}]",
+                                file=where, field=name)  # fmt: skip
+    scn._check_value(where, "seed", seed_field, first + count - 1)  # the last seed too
+    folder = make_folder(out)
+    paths = []
+    for j in range(count):
+        name = f"random_{first + j:04d}"
+        try:
+            problem = random_problem(first + j, n_obstacles=obstacles)
+        except ValueError as exc:  # no feasible scene with these settings
+            raise ScenarioError(f"{exc}; allowed: fewer obstacles or another seed", file=where,
+                                field="obstacles") from None  # fmt: skip
+        text = to_toml(problem, name, seed=first + j).rstrip() + "\n\n" + EXECUTION_TOML
+        path = folder / f"{name}.toml"
+        tmp = folder / f".{name}.toml.tmp{os.getpid()}"
+        try:  # it appears only once it loads: never a partial or an invalid file
+            tmp.write_text(text)
+            scn.load(tmp)
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        finally:
+            tmp.unlink(missing_ok=True)
+        paths.append(path)
+    return paths
 
 
 def planar_problem(s: scn.Scenario):

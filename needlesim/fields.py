@@ -16,6 +16,29 @@ from typing import Any
 _UNIT_RE = re.compile(r",\s*((?:1/m|rad/m|m/s|rad|Hz|px|m|s)(?: per sqrt\(m\))?)(?=[\s.:;(]|$)")
 
 
+def real_number(value) -> float | None:
+    """A real number as a float; None where it is not one (a bool, a string), or is too
+    large for a float (an integer literal of 10**400: float() would raise OverflowError)."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
+def shown(value, width: int = 80) -> str:
+    """A value as an error shows it: its repr, cut to ``width`` characters (an integer
+    of 10**5000 has no repr under Python's digit limit: its size instead)."""
+    try:
+        text = repr(value)
+    except ValueError:
+        return f"an integer of about {value.bit_length() * 0.30103:.0f} digits"
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
 @dataclass(frozen=True)
 class Field:
     """One scenario field. ``kind`` is float, int, str, bool, or 'list3' / 'list' of floats."""

@@ -1,4 +1,12 @@
-"""The standard figure of a run (matplotlib, Agg backend: files, no window)."""
+"""Figures without pyplot, saved whole or not at all; the standard figure of a run.
+
+needlesim draws on :class:`matplotlib.figure.Figure` objects of its own: it never calls
+``matplotlib.use`` (which would switch a notebook user's backend) and never registers a
+figure with pyplot (a script's ``plt.show()`` does not show them; a notebook displays a
+returned one). :func:`save` writes a PNG beside its target and renames it over it, so a
+kill or a full disk leaves the old file or the new one (and a planted symlink is
+replaced, not followed).
+"""
 
 from __future__ import annotations
 
@@ -13,18 +21,43 @@ _PANELS = (
 )
 
 
-def pyplot():
-    import matplotlib
+class Figures:
+    """The few pyplot names the plots use, on figures pyplot does not know."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def __init__(self):
+        import matplotlib
+        from matplotlib.patches import Circle, Rectangle
 
-    return plt
+        self.rcParams, self.Circle, self.Rectangle = matplotlib.rcParams, Circle, Rectangle
+
+    @staticmethod
+    def subplots(nrows: int = 1, ncols: int = 1, *, figsize=None, layout=None, **kw):
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=figsize, layout=layout)
+        return fig, fig.subplots(nrows, ncols, **kw)
+
+    @staticmethod
+    def close(fig) -> None:
+        """Nothing to close: pyplot holds no reference to these figures."""
+
+
+def figures() -> Figures:
+    return Figures()
+
+
+def save(fig, path: str | Path, dpi: int = 110) -> Path:
+    """``fig`` as a PNG at ``path``, atomically (see the module's docstring)."""
+    from ._io import atomic_open
+
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=dpi)
+    return Path(path)
 
 
 def run_figure(result, path: str | Path | None = None):
     """x, beta, gamma and kappa (true solid, estimate dashed) and u against l."""
-    plt = pyplot()
+    plt = figures()
     cols = result.columns
     if cols is None:
         raise ValueError("Result.plot needs the trajectory (simulate with record=True)")
@@ -42,5 +75,5 @@ def run_figure(result, path: str | Path | None = None):
     axes[-1].set_xlabel("insertion length l (m)")
     fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save(fig, path)
     return fig

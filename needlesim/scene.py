@@ -218,6 +218,7 @@ class Scene:
         path = Path(path)
         if not path.is_file():
             raise ModelError("model file not found", file=str(path))
+        _check_referenced_files(path)
         return cls._checked(lambda: mujoco.MjModel.from_xml_path(str(path)), str(path))
 
     @classmethod
@@ -395,3 +396,45 @@ class Scene:
         (tip point on or inside the obstacle), ``target_reached`` (within the tolerance).
         """
         return self.probe(p).events
+
+
+def _check_referenced_files(main: Path) -> None:
+    """Every file an MJCF model names (``<include file>``, an asset's ``file``) that
+    exists must be a regular file: MuJoCo reading a FIFO or a device blocks forever, in
+    silence. Included files are checked in turn; what does not parse, or is missing,
+    is left to MuJoCo's own one-line error."""
+    import stat
+    import xml.etree.ElementTree as ET
+
+    root_dir = main.parent
+    todo, seen = [main], set()
+    while todo and len(seen) < 256:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        try:
+            tree = ET.parse(f)
+        except (ET.ParseError, OSError):
+            continue
+        dirs = {"mesh": "meshdir", "hfield": "meshdir", "skin": "meshdir", "texture": "texturedir"}
+        compiler = tree.getroot().find("compiler")
+        for el in tree.iter():
+            name = el.get("file")
+            if not name:
+                continue
+            base = root_dir
+            if compiler is not None and el.tag in dirs:
+                sub = compiler.get(dirs[el.tag]) or compiler.get("assetdir")
+                base = root_dir / sub if sub else root_dir
+            cand = Path(name) if Path(name).is_absolute() else base / name
+            try:
+                mode = cand.stat().st_mode
+            except (OSError, ValueError):
+                continue
+            if not stat.S_ISREG(mode):
+                raise ModelError(f"<{el.tag} file={name!r}> is not a regular file (a FIFO, a "
+                                 "device or a folder, which MuJoCo would block on or misread); "
+                                 "allowed: a regular file", file=str(main))  # fmt: skip
+            if el.tag == "include":
+                todo.append(cand)

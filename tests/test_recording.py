@@ -250,7 +250,7 @@ def test_values_round_trip(tmp_path):
     np.testing.assert_allclose(seg[:, 1], p, atol=F32_ATOL, rtol=0)
     np.testing.assert_allclose(seg[1:, 0], p[:-1], atol=F32_ATOL, rtol=0)
     # The estimate: a bead at the first row of every BEAD_SPACING of insertion.
-    from needlesim.recording.recorder import BEAD_SPACING
+    from needlesim.recording.style import BEAD_SPACING
 
     est_data = data["/world/needle/path_estimate"]
     est = np.array([v[0] for v in est_data["Points3D:positions"]])

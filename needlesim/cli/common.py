@@ -18,8 +18,9 @@ def default_out(path: str) -> Path:
 
 
 def fmt(value, unit: str = "", none: str = "n/a") -> str:
-    """A summary number for people: 4 significant digits, ``none`` for null (NaN)."""
-    return none if value is None else f"{value:.4g}{unit}"
+    """A summary number for people: 4 significant digits at a resolution of 1e-6 of its
+    unit (a target error of 3.1e-14 mm, rounding, reads 0 mm); ``none`` for null (NaN)."""
+    return none if value is None else f"{round(value, 6) + 0.0:.4g}{unit}"
 
 
 def load_scenario(name: str, sets: list[str] | None):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import api
-from .._io import make_folder
+from .._io import folder_lock, make_folder
 from .common import default_out, fmt, load_scenario, recording_args, warn
 
 
@@ -23,12 +23,23 @@ def add_parser(sub) -> None:
 
 
 def command(args) -> int:
+    scen = load_scenario(args.scenario, args.set)
+    problem, p = api.plan_with_problem(scen, args.planner, args.seed)  # (checks them first)
+    out = make_folder(Path(args.out) if args.out else default_out(args.scenario))
+    with folder_lock(out):  # a second process writing to out is refused
+        paths = _write(args, scen, out, problem, p)
+    what = "found" if p.found else f"not found ({p.reason}: {p.message})"
+    print(f"{paths['json']}: {p.planner} {what} in {p.planning_time_s * 1e3:.1f} ms, "
+          f"{len(p.segments)} segments, predicted target error "
+          f"{fmt(p.predicted_target_error * 1e3, ' mm')}")  # fmt: skip
+    return 0 if p.found else 1
+
+
+def _write(args, scen, out: Path, problem, p) -> dict:
+    """plan.json, path.csv, plan.png, timings.json; run.rrd unless --no-recording."""
     from ..planning.report import plan_points_3d, write_plan
 
-    scen = load_scenario(args.scenario, args.set)
-    out = make_folder(Path(args.out) if args.out else default_out(args.scenario))
-    p = api.plan(scen, args.planner, args.seed)
-    paths = write_plan(out, api.planar_problem(scen), p)
+    paths = write_plan(out, problem, p)
     if not args.no_recording:
         from .. import recording
         from ..scene_loop import environment_for
@@ -44,8 +55,4 @@ def command(args) -> int:
                 warn(w)
         finally:
             env.close()
-    what = "found" if p.found else f"not found ({p.reason}: {p.message})"
-    print(f"{paths['json']}: {p.planner} {what} in {p.planning_time_s * 1e3:.1f} ms, "
-          f"{len(p.segments)} segments, predicted target error "
-          f"{fmt(p.predicted_target_error * 1e3, ' mm')}")  # fmt: skip
-    return 0 if p.found else 1
+    return paths

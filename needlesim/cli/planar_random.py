@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-from .._io import make_folder
-from ..errors import NeedlesimError
+from .. import api
 from .common import load_scenario
 
 
@@ -20,21 +17,6 @@ def add_parser(sub) -> None:
 
 
 def command(args) -> int:
-    from ..planning.defaults import EXECUTION_TOML
-    from ..planning.random_scene import random_problem, to_toml
-
-    out = make_folder(Path(args.out))
-    for j in range(args.count):
-        seed = args.seed + j
-        name = f"random_{seed:04d}"
-        try:
-            problem = random_problem(seed, n_obstacles=args.obstacles)
-        except ValueError as exc:  # no feasible scene with these settings
-            raise NeedlesimError(f"{exc}; allowed: fewer obstacles or another seed",
-                                 field="--obstacles") from None  # fmt: skip
-        text = to_toml(problem, name, seed=seed)
-        path = out / f"{name}.toml"
-        path.write_text(text.rstrip() + "\n\n" + EXECUTION_TOML)
-        scenario_check = load_scenario(str(path), None)  # it loads (one-line error otherwise)
-        print(f"{path}: {len(scenario_check['planar']['obstacles'])} obstacles")
+    for path in api.planar_random(args.out, args.seed, args.count, args.obstacles):
+        print(f"{path}: {len(load_scenario(str(path), None)['planar']['obstacles'])} obstacles")
     return 0

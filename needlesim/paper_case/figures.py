@@ -6,11 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..plots import save
+
 
 def _plt():
-    from ..plots import pyplot
+    from ..plots import figures
 
-    return pyplot()
+    return figures()
 
 
 def states_figure(path: Path, cols: dict, title: str) -> None:
@@ -33,7 +35,7 @@ def states_figure(path: Path, cols: dict, title: str) -> None:
     axes[0].set_title(title)
     axes[-1].set_xlabel(r"insertion length $l$ (m)")
     fig.align_ylabels(axes)  # constrained layout keeps every label inside the figure
-    fig.savefig(path, dpi=110)
+    save(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -50,7 +52,7 @@ def kappa_figure(path: Path, cols: dict, kappa: float, kn: float) -> None:
     )
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
-    fig.savefig(path, dpi=110)
+    save(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -94,5 +96,5 @@ def overlay_figure(path: Path, runs: dict, where: str) -> None:
     ax.set_title(f"Baseline against adaptive {where}")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    fig.savefig(path, dpi=110)
+    save(fig, path, dpi=110)
     plt.close(fig)

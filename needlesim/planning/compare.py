@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import sweeps as mc
-from .._io import atomic_open, write_atomic
+from .._io import atomic_open, folder_lock, make_folder, write_atomic
 from ..errors import ScenarioError
 from ..scenario import load_named as load
 
@@ -99,21 +99,23 @@ def run(scenarios, planners: list[str], runs: int, out: Path, workers: int = 1,
                             "once, with names of their own", file=scens[0].path,
                             field="name")  # fmt: skip
     mc.check_workers(workers, WHERE)
-    rows: list[dict] = []
-    for s in scens:
-        vary = uncertainty_varies(s)
-        for planner in planners:
-            spec = mc.SweepSpec.build(s, [f"planning.planner={planner}"], vary, runs,
-                                      chunk_size, (0,))  # fmt: skip
-            where = out / "sweeps" / _name(s) / planner
-            res = mc.run_sweep(spec, where, workers, scheduler, progress=progress)
-            table = res.table if res.table is not None else mc.read_table(where / "runs.csv")
-            for i in range(len(table["run"])):
-                row = {"scenario": _name(s), "planner": planner}
-                row.update({k: _cell(v[i]) for k, v in table.items()})
-                rows.append(row)
-    paths = write(out, rows)
-    paths.update(_pictures(out, scens, planners, runs, vary_of=uncertainty_varies))
+    # one compare writes a folder at a time: two would mix their rows in table.md
+    with folder_lock(make_folder(out)):
+        rows: list[dict] = []
+        for s in scens:
+            vary = uncertainty_varies(s)
+            for planner in planners:
+                spec = mc.SweepSpec.build(s, [f"planning.planner={planner}"], vary, runs,
+                                          chunk_size, (0,))  # fmt: skip
+                where = out / "sweeps" / _name(s) / planner
+                res = mc.run_sweep(spec, where, workers, scheduler, progress=progress)
+                table = res.table if res.table is not None else mc.read_table(where / "runs.csv")
+                for i in range(len(table["run"])):
+                    row = {"scenario": _name(s), "planner": planner}
+                    row.update({k: _cell(v[i]) for k, v in table.items()})
+                    rows.append(row)
+        paths = write(out, rows)
+        paths.update(_pictures(out, scens, planners, runs, vary_of=uncertainty_varies))
     return {"rows": rows, "table": aggregate(rows), "paths": paths}
 
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from needlesim.errors import ScenarioError
+from needlesim.fields import real_number, shown
 from needlesim.planning import geometry as geo
 
 
@@ -201,8 +202,8 @@ class PlanarProblem:
 
 
 # ---------------------------------------------------------------------- parsing
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
+#: Obstacles of a [planar] table at most: 20,000 took a minute to draw in plan.png alone.
+MAX_OBSTACLES = 500
 
 
 class _TableParser:
@@ -210,7 +211,8 @@ class _TableParser:
         self.file = file
 
     def fail(self, field: str, got: Any, allowed: str):
-        raise ScenarioError(f"got {got!r}; allowed: {allowed}", file=self.file, field=field)
+        raise ScenarioError(f"got {shown(got)}; allowed: {allowed}", file=self.file,
+                            field=field)  # fmt: skip
 
     def table(self, v: Any, field: str, keys: set[str], required: set[str]) -> dict:
         if not isinstance(v, dict):
@@ -224,18 +226,16 @@ class _TableParser:
         return v
 
     def number(self, v: Any, field: str, allowed: str = "a finite number") -> float:
-        if not _is_number(v) or not math.isfinite(float(v)):
+        f = real_number(v)
+        if f is None or not math.isfinite(f):
             self.fail(field, v, allowed)
-        return float(v)
+        return f
 
     def pair(self, v: Any, field: str) -> tuple[float, float]:
-        if (
-            not isinstance(v, list | tuple)
-            or len(v) != 2
-            or not all(_is_number(x) and math.isfinite(float(x)) for x in v)
-        ):
+        xs = [real_number(x) for x in v] if isinstance(v, list | tuple) else []
+        if len(xs) != 2 or not all(x is not None and math.isfinite(x) for x in xs):
             self.fail(field, v, "[y, z], two finite numbers (m)")
-        return float(v[0]), float(v[1])
+        return xs[0], xs[1]
 
     def parse(self, t: Any, kappa: Any) -> PlanarProblem:
         f = "planar"
@@ -260,6 +260,11 @@ class _TableParser:
         raw = t.get("obstacles", [])
         if not isinstance(raw, list):
             self.fail(f"{f}.obstacles", raw, "a list of obstacle tables")
+        if len(raw) > MAX_OBSTACLES:
+            self.fail(f"{f}.obstacles", f"{len(raw):,} obstacles",
+                      f"at most {MAX_OBSTACLES} (each is a MuJoCo geom, a distance "
+                      "column of every collision check and a patch of plan.png)")  # fmt: skip
+        names: dict[str, int] = {}
         for i, o in enumerate(raw):
             of = f"{f}.obstacles[{i}]"
             if not isinstance(o, dict):
@@ -277,11 +282,16 @@ class _TableParser:
                 lo = self.pair(o["min"], f"{of}.min")
                 hi = self.pair(o["max"], f"{of}.max")
                 for j, axis in enumerate("yz"):
-                    if lo[j] > hi[j]:
-                        self.fail(f"{of}.max", list(hi), f"max {axis} >= min {axis} = {lo[j]}")
+                    if not lo[j] < hi[j]:  # (a zero-size box does not compile in MuJoCo)
+                        self.fail(f"{of}.max", list(hi), f"max {axis} > min {axis} = {lo[j]}")
                 obstacles.append(Rect(lo, hi, self.name(o, of)))
             else:
                 self.fail(f"{of}.shape", shape, '"circle" or "rect"')
+            nm = obstacles[-1].name
+            if nm and nm in names:  # the scene's geom names, the clearance's labels
+                self.fail(f"{of}.name", nm, f"a name of its own (obstacles[{names[nm]}] "
+                          "has it)")  # fmt: skip
+            names[nm] = i
 
         st = self.table(t["start"], f"{f}.start", {"y", "z", "heading"}, {"y", "z"})
         start = (

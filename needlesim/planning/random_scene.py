@@ -15,6 +15,10 @@ import numpy as np
 
 from needlesim.planning.problem import Circle, PlanarProblem, Rect
 
+#: Obstacles of a random scene at most: discs of 6-15 mm and bars in a 150 mm square
+#: leave no feasible path well before this (a draw then fails its max_tries).
+MAX_RANDOM_OBSTACLES = 30
+
 
 def random_problem(
     seed: int,
@@ -37,6 +41,12 @@ def random_problem(
     """
     from needlesim.planning.rrt import plan_rrt
 
+    if (
+        isinstance(n_obstacles, bool)
+        or not isinstance(n_obstacles, int)
+        or not (0 <= n_obstacles <= MAX_RANDOM_OBSTACLES)
+    ):
+        raise ValueError(f"n_obstacles {n_obstacles!r}; allowed: 0 .. {MAX_RANDOM_OBSTACLES}")
     rng = np.random.default_rng(seed)
     (y0, z0), (y1, z1) = workspace
     W, H = y1 - y0, z1 - z0

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import atomic_open, write_atomic
+from ..plots import save
 from .plan import Plan
 from .problem import Circle, PlanarProblem
 
@@ -55,9 +56,9 @@ def plane_figure(problem: PlanarProblem, paths, png: Path | None = None, title: 
     """The insertion plane (y right, z down as the needle goes in): workspace,
     obstacles (with the margin dashed), start, target and its tolerance, planned paths
     [(label, (M, >=2) y, z)] and executed paths [(label, (M, 2))]."""
-    from ..plots import pyplot
+    from ..plots import figures
 
-    plt = pyplot()
+    plt = figures()
     fig, ax = plt.subplots(figsize=(6, 6))
     mm = 1e3
     lo, hi = np.asarray(problem.workspace_min), np.asarray(problem.workspace_max)
@@ -101,7 +102,7 @@ def plane_figure(problem: PlanarProblem, paths, png: Path | None = None, title: 
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
     if png is not None:
-        fig.savefig(png, dpi=110)
+        save(fig, png, dpi=110)
         plt.close(fig)
     return fig
 

@@ -328,8 +328,11 @@ def mjcf_from_problem(
     ]
     used = set()
     for i, o in enumerate(problem.obstacles):
-        base = o.name or f"{'circle' if isinstance(o, Circle) else 'rect'}_{i}"
-        name = base if base not in used else f"{base}_{i}"
+        base = name = o.name or f"{'circle' if isinstance(o, Circle) else 'rect'}_{i}"
+        j = i
+        while name in used:  # MuJoCo refuses two geoms of one name (a, a_2, a: a_3)
+            j += 1
+            name = f"{base}_{j}"
         used.add(name)
         if isinstance(o, Circle):
             y, z = o.center

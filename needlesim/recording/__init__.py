@@ -70,7 +70,7 @@ The estimated path is therefore (x_hat, y, z): the true y and z with the estimat
 """
 
 from .blueprint import make_blueprint
-from .recorder import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Recorder
+from .recorder import Recorder
 from .scene import (
     GEOM_CATEGORY_GROUPS,
     GEOM_CATEGORY_PREFIXES,
@@ -86,6 +86,7 @@ from .sinks import (
     grpc_reachable,
     open_stream,
 )
+from .style import OPTIONAL_COLUMNS, REQUIRED_COLUMNS
 
 __all__ = [
     "APPLICATION_ID",

@@ -11,60 +11,24 @@ import numpy as np
 import rerun as rr
 
 from needlesim.kinematics import quat_from_euler
-from needlesim.loop.columns import COLUMNS, SCENE_COLUMNS
 
 from .blueprint import _join, make_blueprint
-from .scene import scene_archetypes, scene_bounds, target_tolerance
-from .sinks import STUCK, close_stream, open_stream
-
-#: The trajectory columns a recording needs (the core ones up to the estimates).
-REQUIRED_COLUMNS = COLUMNS[: COLUMNS.index("gamma_hat") + 1]
-OPTIONAL_COLUMNS = SCENE_COLUMNS
-
-# (true column, estimate column or None, entity below plots/, plotted unit per SI unit)
-_STATE_SERIES = (
-    ("x", "x_hat", "states/x", 1e3),  # mm, as in the figures
-    ("beta", "beta_hat", "states/beta", 1.0),
-    ("gamma", "gamma_hat", "states/gamma", 1.0),
-    ("kappa", "kappa_hat", "curvature", 1.0),
-)  # the legend names are the column names
-#: The clearance plot's unit per m (mm).
-CLEARANCE_SCALE = 1e3
-
-_TRUE_COLOR = (31, 119, 180)
-_ESTIMATE_COLOR = (255, 127, 14)
-_CONTROL_COLOR = (44, 160, 44)
-_CLEARANCE_COLOR = (214, 39, 40)
-_PATH_COLOR = (230, 230, 230)
-#: Insertion length between the beads that draw the estimated path, m.
-BEAD_SPACING = 0.002
-_PATH_ESTIMATE_COLOR = (255, 160, 40)
-_PLANNED_COLOR = (80, 200, 255)
-
-
-def _disk_full(path, spare: int = 1 << 20) -> bool:
-    """Whether the file system holding ``path`` has less than ``spare`` bytes free."""
-    try:
-        st = os.statvfs(Path(path).parent)
-    except OSError:
-        return False
-    return st.f_bavail * st.f_frsize < spare
-
-
-def _lighter(rgb: tuple[int, int, int], amount: float = 0.5) -> tuple[int, int, int]:
-    return tuple(int(round(c + (255 - c) * amount)) for c in rgb)
-
-
-def _as_columns(columns: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    missing = [k for k in REQUIRED_COLUMNS if k not in columns]
-    if missing:
-        raise ValueError(f"columns: missing {missing}; required: {list(REQUIRED_COLUMNS)}")
-    out = {k: np.asarray(v).reshape(-1) for k, v in columns.items()}
-    n = out["step"].shape[0]
-    bad = [k for k, v in out.items() if v.shape[0] != n]
-    if bad:
-        raise ValueError(f"columns: {bad} do not have the length of 'step' ({n})")
-    return out
+from .scene import log_model
+from .sinks import STUCK, close_stream, file_may_be_cut, open_stream
+from .style import (
+    _CLEARANCE_COLOR,
+    _CONTROL_COLOR,
+    _ESTIMATE_COLOR,
+    _PATH_COLOR,
+    _PATH_ESTIMATE_COLOR,
+    _PLANNED_COLOR,
+    _STATE_SERIES,
+    _TRUE_COLOR,
+    BEAD_SPACING,
+    CLEARANCE_SCALE,
+    _as_columns,
+    _lighter,
+)
 
 
 class Recorder:
@@ -210,30 +174,7 @@ class Recorder:
         Returns the names of geoms that could not be drawn (also added to ``warnings``).
         """
         self._log_static()
-        if data is None:
-            import mujoco
-
-            data = mujoco.MjData(model)
-            mujoco.mj_forward(model, data)
-        parts, skipped = scene_archetypes(model, data)
-        for category, name, arch in parts:
-            if category == "target" and name.lower() == "target":
-                path = self._p("world/target")
-            else:
-                path = self._p("world", category, name)
-            self.stream.log(path, arch, static=True)
-        tol = target_tolerance(model, data)
-        if tol is not None:  # the ball within which the target counts as reached
-            self.stream.log(
-                self._p("world/target/tolerance"),
-                rr.Ellipsoids3D(
-                    centers=[tol[0]], half_sizes=[[tol[1]] * 3], colors=[(60, 220, 90, 70)],
-                    labels=[f"target ± {tol[1] * 1e3:g} mm"], show_labels=True,
-                    fill_mode=rr.components.FillMode.TransparentFillMajorWireframe,
-                ),
-                static=True,
-            )  # fmt: skip
-        bounds = scene_bounds(model, data)
+        skipped, bounds = log_model(self.stream, self._p, model, data)
         if bounds is not None and self._blueprint_kwargs is not None:
             self._blueprint_kwargs["frame"] = bounds  # frame the tissue and the target
             self.stream.send_blueprint(make_blueprint(**self._blueprint_kwargs))
@@ -460,9 +401,10 @@ class Recorder:
         stuck = len(STUCK)
         notes = close_stream(self.stream)
         if notes and self.rrd_path is not None:
-            # a viewer that went away leaves the file whole; a stuck sink or a full disk
-            # may not
-            whole = len(STUCK) == stuck and not _disk_full(self.rrd_path)
+            # a viewer that went away leaves the file whole; a stuck sink, a file writer
+            # that died, or a file with no room left (a full disk, ulimit -f) may not
+            died = any("File-writer" in n for n in notes)
+            whole = len(STUCK) == stuck and not died and not file_may_be_cut(self.rrd_path)
             done = "is complete" if whole else "may be incomplete"
             notes = [f"{n}; {self.rrd_path} {done}" for n in notes]
         self.warnings.extend(notes)

@@ -15,7 +15,7 @@ import numpy as np
 from needlesim.errors import NeedlesimError
 from needlesim.loop.result import read_trajectory, trajectory_path
 
-from .recorder import REQUIRED_COLUMNS
+from .style import REQUIRED_COLUMNS
 
 SUMMARY = "summary.json"
 

@@ -174,3 +174,33 @@ def target_tolerance(model, data) -> tuple[np.ndarray, float] | None:
 
     target = target_site(model, data)
     return target if target is not None and target[1] > 0 else None
+
+
+def log_model(stream, path_of, model, data=None):
+    """An MJCF model's geoms, static, in the world frame (``path_of(*parts)``: the
+    entity path under the recording's prefix), with the target's tolerance ball.
+    Returns (names of geoms not drawn, the scene's bounds or None)."""
+    if data is None:
+        import mujoco
+
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+    parts, skipped = scene_archetypes(model, data)
+    for category, name, arch in parts:
+        if category == "target" and name.lower() == "target":
+            path = path_of("world/target")
+        else:
+            path = path_of("world", category, name)
+        stream.log(path, arch, static=True)
+    tol = target_tolerance(model, data)
+    if tol is not None:  # the ball within which the target counts as reached
+        stream.log(
+            path_of("world/target/tolerance"),
+            rr.Ellipsoids3D(
+                centers=[tol[0]], half_sizes=[[tol[1]] * 3], colors=[(60, 220, 90, 70)],
+                labels=[f"target ± {tol[1] * 1e3:g} mm"], show_labels=True,
+                fill_mode=rr.components.FillMode.TransparentFillMajorWireframe,
+            ),
+            static=True,
+        )  # fmt: skip
+    return skipped, scene_bounds(model, data)

@@ -18,6 +18,67 @@ APPLICATION_ID = "needlesim"
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 RRD_NAME = "run.rrd"
 
+#: The least room (bytes) a recording file is started with: a bundled scenario's run.rrd
+#: is 1.4-1.7 MB (paper_adaptive, obstacles_ekf). With less (a full disk, a small
+#: ``ulimit -f``) Rerun's file writer fails at once and ``set_sinks`` can wait for it
+#: forever, deaf to Ctrl-C; the run goes on without the file instead.
+MIN_RRD_ROOM = 4 << 20
+
+#: How long opening the sinks may take before the run gives up on them (s).
+SET_SINKS_TIMEOUT_S = 10.0
+
+
+def writable_room(path: Path) -> int | None:
+    """How many bytes a new file at ``path`` can hold: the free space of its file system,
+    or the process's file-size limit (``ulimit -f``) if lower; None if neither is known."""
+    import resource
+
+    room = None
+    try:
+        st = os.statvfs(path.parent)
+        room = st.f_bavail * st.f_frsize
+    except OSError:
+        pass
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY:
+        room = soft if room is None else min(room, soft)
+    return room
+
+
+def file_may_be_cut(path: Path, spare: int = 1 << 20) -> bool:
+    """Whether a file just written may have been cut short: less than ``spare`` bytes
+    free on its file system, or the file as long as the file-size limit allows."""
+    room = writable_room(path)
+    try:
+        size = path.stat().st_size
+    except OSError:
+        return True
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    return (room is not None and room < spare) or (soft != resource.RLIM_INFINITY
+                                                   and size >= soft)  # fmt: skip
+
+
+def _set_sinks(rec: rr.RecordingStream, sinks: list, blueprint) -> None:
+    """``rec.set_sinks`` in a daemon thread: a sink that fails as it opens (a file that
+    cannot grow) can block it forever; after SET_SINKS_TIMEOUT_S that is an error."""
+    import threading
+
+    from ..errors import NeedlesimError
+
+    t = threading.Thread(target=rec.set_sinks, args=sinks,
+                         kwargs={"default_blueprint": blueprint}, daemon=True,
+                         name="rerun-set-sinks")  # fmt: skip
+    t.start()
+    t.join(SET_SINKS_TIMEOUT_S)
+    if t.is_alive():
+        msg = f"rerun: the recording's sinks did not open within {SET_SINKS_TIMEOUT_S:g} s"
+        STUCK.append(msg)
+        raise NeedlesimError(f"{msg} (a file that cannot be written, or a viewer that hangs); "
+                             "allowed: a writable --out with room, or --no-recording",
+                             field="out")  # fmt: skip
+
 
 def grpc_reachable(url: str, timeout: float = 0.5) -> str | None:
     """None if something accepts TCP connections at the URL's host:port, else the reason.
@@ -132,8 +193,18 @@ def open_stream(
     sinks: list = []
     if rrd is not None:
         rrd.parent.mkdir(parents=True, exist_ok=True)
-        sinks.append(rr.FileSink(str(rrd)))
+        if get("save") is None and rrd.is_symlink():  # planted in --out: replaced, as
+            rrd.unlink()  # every file needlesim writes there is, never written through
+        room = writable_room(rrd)
+        if room is not None and room < MIN_RRD_ROOM:
+            warnings.append(f"rerun: {rrd}: only {room:,} bytes can be written there (free "
+                            "space, or the file-size limit ulimit -f); no recording written, "
+                            "the results are")  # fmt: skip
+            rrd = None
+        else:
+            sinks.append(rr.FileSink(str(rrd)))
 
+    only = f"writing {rrd} only" if rrd is not None else "no recording written"
     if get("stdout"):
         warnings.append("rerun: --stdout is not supported by needlesim; use --save or --connect")
     if get("serve"):
@@ -148,32 +219,32 @@ def open_stream(
             sinks.append(rr.GrpcSink(url))
             warnings.append(note)
         except Exception as exc:  # noqa: BLE001 - a viewer problem must never stop a run
-            warnings.append(f"rerun: could not serve a web viewer ({exc}); writing {rrd} only")
+            warnings.append(f"rerun: could not serve a web viewer ({exc}); {only}")
     elif get("connect") or get("url"):
         url = get("url") or DEFAULT_GRPC_URL
         reason = grpc_reachable(url)
         if reason is None:
             sinks.append(rr.GrpcSink(url))
         else:
-            warnings.append(f"rerun: no viewer at {url}: {reason}; writing {rrd} only")
+            warnings.append(f"rerun: no viewer at {url}: {reason}; {only}")
     elif args is not None and not get("headless") and not get("save"):
         # As in rr.script_setup: --save alone means a file and no viewer.
         if not _display_available():
             warnings.append(
-                f"rerun: no display to spawn a viewer on; writing {rrd} only"
-                " (--headless silences this)"
+                f"rerun: no display to spawn a viewer on; {only} (--headless silences this)"
             )
         else:
             try:
                 rr.spawn(port=9876, connect=False, hide_welcome_screen=True)
                 sinks.append(rr.GrpcSink(DEFAULT_GRPC_URL))
             except Exception as exc:  # noqa: BLE001
-                warnings.append(f"rerun: could not spawn a viewer ({exc}); writing {rrd} only")
+                warnings.append(f"rerun: could not spawn a viewer ({exc}); {only}")
     if not sinks:
-        warnings.append("rerun: no file and no viewer; the recording goes nowhere")
+        if rrd is not None or out_dir is None:  # (a file with no room has said so)
+            warnings.append("rerun: no file and no viewer; the recording goes nowhere")
         rec.memory_recording()  # keep the stream valid; the data is discarded with it
     else:
-        rec.set_sinks(*sinks, default_blueprint=blueprint)
+        _set_sinks(rec, sinks, blueprint)
     return rec, rrd, warnings
 
 

@@ -15,6 +15,8 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..fields import Field
+from ..fields import real_number as _real
+from ..fields import shown as _shown
 from .sections import CORE
 from .world import WORLD
 
@@ -96,27 +98,6 @@ def flatten_overrides(overrides: Mapping[str, Any]) -> list[tuple[str, Any]]:
         else:
             pairs.append((key, value))
     return pairs
-
-
-def _shown(value, width: int = 80) -> str:
-    """A value as an error shows it: its repr, cut to ``width`` characters (an integer
-    of 10**5000 has no repr under Python's digit limit: its size instead)."""
-    try:
-        text = repr(value)
-    except ValueError:
-        return f"an integer of about {value.bit_length() * 0.30103:.0f} digits"
-    return text if len(text) <= width else text[: width - 3] + "..."
-
-
-def _real(value) -> float | None:
-    """A real number as a float; None where it is not one, or is too large for a float
-    (an integer literal of 10**400: float() would raise OverflowError)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        return None
-    try:
-        return float(value)
-    except OverflowError:
-        return None
 
 
 def _check_value(file: str, dotted: str, field: Field, value):

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import scenario as scn
+from ..plots import save
 
 
 def _safe(name: str) -> str:
@@ -19,16 +20,16 @@ def _save(plt, fig, path: Path, bottom: float = 0.17) -> Path:
     of these small figures: ``tight_layout`` drew each figure once more to measure them
     (~40 % of the plotting time)."""
     fig.subplots_adjust(left=0.15, right=0.96, bottom=bottom, top=0.9)
-    fig.savefig(path, dpi=90)
+    save(fig, path, dpi=90)
     plt.close(fig)
     return path
 
 
 def plot(table, spec, folder: Path) -> list[Path]:
     """Histograms of settle length, kappa_hat error, final |x|; settle length vs each key."""
-    from ..plots import pyplot
+    from ..plots import figures
 
-    plt = pyplot()
+    plt = figures()
 
     folder.mkdir(parents=True, exist_ok=True)
     paths = []

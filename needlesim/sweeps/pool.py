@@ -88,9 +88,9 @@ def _warm_up(base: scn.Scenario, plots: bool = False) -> None:
     driver, no kernel to load; a render or a plan would only delay the chunks) imports
     the scene modules."""
     if plots:
-        from ..plots import pyplot
+        from ..plots import figures
 
-        pyplot()
+        figures()
     if base["planar"] or base["scene"]["model"]:
         from .. import scene_loop  # noqa: F401 - MuJoCo and the imaging
 

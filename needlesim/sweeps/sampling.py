@@ -13,7 +13,7 @@ import numpy as np
 
 from .. import scenario as scn
 from ..errors import ScenarioError
-from ..scenario.schema import _shown
+from ..fields import shown as _shown
 from .distributions import SWEEP, Vary
 from .spec import SweepSpec
 
