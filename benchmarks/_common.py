@@ -120,7 +120,7 @@ def check_competitor(s) -> float:
     largest rate): the two compute the same loop, or the benchmark is void."""
     import competitor as cp
 
-    from needlesim.loop.kernel import closed_loop_rates
+    from needlesim.loop.compose import closed_loop_rates
 
     c = cp.constants(s.to_dict())
     rhs = cp.make_rhs(c)

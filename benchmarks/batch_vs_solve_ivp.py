@@ -37,7 +37,7 @@ from _common import (
 )
 
 import needlesim
-from needlesim import controllers, estimators
+from needlesim.loop import compose
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
 
@@ -64,15 +64,14 @@ def main():
     needlesim.simulate(scens[:2], record=False)  # load the compiled kernels
     needlesim.simulate(scens[:2], record=False, threads=2)
     b = Batch.from_scenarios(scens)
-    est = estimators.REGISTRY[b.observer].kernel_code
-    ctrl = controllers.REGISTRY[b.controller].kernel_code
+    parts = compose.parts(b)
     ours = {}
     for threads in (1, 2):
         t_sim, res = best_of(
             lambda th=threads: needlesim.simulate(scens, record=False, threads=th), a.repeat
         )
         t_k, _ = best_of(
-            lambda th=threads: run_kernel(b, est, ctrl, [], None, 256, th, StopFlag(False)),
+            lambda th=threads: run_kernel(b, parts, [], None, 256, th, StopFlag(False)),
             a.repeat,
         )
         ours[threads] = t_sim
@@ -164,9 +163,7 @@ def main():
     numba.set_num_threads(1)
     keep, numba.set_num_threads = numba.set_num_threads, lambda n: None
     try:
-        t_p1, _ = best_of(
-            lambda: run_kernel(b, est, ctrl, [], None, 256, 2, StopFlag(False)), a.repeat
-        )
+        t_p1, _ = best_of(lambda: run_kernel(b, parts, [], None, 256, 2, StopFlag(False)), a.repeat)
     finally:
         numba.set_num_threads = keep
     print(

@@ -42,7 +42,7 @@ from _common import (
 )
 
 import needlesim
-from needlesim import controllers, estimators
+from needlesim.loop import compose
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
 
@@ -63,9 +63,8 @@ def max_dp(l, x, beta, gamma, ref) -> float:
 
 def kernel_time(s, repeat: int) -> float:
     b = Batch.from_scenarios([s])
-    est = estimators.REGISTRY[b.observer].kernel_code
-    ctrl = controllers.REGISTRY[b.controller].kernel_code
-    return best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, 1, StopFlag(False)), repeat)[0]
+    parts = compose.parts(b)
+    return best_of(lambda: run_kernel(b, parts, None, None, 256, 1, StopFlag(False)), repeat)[0]
 
 
 def main(argv=None):

@@ -30,15 +30,14 @@ import competitor as cp
 from _common import best_of, machine, sampled_scenarios
 
 import needlesim
-from needlesim import controllers, estimators
+from needlesim.loop import compose
 from needlesim.loop.batch import Batch
 from needlesim.loop.drivers import StopFlag, run_kernel
 
 
 def kernel_alone(b: Batch, repeat: int) -> float:
-    est = estimators.REGISTRY[b.observer].kernel_code
-    ctrl = controllers.REGISTRY[b.controller].kernel_code
-    return best_of(lambda: run_kernel(b, est, ctrl, [], None, 256, 1, StopFlag(False)), repeat)[0]
+    parts = compose.parts(b)
+    return best_of(lambda: run_kernel(b, parts, [], None, 256, 1, StopFlag(False)), repeat)[0]
 
 
 def competitor_cost(scens, m: int, rtol: float, method: str) -> tuple[float, float]:

@@ -27,9 +27,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 import needlesim  # noqa: E402
-from needlesim import controllers, estimators  # noqa: E402
 from needlesim import kinematics as kin  # noqa: E402
 from needlesim.imaging import Imager  # noqa: E402
+from needlesim.loop import compose
 from needlesim.loop.batch import Batch  # noqa: E402
 from needlesim.loop.drivers import StopFlag, run_kernel  # noqa: E402
 from needlesim.scene import MODELS_DIR, Scene  # noqa: E402
@@ -58,9 +58,8 @@ def loop_cost(overrides: dict, repeat: int, engine: str = "auto") -> tuple[float
 
 def kernel_cost(overrides: dict, repeat: int) -> float:
     b = Batch.from_scenarios([needlesim.load(SCEN, overrides)])
-    est = estimators.REGISTRY[b.observer].kernel_code
-    ctrl = controllers.REGISTRY[b.controller].kernel_code
-    return best_of(lambda: run_kernel(b, est, ctrl, None, None, 256, 1, StopFlag(False)),
+    parts = compose.parts(b)
+    return best_of(lambda: run_kernel(b, parts, None, None, 256, 1, StopFlag(False)),
                    repeat) / (b.steps + 1)  # fmt: skip
 
 

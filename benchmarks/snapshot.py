@@ -30,8 +30,11 @@ def snapshot() -> dict:
     for obs in ("none", "high_gain"):
         for ctrl in ("none", "kallem_cowan", "adaptive"):
             for mode in ("sampled", "rk4", "dopri5", "rodas4"):
-                m = ({"mode": "sampled", "noise": 1e-5} if mode == "sampled"
-                     else {"mode": "continuous", "integrator": mode})
+                m = (
+                    {"mode": "sampled", "noise": 1e-5}
+                    if mode == "sampled"
+                    else {"mode": "continuous", "integrator": mode}
+                )
                 m["type"] = "state" if obs == "none" else "x"
                 v = base.replace(observer={"type": obs}, controller={"type": ctrl}, measurement=m)
                 runs.append((f"{obs}+{ctrl}+{mode}", v))

@@ -334,11 +334,24 @@ class HighGainObserver:
         # 5x5 products: BLAS threads only add their start-up and, with the other core
         # busy, their spin-waits (measured: 7.9 ms against 0.28 ms on one thread).
         import scipy.linalg
-        from threadpoolctl import threadpool_limits
 
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _one_blas_thread():
             E = scipy.linalg.expm(M * dl)
         return E[:, :3, :3], E[:, :3, 3], E[:, :3, 4]
+
+
+_BLAS: list = []  # the process's threadpoolctl controller, made once
+
+
+def _one_blas_thread():
+    """BLAS held to one thread for a block. threadpoolctl finds the BLAS libraries by
+    reading /proc/self/maps, ~1 ms: once per process here, not at every call (it was
+    most of a sampled high-gain run's set-up, ~0.4 us of its 0.8 us per step)."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
 
 
 @_jit
