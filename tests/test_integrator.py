@@ -163,10 +163,10 @@ def test_a_stalled_integration_stops_with_its_rows_and_says_so():
     # The stability bound the warning uses: DP_MAX_STEPS steps of at most 3.3 / |pole|
     # each cannot cover more than this (it is a bound, not an estimate: the step
     # controller stays a little below the stability limit).
-    from needlesim import simulation
+    from needlesim.loop import accuracy
     from needlesim.loop.kernel import DP_MAX_STEPS
 
-    assert r.summary.final_l <= DP_MAX_STEPS * simulation.DP_STABILITY / 1e6
+    assert r.summary.final_l <= DP_MAX_STEPS * accuracy.DP_STABILITY / 1e6
 
 
 def test_a_loop_stiff_for_dopri5_warns_and_the_paper_case_does_not():

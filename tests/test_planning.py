@@ -304,13 +304,13 @@ def test_table_parses():
             ("obstacles", 1, "max"),
             [0.067, 0.07],
             r"^s\.toml: planar\.obstacles\[1\]\.max: got "
-            r"\[0\.067, 0\.07\]; allowed: max z >= min z = 0\.072",
+            r"\[0\.067, 0\.07\]; allowed: max z > min z = 0\.072",
         ),
         (
             ("obstacles", 1, "min"),
             [0.07, 0.072],
             r"planar\.obstacles\[1\]\.max: got .*; allowed: "
-            r"max y >= min y = 0\.07",
+            r"max y > min y = 0\.07",
         ),
         (
             ("obstacles", 0, "colour"),
