@@ -110,8 +110,12 @@ def folder_lock(folder: str | Path, field: str = "out") -> Iterator[None]:
             ) from None
         write_atomic(lock, me)  # a stale lock: its process is gone
     else:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(me)
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(me)
+        except OSError as exc:  # a full disk: no empty lock left behind
+            lock.unlink(missing_ok=True)
+            raise OSError(exc.errno, exc.strerror, str(lock)) from None
     _held[lock] = 1
     for tmp in Path(folder).glob(".*.tmp*"):  # what writers killed mid-write left
         pid = tmp.name.rpartition(".tmp")[2]

@@ -255,3 +255,17 @@ def test_plan_and_compare_refuse_a_folder_another_process_is_writing(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+
+
+@pytest.mark.parametrize("tolerance", [0.003, 0.14])
+def test_a_start_already_within_the_targets_tolerance_is_refused(tolerance):
+    # (it was "found: false, reason budget" after 2.8 s at the start, and a run that hit
+    # an obstacle after a straight replan at 0.14 m)
+    t = _planar()
+    st = t["start"]
+    target = {"y": st["y"], "z": st["z"] + 0.125, "tolerance": tolerance}
+    if tolerance < 0.1:
+        target.update(y=st["y"], z=st["z"])  # the target at the start itself
+    with pytest.raises(ScenarioError) as exc:
+        needlesim.load("planar/target_behind", planar={**t, "target": target})
+    assert "planar.target.tolerance" in _one_line(exc) and "nothing to plan" in str(exc.value)

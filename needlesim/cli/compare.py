@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import api
-from .._io import make_folder
 from .common import Progress, load_scenario
 
 
@@ -26,7 +25,7 @@ def command(args) -> int:
     from ..planning import compare
 
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
-    out = make_folder(Path(args.out) if args.out else Path("out") / "compare")
+    out = Path(args.out) if args.out else Path("out") / "compare"  # made once all is valid
     scens = [load_scenario(name, args.set) for name in args.scenarios]
     total = args.runs * len(planners) * len(scens)
     bar = Progress(total)

@@ -327,6 +327,11 @@ class _TableParser:
                     f"at least the margin {margin} m from every obstacle "
                     f"({where} obstacle {_label(p, j)})",
                 )
+        gap = math.hypot(target[0] - start[0], target[1] - start[1])
+        if gap <= tol:  # reached before the first step: nothing to plan or steer
+            self.fail(f"{f}.target.tolerance", tg["tolerance"],
+                      f"less than the start's distance to the target, {gap:.4g} m (the "
+                      "start is within it: there is nothing to plan)")  # fmt: skip
         return p
 
     def name(self, o: dict, field: str) -> str:
