@@ -32,7 +32,7 @@ from .loop.drivers import (
     run_kernel_per_step,
 )
 from .loop.environment import Homogeneous
-from .loop.result import Event, Result, Summary
+from .loop.result import Event, Result, States, Summary
 from .loop.steps import run_steps
 from .scenario import Scenario
 
@@ -293,9 +293,9 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
         settle_i, khat, kstd, sat, final_l, target_error, min_clearance = cols_f[i]
         summary = Summary(
             settle_length=settle_i,
-            max_abs=tuple(max_abs[i]),
-            final_abs=tuple(final_abs[i]),
-            rms=tuple(rms[i]),
+            max_abs=States(*max_abs[i]),
+            final_abs=States(*final_abs[i]),
+            rms=States(*rms[i]),
             final_kappa_hat=khat,
             final_kappa_hat_std=kstd,
             saturated_length=sat,
@@ -320,7 +320,7 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
 
 
 def _not_run(s: Scenario) -> Result:
-    nan3 = (np.nan, np.nan, np.nan)
+    nan3 = States(np.nan, np.nan, np.nan)
     summary = Summary(np.nan, nan3, nan3, nan3, np.nan, np.nan, 0.0, True, "interrupted", 0.0,
                       np.nan, np.nan)  # fmt: skip
     return Result(s, summary, None)

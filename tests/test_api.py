@@ -238,3 +238,24 @@ def test_path_like_names_and_the_commands_arguments(tmp_path):
                     ({"time_limit": "x"}, "time_limit: got 'x'")):  # fmt: skip
         with pytest.raises(needlesim.NeedlesimError, match=msg):
             plan(prob, "rrt", 0, **kw)
+
+
+def test_summaries_and_plans_carry_their_names():
+    # Summary.max_abs was an unnamed tuple in Python and a dict in summary.json;
+    # Result.plans raw (l, Plan) tuples: both are named tuples now, unpacking as before
+    r = needlesim.simulate("paper_adaptive")
+    s = r.summary
+    assert s.max_abs._fields == ("x", "beta", "gamma") and s.max_abs.x == s.max_abs[0]
+    assert s.to_dict()["max_abs"] == dict(s.max_abs._asdict())
+    p = needlesim.simulate("planar/target_behind")
+    l, plan = p.plans[0]
+    assert (l, plan) == (p.plans[0].l, p.plans[0].plan) and plan.found
+
+
+def test_the_planning_package_exports_what_it_declares():
+    # (it exported annotations, inspect and time)
+    import needlesim.planning as planning
+
+    public = {n for n in dir(planning) if not n.startswith("_")}
+    assert not {"annotations", "inspect", "time", "NeedlesimError"} & public
+    assert set(planning.__all__) <= public

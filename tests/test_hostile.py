@@ -269,3 +269,14 @@ def test_a_start_already_within_the_targets_tolerance_is_refused(tolerance):
     with pytest.raises(ScenarioError) as exc:
         needlesim.load("planar/target_behind", planar={**t, "target": target})
     assert "planar.target.tolerance" in _one_line(exc) and "nothing to plan" in str(exc.value)
+
+
+def test_an_overrides_bad_value_is_the_overrides_not_the_files():
+    # (the error named the TOML file, which holds another value)
+    with pytest.raises(ScenarioError) as exc:
+        needlesim.load("paper_adaptive", {"needle.kappa": -1})
+    assert "paper_adaptive.toml (as overridden): needle.kappa: got -1" in _one_line(exc)
+    with pytest.raises(ScenarioError) as exc:  # a field the override did not touch
+        needlesim.load("paper_adaptive", {"needle.kappa": 7, "controller.kappa_min": 50,
+                                           "controller.kappa_max": 40})  # fmt: skip
+    assert "(as overridden): controller.kappa_min" in _one_line(exc)

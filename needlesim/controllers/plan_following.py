@@ -47,7 +47,7 @@ import numpy as np
 from ..control import regulation_frame
 from ..planning import PlanarProblem, plan
 from ..planning.geometry import arc_end
-from ..planning.plan import PATH_SPACING, PlanAttempt
+from ..planning.plan import PATH_SPACING, PlanAt, PlanAttempt
 
 TWO_PI = 2.0 * math.pi
 #: (|x| m, |beta| rad) beyond which duty-cycle spins wait (see PlanFollowing.begin).
@@ -145,7 +145,7 @@ class PlanFollowing:
         if self.plans and self.plans[-1][0] == l and not self._current().found:
             self.plans.pop()  # a retry before the needle moves replaces the failed attempt
         if p.found or not self.plans:
-            self.plans.append((l, p))
+            self.plans.append(PlanAt(l, p))
             self._l0 = l
 
     def _current(self):

@@ -6,7 +6,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -40,6 +40,15 @@ class Event:
     event: str  # "left_tissue", "hit_obstacle:<name>", "target_reached", ...
 
 
+class States(NamedTuple):
+    """|x| (m), |beta| (rad), |gamma| (rad) of a summary: a tuple with names, as
+    summary.json's dicts have them."""
+
+    x: float
+    beta: float
+    gamma: float
+
+
 @dataclass(frozen=True)
 class Summary:
     """One run's summary. The same fields whatever the driver; NaN where undefined.
@@ -62,9 +71,9 @@ class Summary:
     """
 
     settle_length: float
-    max_abs: tuple[float, float, float]
-    final_abs: tuple[float, float, float]
-    rms: tuple[float, float, float]
+    max_abs: States
+    final_abs: States
+    rms: States
     final_kappa_hat: float
     final_kappa_hat_std: float
     saturated_length: float
@@ -116,7 +125,8 @@ class Result:
     columns: dict[str, np.ndarray] | None = None
     frames: list = field(default_factory=list)
     path: np.ndarray | None = None  # (M, 3) inserted tip path of a scene run, m
-    plans: list = field(default_factory=list)  # planar runs: [(l at which it starts, Plan)]
+    #: planar runs: each plan followed (:class:`needlesim.planning.plan.PlanAt`: l, plan)
+    plans: list = field(default_factory=list)
     #: planar runs: every planning attempt (:class:`needlesim.planning.plan.PlanAttempt`:
     #: l, found, reason, planning_time_s)
     plan_attempts: list = field(default_factory=list)

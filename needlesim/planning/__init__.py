@@ -8,12 +8,10 @@ runs one of PLANNERS: ``"rrt"`` (kinodynamic goal-biased RRT over exact arcs),
 Planners return data; they never print or log.
 """
 
-from __future__ import annotations
+import inspect as _inspect
+import time as _time
 
-import inspect
-import time
-
-from needlesim.errors import NeedlesimError
+from needlesim.errors import NeedlesimError as _NeedlesimError
 from needlesim.planning.plan import Plan, Segment, failed_plan, validate_plan
 from needlesim.planning.problem import Circle, PlanarProblem, Rect
 
@@ -48,7 +46,7 @@ def option_names(name: str) -> list[str]:
         from needlesim.planning.smr import plan_smr as fn
     else:
         from needlesim.planning.ompl_planner import plan_ompl as fn
-    return [p for p in inspect.signature(fn).parameters if p not in ("problem", "seed")]
+    return [p for p in _inspect.signature(fn).parameters if p not in ("problem", "seed")]
 
 
 def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options) -> Plan:
@@ -59,24 +57,24 @@ def plan(problem: PlanarProblem, planner: str = "rrt", seed: int = 0, **options)
     without running the planner. Unknown planners or options raise NeedlesimError.
     """
     if planner not in PLANNERS:
-        raise NeedlesimError(f"got {planner!r}; allowed: {', '.join(PLANNERS)}", field="planner")
+        raise _NeedlesimError(f"got {planner!r}; allowed: {', '.join(PLANNERS)}", field="planner")
     allowed = option_names(planner)
     for k in options:
         if k not in allowed:
-            raise NeedlesimError(
+            raise _NeedlesimError(
                 f"got {k!r}; allowed: {', '.join(allowed)}", field=f"{planner} option"
             )
     # the budget options every planner takes: a count and a positive time
     n = options.get("max_expansions", 1)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise NeedlesimError(f"got {n!r}; allowed: an integer >= 1", field="max_expansions")
+        raise _NeedlesimError(f"got {n!r}; allowed: an integer >= 1", field="max_expansions")
     t = options.get("time_limit", 1.0)
     if isinstance(t, bool) or not isinstance(t, int | float) or not t > 0:
-        raise NeedlesimError(f"got {t!r}; allowed: a number of seconds > 0", field="time_limit")
-    t0 = time.perf_counter()
+        raise _NeedlesimError(f"got {t!r}; allowed: a number of seconds > 0", field="time_limit")
+    t0 = _time.perf_counter()
     bad = problem.infeasibility()
     if bad is not None:
-        return failed_plan(problem, planner, bad[0], bad[1], time.perf_counter() - t0)
+        return failed_plan(problem, planner, bad[0], bad[1], _time.perf_counter() - t0)
     return PLANNERS[planner](problem, int(seed), **options)
 
 

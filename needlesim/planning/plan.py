@@ -251,3 +251,11 @@ def validate_plan(problem: PlanarProblem, plan: Plan, spacing: float | None = No
         if err > problem.tolerance * (1 + 1e-9):
             out.append(f"misses the target: ends {err:.4g} m away, tolerance {problem.tolerance}")
     return out
+
+
+class PlanAt(NamedTuple):
+    """One plan of an executed run (``Result.plans``): the insertion ``l`` (m) from which
+    it is followed, and the :class:`Plan`."""
+
+    l: float
+    plan: Plan

@@ -53,7 +53,15 @@ def load(path: str | Path, overrides: list[str] | dict[str, Any] | None = None) 
         parsed = flatten_overrides(overrides)
     else:
         parsed = [parse_override(o) for o in overrides or []]
-    return validate(apply_overrides(raw, parsed, file=str(path)), file=str(path))
+    try:
+        return validate(apply_overrides(raw, parsed, file=str(path)), file=str(path))
+    except ScenarioError as exc:  # a value an override gave is the override's, not the file's
+        f = exc.field or ""
+        if exc.file == str(path) and any(f == d or f.startswith((f"{d}.", f"{d}["))
+                                         for d, _ in parsed):  # fmt: skip
+            raise ScenarioError(exc.message, file=f"{path} (as overridden)",
+                                field=exc.field) from None  # fmt: skip
+        raise
 
 
 def bundled_dir() -> Path:
