@@ -71,7 +71,9 @@ def run_figure(result, path: str | Path | None = None):
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right")
     s = result.summary
-    axes[0].set_title(f"{result.scenario['name']}: {s.stopped_reason} at l = {s.final_l:.3g} m")
+    sc = result.scenario
+    axes[0].set_title(f"{sc['name']} (seed {sc['seed']}, {sc.digest}): {s.stopped_reason} at "
+                      f"l = {s.final_l:.3g} m")  # fmt: skip
     axes[-1].set_xlabel("insertion length l (m)")
     fig.tight_layout()
     if path is not None:

@@ -259,3 +259,13 @@ def test_the_planning_package_exports_what_it_declares():
     public = {n for n in dir(planning) if not n.startswith("_")}
     assert not {"annotations", "inspect", "time", "NeedlesimError"} & public
     assert set(planning.__all__) <= public
+
+
+def test_variants_of_one_file_tell_themselves_apart():
+    # repr(Scenario) was the same after replace, and so was Result.plot's title
+    s = needlesim.load("paper_adaptive")
+    t = s.replace(seed=9)
+    assert repr(s) != repr(t) and s.digest != t.digest
+    assert s.replace(seed=s.seed).digest == s.digest  # (a digest of the fields alone)
+    title = needlesim.simulate(t).plot().axes[0].get_title()
+    assert t.digest in title and "seed 9" in title

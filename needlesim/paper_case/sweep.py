@@ -70,13 +70,15 @@ def sweep_markdown(res: dict) -> str:
         "as in the scenario files)",
         "",
     ]
-    short = {"settled": "S", "not settled": "n", "runaway": "R", "non-finite": "NaN"}
+    short = {"not settled": "n", "runaway": "R", "non-finite": "NaN"}
     for key in CASES:
         s = res[key]
         lines += [
             f"## {key}: settle length (m) or class; final |x| (mm); final kappa_hat",
             "",
-            "S = settled, n = bounded but not settled, R = runaway (final |x| is its maximum).",
+            "Each cell: the settle length (m) where the run settled, else n (bounded but not "
+            "settled) or R (runaway: its final |x| is its maximum); then its final |x| (mm) "
+            "and final kappa_hat (1/m).",
             "",
             "| pole (1/m) | " + " | ".join(f"eps {e * 1e3:g} mm" for e in res["eps"]) + " |",
             "|---" * (len(res["eps"]) + 1) + "|",

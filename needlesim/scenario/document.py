@@ -126,7 +126,17 @@ class Scenario(_Frozen):
         return hash(json.dumps(self.to_dict(), sort_keys=True))
 
     def __repr__(self):
-        return f"Scenario({self._data.get('name')!r}, path={self.path!r})"
+        return (f"Scenario({self._data.get('name')!r}, path={self.path!r}, "
+                f"digest={self.digest!r})")  # fmt: skip
+
+    @property
+    def digest(self) -> str:
+        """8 hex digits of sha256 over every field: two variants of one file (a replace,
+        an override) differ here, in ``repr`` and in a run's figure title."""
+        import hashlib
+
+        text = json.dumps(self.to_dict(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:8]
 
     def get_field(self, dotted: str):
         section, key = split_field(dotted)
