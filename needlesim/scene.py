@@ -365,10 +365,16 @@ class Scene:
 
         Shape (n_obstacles,), order of ``obstacle_names``; from mj_geomDistance (exact for
         sphere, capsule, box; ellipsoids and meshes go through MuJoCo's convex solver).
-        Capped at DISTMAX.
+        inf for an obstacle farther than DISTMAX (MuJoCo stops measuring there: its cap
+        is not a distance).
         """
         self._place_probe(p)
-        return np.array([self._distance(g) for g in self._obstacle_geoms], dtype=float)
+        return self._clearances()
+
+    def _clearances(self) -> np.ndarray:
+        clear = np.array([self._distance(g) for g in self._obstacle_geoms], dtype=float)
+        clear[clear >= DISTMAX + self._probe_r] = np.inf
+        return clear
 
     def target_error(self, p) -> float | None:
         """Distance (m) from p to the target, None if the scene has no target."""
@@ -381,7 +387,7 @@ class Scene:
         distance queries: layer, clearances, target error and the events they raise."""
         self._place_probe(p)
         layer = self._layer_of_probe()
-        clear = np.array([self._distance(g) for g in self._obstacle_geoms], dtype=float)
+        clear = self._clearances()
         err = self.target_error(p)
         events = ["left_tissue"] if layer < 0 else []
         events += [f"hit_obstacle:{n}" for n, c in zip(self.obstacle_names, clear, strict=True)

@@ -280,3 +280,13 @@ def test_an_overrides_bad_value_is_the_overrides_not_the_files():
         needlesim.load("paper_adaptive", {"needle.kappa": 7, "controller.kappa_min": 50,
                                            "controller.kappa_max": 40})  # fmt: skip
     assert "(as overridden): controller.kappa_min" in _one_line(exc)
+
+
+def test_an_obstacle_beyond_mujocos_distance_cap_is_not_reported_as_10_m_away():
+    # mj_geomDistance stops at DISTMAX (10 m) and returns it: "min clearance 1e+04 mm"
+    # was that cap shown as a measurement. Beyond it the clearance is inf (JSON null).
+    t = _planar(obstacles=[{"shape": "circle", "center": [50.0, 0.05], "radius": 0.01,
+                            "name": "far"}])  # fmt: skip
+    r = needlesim.simulate(needlesim.load("planar/target_behind", planar=t))
+    assert r.summary.min_clearance == float("inf")
+    assert r.summary.to_dict()["min_clearance"] is None
