@@ -56,12 +56,23 @@ def save(fig, path: str | Path, dpi: int = 110) -> Path:
 
 
 def run_figure(result, path: str | Path | None = None):
-    """x, beta, gamma and kappa (true solid, estimate dashed) and u against l."""
-    plt = figures()
+    """x, beta, gamma and kappa (true solid, estimate dashed) and u against l; a planar
+    run has the insertion plane beside them (its plans dashed, the executed path)."""
+    from matplotlib.figure import Figure
+
     cols = result.columns
     if cols is None:
         raise ValueError("Result.plot needs the trajectory (simulate with record=True)")
-    fig, axes = plt.subplots(len(_PANELS), 1, figsize=(7, 9), sharex=True)
+    planar = bool(result.plans)
+    fig = Figure(figsize=(12 if planar else 7, 9))
+    grid = fig.add_gridspec(len(_PANELS), 2 if planar else 1,
+                            width_ratios=[1.4, 1] if planar else None)  # fmt: skip
+    axes = [fig.add_subplot(grid[0, 0])]
+    axes += [fig.add_subplot(grid[i, 0], sharex=axes[0]) for i in range(1, len(_PANELS))]
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
+    if planar:
+        _plane_panel(fig.add_subplot(grid[:, 1]), result)
     l = cols["l"]
     for ax, (k, kh, scale, label) in zip(axes, _PANELS, strict=True):
         ax.plot(l, cols[k] * scale, "b-", lw=1.3, label="true")
@@ -79,3 +90,14 @@ def run_figure(result, path: str | Path | None = None):
     if path is not None:
         save(fig, path)
     return fig
+
+
+def _plane_panel(ax, result) -> None:
+    """The insertion plane as plane.png draws it: obstacles, target, the first plan and
+    replan, and the executed path."""
+    from .api import planar_problem
+    from .planning.report import draw_plane, plane_paths
+
+    paths, executed = plane_paths(result)
+    draw_plane(ax, planar_problem(result.scenario), paths, executed)
+    ax.set_title(f"insertion plane: {len(result.plans)} plan(s) followed")

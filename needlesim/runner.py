@@ -133,21 +133,16 @@ def write_plans(out: Path, scenario, result: Result) -> None:
     import json
 
     from .planning import problem_for
-    from .planning.report import plan_json, plane_figure
+    from .planning.report import plan_json, plane_figure, plane_paths
 
     data = [{"l": float(l), **plan_json(p)} for l, p in result.plans]
     write_atomic(Path(out) / "plans.json", json.dumps(data, indent=2) + "\n")
     timings = {"plan_attempts": [a._asdict() for a in result.plan_attempts]}
     write_atomic(Path(out) / "timings.json", json.dumps(timings, indent=2) + "\n")
-    executed = []
-    if result.columns is not None:
-        executed = [("executed", np.column_stack([result["y"], result["z"]]))]
-    first = [("plan", result.plans[0][1].path)]
-    replans = [(f"replan at {l * 1e3:.0f} mm" if j == 1 else None, p.path)
-               for j, (l, p) in enumerate(result.plans[1:], 1)]  # fmt: skip
-    plane_figure(problem_for(scenario), first + [r for r in replans if r[0]][:1],
-                 Path(out) / "plane.png", title=f"{scenario['name']}: "
-                 f"{result.summary.stopped_reason}", executed=executed)  # fmt: skip
+    paths, executed = plane_paths(result)
+    plane_figure(problem_for(scenario), paths, Path(out) / "plane.png",
+                 title=f"{scenario['name']}: {result.summary.stopped_reason}",
+                 executed=executed)  # fmt: skip
 
 
 class _Throttled:

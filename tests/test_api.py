@@ -269,3 +269,16 @@ def test_variants_of_one_file_tell_themselves_apart():
     assert s.replace(seed=s.seed).digest == s.digest  # (a digest of the fields alone)
     title = needlesim.simulate(t).plot().axes[0].get_title()
     assert t.digest in title and "seed 9" in title
+
+
+def test_a_planar_runs_figure_shows_its_plane_with_the_plans(tmp_path):
+    # (r.plot() of a planar run omitted the plan)
+    r = needlesim.simulate("planar/target_behind")
+    fig = r.plot(tmp_path / "p.png")
+    assert len(fig.axes) == 6  # the five panels against l, and the insertion plane
+    plane = fig.axes[-1]
+    labels = [ln.get_label() for ln in plane.get_lines()]
+    assert {"plan", "executed", "target", "start"} <= set(labels)
+    n_obstacles = len(r.scenario["planar"]["obstacles"])
+    assert len(plane.patches) >= 2 * n_obstacles + 2  # each with its margin; workspace, target
+    assert len(needlesim.simulate("paper_adaptive").plot().axes) == 5
