@@ -63,7 +63,7 @@ def run_figure(result, path: str | Path | None = None):
     cols = result.columns
     if cols is None:
         raise ValueError("Result.plot needs the trajectory (simulate with record=True)")
-    planar = bool(result.plans)
+    planar = bool(result.plans) and result.planar_problem is not None
     fig = Figure(figsize=(12 if planar else 7, 9))
     grid = fig.add_gridspec(len(_PANELS), 2 if planar else 1,
                             width_ratios=[1.4, 1] if planar else None)  # fmt: skip
@@ -95,9 +95,74 @@ def run_figure(result, path: str | Path | None = None):
 def _plane_panel(ax, result) -> None:
     """The insertion plane as plane.png draws it: obstacles, target, the first plan and
     replan, and the executed path."""
-    from .api import planar_problem
-    from .planning.report import draw_plane, plane_paths
-
     paths, executed = plane_paths(result)
-    draw_plane(ax, planar_problem(result.scenario), paths, executed)
+    draw_plane(ax, result.planar_problem, paths, executed)
     ax.set_title(f"insertion plane: {len(result.plans)} plan(s) followed")
+
+
+def plane_paths(result) -> tuple[list, list]:
+    """What a planar run's plane shows: its first plan and first replan [(label, (M, 2)
+    y, z)], and its executed path."""
+    import numpy as np
+
+    plans = result.plans
+    paths = [("plan", plans[0].plan.path)] if plans else []
+    paths += [(f"replan at {l * 1e3:.0f} mm", p.path) for l, p in plans[1:2]]
+    executed = []
+    if result.columns is not None:
+        executed = [("executed", np.column_stack([result["y"], result["z"]]))]
+    return paths, executed
+
+
+def draw_plane(ax, problem, paths, executed=()) -> None:
+    """The insertion plane on ``ax`` (y right, z down as the needle goes in, mm):
+    workspace, obstacles (with the margin dashed), start, target and its tolerance,
+    planned paths [(label, (M, >=2) y, z)] and executed paths [(label, (M, 2))]."""
+    import math
+
+    import matplotlib
+    import numpy as np
+    from matplotlib.patches import Circle as Disc
+    from matplotlib.patches import Rectangle
+
+    from .planning.problem import Circle
+
+    mm = 1e3
+    lo, hi = np.asarray(problem.workspace_min), np.asarray(problem.workspace_max)
+    ax.add_patch(Rectangle(lo * mm, *(hi - lo) * mm, fill=False, color="0.5", lw=1))
+    for o in problem.obstacles:
+        if isinstance(o, Circle):
+            ax.add_patch(Disc(np.asarray(o.center) * mm, o.radius * mm, color="0.35"))
+            ax.add_patch(Disc(np.asarray(o.center) * mm, (o.radius + problem.margin) * mm,
+                              fill=False, ls="--", color="0.6"))  # fmt: skip
+        else:
+            a, b = np.asarray(o.min), np.asarray(o.max)
+            ax.add_patch(Rectangle(a * mm, *(b - a) * mm, color="0.35"))
+            grown = (b - a + 2 * problem.margin) * mm
+            ax.add_patch(Rectangle((a - problem.margin) * mm, *grown, fill=False, ls="--",
+                                   color="0.6"))  # fmt: skip
+    ty, tz = problem.target
+    ax.add_patch(Disc((ty * mm, tz * mm), problem.tolerance * mm, color="tab:green",
+                      alpha=0.5))  # fmt: skip
+    ax.plot([ty * mm], [tz * mm], "+", color="tab:green", ms=10, label="target")
+    sy, sz, sh = problem.start
+    ax.plot([sy * mm], [sz * mm], "o", color="tab:blue", label="start")
+    ax.arrow(sy * mm, sz * mm, 8 * math.sin(sh), 8 * math.cos(sh), head_width=2,
+             color="tab:blue")  # fmt: skip
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    for j, (label, pts) in enumerate(paths):
+        pts = np.asarray(pts, float)
+        if len(pts):
+            ax.plot(pts[:, 0] * mm, pts[:, 1] * mm, "--", lw=1.2, color=colors[(j + 1) % 10],
+                    label=label)  # fmt: skip
+    for j, (label, pts) in enumerate(executed):
+        pts = np.asarray(pts, float)
+        color = "tab:red" if len(executed) == 1 else colors[(j + 1) % 10]
+        if len(pts):
+            ax.plot(pts[:, 0] * mm, pts[:, 1] * mm, "-", lw=1.8, color=color, label=label)
+    ax.set_xlim(lo[0] * mm, hi[0] * mm)
+    ax.set_ylim(hi[1] * mm, lo[1] * mm)  # depth downward
+    ax.set_aspect("equal")
+    ax.set_xlabel("y (mm)")
+    ax.set_ylabel("z, depth (mm)")
+    ax.legend(loc="lower left", fontsize=8)

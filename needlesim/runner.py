@@ -133,7 +133,8 @@ def write_plans(out: Path, scenario, result: Result) -> None:
     import json
 
     from .planning import problem_for
-    from .planning.report import plan_json, plane_figure, plane_paths
+    from .planning.report import plan_json, plane_figure
+    from .plots import plane_paths
 
     data = [{"l": float(l), **plan_json(p)} for l, p in result.plans]
     write_atomic(Path(out) / "plans.json", json.dumps(data, indent=2) + "\n")

@@ -23,7 +23,7 @@ from .errors import NeedlesimError
 from .loop import compose
 from .loop.accuracy import check_dopri_stiffness, check_rk4_step
 from .loop.batch import Batch, group, runs_alone
-from .loop.columns import COLUMNS
+from .loop.columns import COLUMNS, INTEGER_COLUMNS
 from .loop.drivers import (
     Output,
     RowsCallback,
@@ -312,10 +312,15 @@ def _results(b: Batch, o: Output, env) -> list[Result]:
             j = o.slot[i]
             cols = {nm: o.rec[c, j, :end] for c, nm in enumerate(COLUMNS)}
             cols.update({nm: v[j, :end] for nm, v in o.extra.items()})
+            for nm in INTEGER_COLUMNS:  # (the driver's rows are floats; these count)
+                v = cols.get(nm)
+                if v is not None and np.isfinite(v).all():
+                    cols[nm] = v.astype(np.int64)
         path = env.path if (i == 0 and getattr(env, "path", None) is not None) else None
         results.append(Result(s, summary, cols, list(env.frames) if i == 0 else [], path,
                               plans=o.report.get("plans", []),
-                              plan_attempts=o.report.get("plan_attempts", [])))  # fmt: skip
+                              plan_attempts=o.report.get("plan_attempts", []),
+                              planar_problem=o.report.get("planar_problem")))  # fmt: skip
     return results
 
 

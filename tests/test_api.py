@@ -282,3 +282,10 @@ def test_a_planar_runs_figure_shows_its_plane_with_the_plans(tmp_path):
     n_obstacles = len(r.scenario["planar"]["obstacles"])
     assert len(plane.patches) >= 2 * n_obstacles + 2  # each with its margin; workspace, target
     assert len(needlesim.simulate("paper_adaptive").plot().axes) == 5
+
+
+def test_counting_columns_are_integers():
+    # (the step column was float64: the driver's row buffer's type)
+    r = needlesim.simulate("paper_adaptive")
+    assert r["step"].dtype == np.int64
+    assert (r["step"] == np.arange(len(r["l"]))).all()

@@ -24,6 +24,7 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
+import needlesim
 from needlesim.recording import (
     REQUIRED_COLUMNS,
     Recorder,
@@ -650,6 +651,32 @@ def test_viewer_scripts_save(tmp_path):
 
     r = run_script("replay_results.py", str(tmp_path / "nowhere"), "--save", "x.rrd")
     assert r.returncode == 2 and "trajectory.csv" in r.stderr
+
+
+def _view_classes(path: Path) -> list[str]:
+    """The class of every view in a recording's blueprint ("3D", "TimeSeries", ...)."""
+    reader = RrdReader(path)
+    return [
+        cls
+        for chunk in reader.stream(store=reader.blueprints()[0])
+        for row in chunk.to_record_batch().to_pylist()
+        for cls in (row.get("ViewBlueprint:class_identifier") or [])
+    ]
+
+
+def test_the_overlay_has_an_events_panel_only_when_a_run_has_events(tmp_path):
+    # (it showed an empty Events panel for runs without events)
+    quiet = [needlesim.run("paper_adaptive", tmp_path / n, recording=False) for n in "ab"]
+    assert all(not r.summary.events for r in quiet)
+    r = run_script("overlay_runs.py", str(tmp_path / "a"), str(tmp_path / "b"), "--save",
+                   str(tmp_path / "quiet.rrd"))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "TextLog" not in _view_classes(tmp_path / "quiet.rrd")
+    assert needlesim.run("planar/target_behind", tmp_path / "c", recording=False).summary.events
+    r = run_script("overlay_runs.py", str(tmp_path / "a"), str(tmp_path / "c"), "--save",
+                   str(tmp_path / "events.rrd"))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "TextLog" in _view_classes(tmp_path / "events.rrd")
 
 
 # --------------------------------------------------------------------------- the real viewer

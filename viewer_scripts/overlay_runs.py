@@ -56,7 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     names = run_names(args.results)
     prefixes = [f"runs/{n}" for n in names]
     with_clearance = any("min_clearance" in cols for cols, _, _ in runs)
-    blueprint = make_blueprint(prefixes, with_clearance=with_clearance)
+    # the Events panel only where a run has events (an empty one only takes room)
+    with_events = any(len(events) for _, _, events in runs)
+    blueprint = make_blueprint(prefixes, with_clearance=with_clearance, with_events=with_events)
     stream, _, warnings = open_stream(args, None, blueprint=blueprint)
     stream.send_recording_name(" vs ".join(names))
     for i, ((cols, _, events), name, prefix) in enumerate(zip(runs, names, prefixes, strict=True)):

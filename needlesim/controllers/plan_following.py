@@ -273,7 +273,8 @@ class PlanFollowing:
         return out
 
     def report(self) -> dict:
-        return {"plans": list(self.plans), "plan_attempts": list(self.attempts)}
+        return {"plans": list(self.plans), "plan_attempts": list(self.attempts),
+                "planar_problem": self.problem}  # fmt: skip
 
     def pieces(self, l: float, h: float, u: np.ndarray) -> list:
         """Split [l, l + h] where the bevel spins: a flip when the plan's direction

@@ -130,6 +130,8 @@ class Result:
     #: planar runs: every planning attempt (:class:`needlesim.planning.plan.PlanAttempt`:
     #: l, found, reason, planning_time_s)
     plan_attempts: list = field(default_factory=list)
+    #: planar runs: the problem planned in (:class:`needlesim.planning.PlanarProblem`)
+    planar_problem: object | None = None
 
     @property
     def units(self) -> dict[str, str]:
