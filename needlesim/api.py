@@ -135,9 +135,10 @@ def planar_random(out: str | Path, seed: int = 0, count: int = 1, obstacles: int
     ``seed`` .. ``seed + count - 1``, each with ``obstacles`` discs and bars, written
     as out/random_<seed>.toml (each checked as a scenario before it appears, whole).
     Returns their paths; deterministic for a seed on any machine."""
-    import os
+    import tomllib
 
-    from ._io import make_folder
+    from ._io import make_folder, write_atomic
+    from .fields import Field
     from .planning.defaults import EXECUTION_TOML
     from .planning.random_scene import MAX_RANDOM_OBSTACLES, random_problem, to_toml
 
@@ -145,11 +146,9 @@ def planar_random(out: str | Path, seed: int = 0, count: int = 1, obstacles: int
     check_folder_arg(where, out)
     seed_field = scn.SCHEMA[""]["seed"]
     first = scn._check_value(where, "seed", seed_field, seed)
-    for name, value, lo, hi in (("count", count, 1, 1000),
-                                ("obstacles", obstacles, 0, MAX_RANDOM_OBSTACLES)):  # fmt: skip
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise ScenarioError(f"got {value!r:.40}; allowed: an integer in [{lo}, {hi}]",
-                                file=where, field=name)  # fmt: skip
+    count = scn._check_value(where, "count", Field("int", 1, "Scenes.", lo=1, hi=1000), count)
+    obstacles = scn._check_value(where, "obstacles", Field(
+        "int", 6, "Obstacles per scene.", lo=0, hi=MAX_RANDOM_OBSTACLES), obstacles)  # fmt: skip
     scn._check_value(where, "seed", seed_field, first + count - 1)  # the last seed too
     folder = make_folder(out)
     paths = []
@@ -162,15 +161,8 @@ def planar_random(out: str | Path, seed: int = 0, count: int = 1, obstacles: int
                                 field="obstacles") from None  # fmt: skip
         text = to_toml(problem, name, seed=first + j).rstrip() + "\n\n" + EXECUTION_TOML
         path = folder / f"{name}.toml"
-        tmp = folder / f".{name}.toml.tmp{os.getpid()}"
-        try:  # it appears only once it loads: never a partial or an invalid file
-            tmp.write_text(text)
-            scn.load(tmp)
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise OSError(exc.errno, exc.strerror, str(path)) from None
-        finally:
-            tmp.unlink(missing_ok=True)
+        scn.validate(tomllib.loads(text), str(path))  # valid before it is written, whole
+        write_atomic(path, text)
         paths.append(path)
     return paths
 

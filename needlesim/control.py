@@ -340,18 +340,18 @@ class HighGainObserver:
         return E[:, :3, :3], E[:, :3, 3], E[:, :3, 4]
 
 
-_BLAS: list = []  # the process's threadpoolctl controller, made once
-
-
 def _one_blas_thread():
     """BLAS held to one thread for a block. threadpoolctl finds the BLAS libraries by
     reading /proc/self/maps, ~1 ms: once per process here, not at every call (it was
     most of a sampled high-gain run's set-up, ~0.4 us of its 0.8 us per step)."""
-    if not _BLAS:
-        from threadpoolctl import ThreadpoolController
+    return _blas_controller().limit(limits=1, user_api="blas")
 
-        _BLAS.append(ThreadpoolController())
-    return _BLAS[0].limit(limits=1, user_api="blas")
+
+@functools.cache
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 @_jit

@@ -404,6 +404,12 @@ class Scene:
         return self.probe(p).events
 
 
+#: The <compiler> attribute that names each asset's folder (else assetdir, else the
+#: model's own folder).
+_ASSET_DIRS = {"mesh": "meshdir", "hfield": "meshdir", "skin": "meshdir",
+               "texture": "texturedir"}  # fmt: skip
+
+
 def _check_referenced_files(main: Path) -> None:
     """Every file an MJCF model names (``<include file>``, an asset's ``file``) that
     exists must be a regular file: MuJoCo reading a FIFO or a device blocks forever, in
@@ -423,15 +429,14 @@ def _check_referenced_files(main: Path) -> None:
             tree = ET.parse(f)
         except (ET.ParseError, OSError):
             continue
-        dirs = {"mesh": "meshdir", "hfield": "meshdir", "skin": "meshdir", "texture": "texturedir"}
         compiler = tree.getroot().find("compiler")
         for el in tree.iter():
             name = el.get("file")
             if not name:
                 continue
             base = root_dir
-            if compiler is not None and el.tag in dirs:
-                sub = compiler.get(dirs[el.tag]) or compiler.get("assetdir")
+            if compiler is not None and el.tag in _ASSET_DIRS:
+                sub = compiler.get(_ASSET_DIRS[el.tag]) or compiler.get("assetdir")
                 base = root_dir / sub if sub else root_dir
             cand = Path(name) if Path(name).is_absolute() else base / name
             try:

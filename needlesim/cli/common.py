@@ -33,6 +33,24 @@ def load_scenario(name: str, sets: list[str] | None):
     return scenario.load(path, sets or [])
 
 
+def set_arg(parser: argparse.ArgumentParser, example: str = "") -> None:
+    """--set KEY=VALUE, repeatable: a scenario field overridden (its value read as TOML)."""
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a field" + (f", e.g. --set {example}" if example else ""),
+    )
+
+
+def pool_args(parser: argparse.ArgumentParser) -> None:
+    """--workers and --scheduler: where a sweep's chunks run."""
+    parser.add_argument(
+        "--workers", type=int, default=1, help="local processes, this one included (default 1)"
+    )
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
+
+
 def recording_args(parser: argparse.ArgumentParser) -> None:
     """Rerun's own script flags (--headless, --connect, --serve, --url, --save)."""
     from ..sink_args import add_sink_args

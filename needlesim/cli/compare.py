@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import api
-from .common import Progress, load_scenario
+from .common import Progress, load_scenario, pool_args, set_arg
 
 
 def add_parser(sub) -> None:
@@ -13,10 +13,8 @@ def add_parser(sub) -> None:
     c.add_argument("scenarios", nargs="+", help="planar scenarios")
     c.add_argument("--planners", default="rrt,smr", help="comma-separated: rrt, smr, ompl")
     c.add_argument("--runs", type=int, default=20, help="runs per scenario and planner")
-    c.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
-    c.add_argument("--workers", type=int, default=1,
-                   help="local processes, this one included (default 1)")  # fmt: skip
-    c.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
+    set_arg(c)
+    pool_args(c)
     c.add_argument("--out", help="results folder (default: out/compare)")
     c.set_defaults(func=command)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from .. import api
 from .._io import folder_lock, make_folder
-from .common import default_out, fmt, load_scenario, recording_args, warn
+from .common import default_out, fmt, load_scenario, recording_args, set_arg, warn
 
 
 def add_parser(sub) -> None:
@@ -15,7 +15,7 @@ def add_parser(sub) -> None:
     p.add_argument("--planner", choices=("rrt", "smr", "ompl"),
                    help="default: the scenario's planning.planner")  # fmt: skip
     p.add_argument("--seed", type=int, help="default: the scenario's seed")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
+    set_arg(p)
     p.add_argument("--out", help="results folder (default: out/<scenario>)")
     p.add_argument("--no-recording", action="store_true", help="write no Rerun recording")
     recording_args(p)

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 from .. import api
-from .common import load_scenario
 
 
 def add_parser(sub) -> None:
-
     r = sub.add_parser("planar-random", help="random planar scenarios (TOML files)")
     r.add_argument("--seed", type=int, default=0, help="first seed")
     r.add_argument("--count", type=int, default=1, help="how many scenes")
@@ -18,5 +16,5 @@ def add_parser(sub) -> None:
 
 def command(args) -> int:
     for path in api.planar_random(args.out, args.seed, args.count, args.obstacles):
-        print(f"{path}: {len(load_scenario(str(path), None)['planar']['obstacles'])} obstacles")
+        print(f"{path}: {args.obstacles} obstacles")  # (each scene has exactly that many)
     return 0

@@ -7,18 +7,21 @@ import sys
 from pathlib import Path
 
 from .. import api
-from .common import Progress, default_out, fmt, load_scenario, recording_args, warn
+from .common import (
+    Progress,
+    default_out,
+    fmt,
+    load_scenario,
+    recording_args,
+    set_arg,
+    warn,
+)
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("run", help="run one scenario headless")
     p.add_argument("scenario", help="a scenario file, or the name of a bundled one")
-    p.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="override a field, e.g. --set controller.adaptation_gain=0.1",
-    )
+    set_arg(p, "controller.adaptation_gain=0.1")
     p.add_argument("--out", help="results folder (default: out/<scenario>)")
     p.add_argument(
         "--no-recording",

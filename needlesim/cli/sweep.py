@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from .. import api
-from .common import Progress
+from .common import Progress, pool_args, set_arg
 
 #: How `needlesim sweep --workers N` starts its workers when the command line is the
 #: whole process. It has no thread but OpenBLAS's when they start (OpenBLAS stops its
@@ -28,10 +28,8 @@ def add_parser(sub) -> None:
         "needle.kappa=uniform(4,8), controller.poles[0]=grid(-30,-20,5)",
     )
     p.add_argument("--runs", type=int, help="number of runs (default: the grid's size)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field")
-    p.add_argument("--workers", type=int, default=1,
-                   help="local processes, this one included (default 1)")  # fmt: skip
-    p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler, tcp://HOST:PORT")
+    set_arg(p)
+    pool_args(p)
     p.add_argument("--out", help="results folder (default: out/<scenario>_sweep)")
     p.add_argument("--chunk-size", type=int, default=200, help="runs per chunk file")
     p.add_argument("--max-chunks", type=int, help="stop after this many new chunks (resume later)")

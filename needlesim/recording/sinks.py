@@ -28,36 +28,38 @@ MIN_RRD_ROOM = 4 << 20
 SET_SINKS_TIMEOUT_S = 10.0
 
 
-def writable_room(path: Path) -> int | None:
-    """How many bytes a new file at ``path`` can hold: the free space of its file system,
-    or the process's file-size limit (``ulimit -f``) if lower; None if neither is known."""
+def _size_limit() -> int | None:
+    """The process's file-size limit in bytes (``ulimit -f``), None if unlimited."""
     import resource
 
-    room = None
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    return None if soft == resource.RLIM_INFINITY else soft
+
+
+def writable_room(path: Path) -> int | None:
+    """How many bytes a new file at ``path`` can hold: the free space of its file system,
+    or the file-size limit if lower; None if neither is known."""
+    rooms = [r for r in (_free_space(path), _size_limit()) if r is not None]
+    return min(rooms) if rooms else None
+
+
+def _free_space(path: Path) -> int | None:
     try:
         st = os.statvfs(path.parent)
-        room = st.f_bavail * st.f_frsize
     except OSError:
-        pass
-    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-    if soft != resource.RLIM_INFINITY:
-        room = soft if room is None else min(room, soft)
-    return room
+        return None
+    return st.f_bavail * st.f_frsize
 
 
 def file_may_be_cut(path: Path, spare: int = 1 << 20) -> bool:
     """Whether a file just written may have been cut short: less than ``spare`` bytes
-    free on its file system, or the file as long as the file-size limit allows."""
-    room = writable_room(path)
+    left for it (a full disk, a small file-size limit), or as long as the limit allows."""
     try:
         size = path.stat().st_size
     except OSError:
         return True
-    import resource
-
-    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-    return (room is not None and room < spare) or (soft != resource.RLIM_INFINITY
-                                                   and size >= soft)  # fmt: skip
+    room, limit = writable_room(path), _size_limit()
+    return (room is not None and room < spare) or (limit is not None and size >= limit)
 
 
 def _set_sinks(rec: rr.RecordingStream, sinks: list, blueprint) -> None:
@@ -76,7 +78,7 @@ def _set_sinks(rec: rr.RecordingStream, sinks: list, blueprint) -> None:
         msg = f"rerun: the recording's sinks did not open within {SET_SINKS_TIMEOUT_S:g} s"
         STUCK.append(msg)
         raise NeedlesimError(f"{msg} (a file that cannot be written, or a viewer that hangs); "
-                             "allowed: a writable --out with room, or --no-recording",
+                             "allowed: a writable results folder with room, or no recording",
                              field="out")  # fmt: skip
 
 
@@ -198,8 +200,8 @@ def open_stream(
         room = writable_room(rrd)
         if room is not None and room < MIN_RRD_ROOM:
             warnings.append(f"rerun: {rrd}: only {room:,} bytes can be written there (free "
-                            "space, or the file-size limit ulimit -f); no recording written, "
-                            "the results are")  # fmt: skip
+                            "space, or the file-size limit ulimit -f); no recording written "
+                            "(the results still are)")  # fmt: skip
             rrd = None
         else:
             sinks.append(rr.FileSink(str(rrd)))

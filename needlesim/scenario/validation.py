@@ -8,6 +8,7 @@ import copy
 from typing import Any
 
 from ..errors import ScenarioError
+from ..fields import shown
 from . import document
 from .bounds import MAX_STEPS
 from .document import Scenario, _freeze
@@ -130,7 +131,7 @@ def validate(raw: dict, file: str = "<scenario>") -> Scenario:
     for key in raw:
         if key in TABLES:
             if not isinstance(raw[key], dict):  # (planar = 0 is no "no planar table")
-                raise ScenarioError(f"got {raw[key]!r:.60}; allowed: a [{key}] table",
+                raise ScenarioError(f"got {shown(raw[key])}; allowed: a [{key}] table",
                                     file=file, field=key)  # fmt: skip
             continue
         if key in SCHEMA and key != "":

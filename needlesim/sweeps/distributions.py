@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from .. import scenario as scn
 from ..errors import ScenarioError
+from ..fields import real_number
 
 #: What an argument's error names as its file: the API call (the command line maps its
 #: fields, "vary", "runs", ..., to its flags).
@@ -175,12 +176,8 @@ def _parse_args(body: str) -> list:
 
 def _is_num(v) -> bool:
     """A finite number that a float holds (an integer literal of 10**400 is not one)."""
-    if not isinstance(v, int | float) or isinstance(v, bool):
-        return False
-    try:
-        return math.isfinite(float(v))
-    except OverflowError:
-        return False
+    f = real_number(v)
+    return f is not None and math.isfinite(f)
 
 
 def _span_ok(a, b) -> bool:
